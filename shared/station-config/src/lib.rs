@@ -1,0 +1,675 @@
+//! The station file: which services the orchestrator runs, how, and with which cameras.
+//!
+//! [`Station::load`] parses and fully validates the file and returns the first problem found as a
+//! single [`ConfigError`] naming the file, line, column and dotted field path.
+
+mod locate;
+mod raw;
+
+use std::collections::BTreeMap;
+use std::ops::Range;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use serde::Deserialize;
+use toml::Spanned;
+
+use raw::{RawCamera, RawFile, RawRestart, RawService, RawStation};
+
+/// A validated station file. Paths are absolute.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Station {
+    /// The station file itself.
+    pub path: PathBuf,
+    /// Its directory: relative paths in the file resolve against it.
+    pub dir: PathBuf,
+    pub name: String,
+    pub iceoryx2_config: PathBuf,
+    /// Prefix of every shared-memory file.
+    pub ipc_prefix: String,
+    pub ipc_root: PathBuf,
+    pub heartbeat_timeout: Duration,
+    pub ready_timeout: Duration,
+    /// Grace between SIGTERM and SIGKILL.
+    pub stop_timeout: Duration,
+    /// In file order.
+    pub services: Vec<ServiceSpec>,
+    /// Indices into `services`, dependencies first; otherwise file order.
+    pub start_order: Vec<usize>,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct ServiceSpec {
+    pub name: String,
+    /// Resolved, absolute, an executable file when loaded.
+    pub binary: PathBuf,
+    pub args: Vec<String>,
+    pub env: BTreeMap<String, String>,
+    pub depends_on: Vec<String>,
+    pub critical: bool,
+    pub cpu_affinity: Vec<usize>,
+    /// 0 = normal scheduling, 1..=99 = SCHED_FIFO priority.
+    pub rt_priority: u8,
+    pub restart: RestartSpec,
+    /// Present: this service is a camera grabber.
+    pub camera: Option<CameraSpec>,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RestartSpec {
+    pub policy: RestartPolicy,
+    pub backoff_initial: Duration,
+    pub backoff_max: Duration,
+    pub max_restarts: u32,
+}
+
+impl Default for RestartSpec {
+    fn default() -> Self {
+        RestartSpec {
+            policy: RestartPolicy::OnFailure,
+            backoff_initial: Duration::from_millis(100),
+            backoff_max: Duration::from_millis(5000),
+            max_restarts: 10,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RestartPolicy {
+    Never,
+    OnFailure,
+    Always,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraSpec {
+    pub name: String,
+    pub source: CameraSource,
+    pub width: u32,
+    pub height: u32,
+    pub rate_hz: f64,
+    pub pixel_format: PixelFormat,
+    /// Subscribers the frame topic admits; sizes shared memory.
+    pub max_readers: usize,
+}
+
+impl CameraSpec {
+    /// Bytes of one frame's pixels.
+    pub fn frame_bytes(&self) -> usize {
+        self.width as usize * self.height as usize * self.pixel_format.bytes_per_pixel()
+    }
+
+    /// Time between frames.
+    pub fn period(&self) -> Duration {
+        Duration::from_secs_f64(1.0 / self.rate_hz)
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CameraSource {
+    Synthetic,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PixelFormat {
+    Rgb8,
+    Bgr8,
+    Gray8,
+}
+
+impl PixelFormat {
+    pub fn bytes_per_pixel(self) -> usize {
+        match self {
+            PixelFormat::Rgb8 | PixelFormat::Bgr8 => 3,
+            PixelFormat::Gray8 => 1,
+        }
+    }
+}
+
+/// The first problem found in a station file.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{file}:{line}:{column}: {field}: {message}")]
+pub struct ConfigError {
+    pub file: PathBuf,
+    /// 1-based; 0 if unknown (e.g. the file could not be read).
+    pub line: usize,
+    pub column: usize,
+    /// Dotted path like "service[2].camera.rate_hz" (0-based index), "(file)" or "(syntax)".
+    pub field: String,
+    pub message: String,
+}
+
+impl Station {
+    /// Reads and validates `path`. Bare binary names are looked up in `binary_dirs`, then `$PATH`.
+    pub fn load(path: &Path, binary_dirs: &[PathBuf]) -> Result<Station, ConfigError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| file_error(path, format!("cannot read: {e}")))?;
+        Station::parse(&text, path, binary_dirs)
+    }
+
+    /// Validates `text` as if it were the contents of `path` (used for messages and relative paths).
+    pub fn parse(text: &str, path: &Path, binary_dirs: &[PathBuf]) -> Result<Station, ConfigError> {
+        let abs =
+            std::path::absolute(path).map_err(|e| file_error(path, format!("bad path: {e}")))?;
+        let dir = abs
+            .parent()
+            .map(Path::to_path_buf)
+            .unwrap_or_else(|| PathBuf::from("/"));
+        let cx = Cx {
+            file: path,
+            text,
+            dir: &dir,
+            binary_dirs,
+        };
+
+        // Syntax first, so that its errors are told apart from schema errors.
+        if let Err(e) = text.parse::<toml::Table>() {
+            return Err(cx.toml_error(&e, "(syntax)"));
+        }
+        let raw: RawFile = toml::from_str(text).map_err(|e| cx.toml_error(&e, "(file)"))?;
+        cx.station(raw, abs.clone())
+    }
+
+    pub fn service(&self, name: &str) -> Option<&ServiceSpec> {
+        self.services.iter().find(|s| s.name == name)
+    }
+
+    /// Every camera service with its camera, in file order.
+    pub fn cameras(&self) -> impl Iterator<Item = (&ServiceSpec, &CameraSpec)> {
+        self.services
+            .iter()
+            .filter_map(|s| s.camera.as_ref().map(|c| (s, c)))
+    }
+}
+
+fn file_error(path: &Path, message: String) -> ConfigError {
+    ConfigError {
+        file: path.to_path_buf(),
+        line: 0,
+        column: 0,
+        field: "(file)".into(),
+        message,
+    }
+}
+
+/// What validation needs besides the raw values.
+struct Cx<'a> {
+    file: &'a Path,
+    text: &'a str,
+    dir: &'a Path,
+    binary_dirs: &'a [PathBuf],
+}
+
+type Res<T> = Result<T, ConfigError>;
+
+impl Cx<'_> {
+    fn err(
+        &self,
+        span: Range<usize>,
+        field: impl Into<String>,
+        message: impl Into<String>,
+    ) -> ConfigError {
+        let (line, column) = locate::line_col(self.text, span.start);
+        ConfigError {
+            file: self.file.into(),
+            line,
+            column,
+            field: field.into(),
+            message: message.into(),
+        }
+    }
+
+    /// toml's message (first line only) at its span, with the field path rebuilt from the text.
+    fn toml_error(&self, e: &toml::de::Error, fallback: &str) -> ConfigError {
+        let message = e
+            .message()
+            .lines()
+            .next()
+            .unwrap_or("invalid TOML")
+            .to_string();
+        let Some(span) = e.span() else {
+            return ConfigError {
+                file: self.file.into(),
+                line: 0,
+                column: 0,
+                field: fallback.into(),
+                message,
+            };
+        };
+        // toml points a missing top-level table at an empty span; anything else at its table.
+        let root = span.is_empty() && message.starts_with("missing field");
+        let mut field = if root {
+            String::new()
+        } else {
+            locate::field_at(self.text, span.start)
+        };
+        if let Some(name) = locate::named_field(&message) {
+            // An unknown table's header already ends with its own name.
+            if field.rsplit('.').next() != Some(name) {
+                field = if field.is_empty() {
+                    name.to_string()
+                } else {
+                    format!("{field}.{name}")
+                };
+            }
+        }
+        if field.is_empty() {
+            field = fallback.into();
+        }
+        self.err(span, field, message)
+    }
+
+    /// An integer in `min..=max`.
+    fn int(&self, v: &Spanned<i64>, field: &str, min: i64, max: i64) -> Res<i64> {
+        let n = *v.get_ref();
+        if (min..=max).contains(&n) {
+            return Ok(n);
+        }
+        // Huge upper bounds only stand for the type's range: name them only when exceeded.
+        let want = match (min, max) {
+            (_, ..=0xFFFF) => format!("must be between {min} and {max}"),
+            _ if n > max => format!("must be <= {max}"),
+            (1, _) => "must be > 0".to_string(),
+            _ => format!("must be >= {min}"),
+        };
+        Err(self.err(v.span(), field, format!("{want}, got {n}")))
+    }
+
+    fn millis(&self, v: &Option<Spanned<i64>>, field: &str, default: u64) -> Res<Duration> {
+        Ok(Duration::from_millis(match v {
+            Some(v) => self.int(v, field, 1, i64::MAX)? as u64,
+            None => default,
+        }))
+    }
+
+    /// A name made only of `allowed` characters, 1..=max_len long.
+    fn name(
+        &self,
+        v: &Spanned<String>,
+        field: &str,
+        allowed: fn(char) -> bool,
+        chars: &str,
+        max_len: usize,
+    ) -> Res<String> {
+        let s = v.get_ref();
+        if s.is_empty() || !s.chars().all(allowed) {
+            return Err(self.err(
+                v.span(),
+                field,
+                format!("`{s}` must be non-empty and use only {chars}"),
+            ));
+        }
+        if s.len() > max_len {
+            return Err(self.err(
+                v.span(),
+                field,
+                format!("`{s}` is longer than {max_len} characters"),
+            ));
+        }
+        Ok(s.clone())
+    }
+
+    /// Relative to the station file's directory unless absolute.
+    fn relative(&self, p: &str) -> PathBuf {
+        // Re-collecting the components drops `.` segments ("dir/./x" -> "dir/x").
+        self.dir.join(p).components().collect()
+    }
+
+    fn station(&self, raw: RawFile, path: PathBuf) -> Res<Station> {
+        let st: &RawStation = raw.station.get_ref();
+        let name = self.name(
+            &st.name,
+            "station.name",
+            |c| matches!(c, 'a'..='z' | '0'..='9' | '_' | '-'),
+            "[a-z0-9_-]",
+            usize::MAX,
+        )?;
+
+        let ice = &st.iceoryx2_config;
+        if ice.get_ref().is_empty() {
+            return Err(self.err(ice.span(), "station.iceoryx2_config", "must name a file"));
+        }
+        let iceoryx2_config = self.relative(ice.get_ref());
+        if !iceoryx2_config.is_file() {
+            let msg = format!("file {} does not exist", iceoryx2_config.display());
+            return Err(self.err(ice.span(), "station.iceoryx2_config", msg));
+        }
+
+        let ipc_prefix = match &st.ipc_prefix {
+            Some(p) => self.name(
+                p,
+                "station.ipc_prefix",
+                |c| c.is_ascii_alphanumeric() || c == '_',
+                "[A-Za-z0-9_]",
+                32,
+            )?,
+            None => "iox2_".to_string(),
+        };
+        let ipc_root = match &st.ipc_root {
+            Some(r) if r.get_ref().is_empty() => {
+                return Err(self.err(r.span(), "station.ipc_root", "must name a directory"));
+            }
+            Some(r) => self.relative(r.get_ref()),
+            None => PathBuf::from("/tmp/iceoryx2"),
+        };
+        let heartbeat_timeout = self.millis(
+            &st.heartbeat_timeout_ms,
+            "station.heartbeat_timeout_ms",
+            1000,
+        )?;
+        let ready_timeout =
+            self.millis(&st.ready_timeout_ms, "station.ready_timeout_ms", 10_000)?;
+        let stop_timeout = self.millis(&st.stop_timeout_ms, "station.stop_timeout_ms", 3000)?;
+
+        let mut services: Vec<ServiceSpec> = Vec::with_capacity(raw.service.len());
+        for (i, s) in raw.service.iter().enumerate() {
+            let spec = self.service(i, s.get_ref())?;
+            if services.iter().any(|o| o.name == spec.name) {
+                let msg = format!("service `{}` is defined twice", spec.name);
+                return Err(self.err(s.get_ref().name.span(), format!("service[{i}].name"), msg));
+            }
+            if let (Some(cam), Some(raw_cam)) = (&spec.camera, &s.get_ref().camera)
+                && let Some(other) = services
+                    .iter()
+                    .find(|o| o.camera.as_ref().is_some_and(|c| c.name == cam.name))
+            {
+                let msg = format!(
+                    "camera `{}` is already used by service `{}`",
+                    cam.name, other.name
+                );
+                return Err(self.err(
+                    raw_cam.get_ref().name.span(),
+                    format!("service[{i}].camera.name"),
+                    msg,
+                ));
+            }
+            services.push(spec);
+        }
+        let start_order = self.start_order(&raw.service, &services)?;
+
+        Ok(Station {
+            dir: path
+                .parent()
+                .map(Path::to_path_buf)
+                .unwrap_or_else(|| PathBuf::from("/")),
+            path,
+            name,
+            iceoryx2_config,
+            ipc_prefix,
+            ipc_root,
+            heartbeat_timeout,
+            ready_timeout,
+            stop_timeout,
+            services,
+            start_order,
+        })
+    }
+
+    fn service(&self, i: usize, s: &RawService) -> Res<ServiceSpec> {
+        let f = |k: &str| format!("service[{i}].{k}");
+        let name = self.name(
+            &s.name,
+            &f("name"),
+            |c| matches!(c, 'a'..='z' | '0'..='9' | '_'),
+            "[a-z0-9_]",
+            48,
+        )?;
+        let binary = self
+            .binary(&s.binary)
+            .map_err(|m| self.err(s.binary.span(), f("binary"), m))?;
+
+        let env = match &s.env {
+            Some(env) => {
+                // setenv cannot take these; catch them here rather than at spawn time.
+                let bad = env
+                    .get_ref()
+                    .iter()
+                    .find(|(k, v)| k.is_empty() || k.contains(['=', '\0']) || v.contains('\0'));
+                if let Some((k, _)) = bad {
+                    return Err(self.err(
+                        env.span(),
+                        f("env"),
+                        format!("`{k}` is not a valid environment variable"),
+                    ));
+                }
+                env.get_ref().clone()
+            }
+            None => BTreeMap::new(),
+        };
+        let cpu_affinity = s
+            .cpu_affinity
+            .iter()
+            .map(|c| self.int(c, &f("cpu_affinity"), 0, 1023).map(|c| c as usize))
+            .collect::<Res<Vec<_>>>()?;
+        let rt_priority = match &s.rt_priority {
+            Some(p) => self.int(p, &f("rt_priority"), 0, 99)? as u8,
+            None => 0,
+        };
+        let restart = match &s.restart {
+            Some(r) => self.restart(i, r)?,
+            None => RestartSpec::default(),
+        };
+        let camera = match &s.camera {
+            Some(c) => Some(self.camera(i, c.get_ref())?),
+            None => None,
+        };
+        let depends_on = s.depends_on.as_ref().map_or_else(Vec::new, |d| {
+            d.get_ref().iter().map(|n| n.get_ref().clone()).collect()
+        });
+
+        Ok(ServiceSpec {
+            name,
+            binary,
+            args: s.args.clone(),
+            env,
+            depends_on,
+            critical: s.critical,
+            cpu_affinity,
+            rt_priority,
+            restart,
+            camera,
+        })
+    }
+
+    /// A bare name is looked up in the search dirs, then `$PATH`; a name with '/' is a path.
+    fn binary(&self, b: &Spanned<String>) -> Result<PathBuf, String> {
+        let name = b.get_ref();
+        if name.is_empty() {
+            return Err("must name an executable".into());
+        }
+        if name.contains('/') {
+            let p = self.relative(name);
+            return match executable(&p) {
+                Ok(()) => Ok(p),
+                Err(why) => Err(format!("{}: {why}", p.display())),
+            };
+        }
+        let path_dirs = std::env::var_os("PATH")
+            .map(|p| std::env::split_paths(&p).collect::<Vec<_>>())
+            .unwrap_or_default();
+        // Like a shell, skip candidates that are not executable, but say so if nothing else is found.
+        let mut skipped = String::new();
+        for dir in self.binary_dirs.iter().chain(&path_dirs) {
+            let p = dir.join(name);
+            match executable(&p) {
+                // Relative search dirs are taken from the current directory, like $PATH.
+                Ok(()) => {
+                    return std::path::absolute(&p).map_err(|e| format!("{}: {e}", p.display()));
+                }
+                Err(why) if skipped.is_empty() && why != "does not exist" => {
+                    skipped = format!(" ({} {why})", p.display())
+                }
+                Err(_) => {}
+            }
+        }
+        Err(format!(
+            "`{name}` not found as an executable in {:?} or $PATH{skipped}",
+            self.binary_dirs
+        ))
+    }
+
+    fn restart(&self, i: usize, r: &Spanned<RawRestart>) -> Res<RestartSpec> {
+        let f = |k: &str| format!("service[{i}].restart.{k}");
+        let raw = r.get_ref();
+        let d = RestartSpec::default();
+        let policy = raw.policy.unwrap_or(d.policy);
+        let backoff_initial =
+            self.millis(&raw.backoff_initial_ms, &f("backoff_initial_ms"), 100)?;
+        let backoff_max = self.millis(&raw.backoff_max_ms, &f("backoff_max_ms"), 5000)?;
+        if backoff_max < backoff_initial {
+            // Point at whichever of the two was written; the table itself otherwise.
+            let span = raw
+                .backoff_max_ms
+                .as_ref()
+                .or(raw.backoff_initial_ms.as_ref())
+                .map_or(r.span(), |v| v.span());
+            let msg = format!(
+                "backoff_max_ms ({}) is less than backoff_initial_ms ({})",
+                backoff_max.as_millis(),
+                backoff_initial.as_millis()
+            );
+            return Err(self.err(span, f("backoff_max_ms"), msg));
+        }
+        // 0 would mean "never restart", which only `policy = "never"` may say.
+        let min_restarts = if policy == RestartPolicy::Never { 0 } else { 1 };
+        let max_restarts = match &raw.max_restarts {
+            Some(m) => self.int(m, &f("max_restarts"), min_restarts, u32::MAX.into())? as u32,
+            None => d.max_restarts,
+        };
+        Ok(RestartSpec {
+            policy,
+            backoff_initial,
+            backoff_max,
+            max_restarts,
+        })
+    }
+
+    fn camera(&self, i: usize, c: &RawCamera) -> Res<CameraSpec> {
+        let f = |k: &str| format!("service[{i}].camera.{k}");
+        let name = self.name(
+            &c.name,
+            &f("name"),
+            |c| matches!(c, 'a'..='z' | '0'..='9' | '_'),
+            "[a-z0-9_]",
+            32,
+        )?;
+        let width = self.int(&c.width, &f("width"), 1, 8192)? as u32;
+        let height = self.int(&c.height, &f("height"), 1, 8192)? as u32;
+        let rate_hz = *c.rate_hz.get_ref();
+        if !(rate_hz.is_finite() && rate_hz > 0.0 && rate_hz <= 1000.0) {
+            return Err(self.err(
+                c.rate_hz.span(),
+                f("rate_hz"),
+                format!("must be > 0 and <= 1000, got {rate_hz}"),
+            ));
+        }
+        let max_readers = match &c.max_readers {
+            Some(m) => self.int(m, &f("max_readers"), 1, 16)? as usize,
+            None => 4,
+        };
+        Ok(CameraSpec {
+            name,
+            source: c.source,
+            width,
+            height,
+            rate_hz,
+            pixel_format: c.pixel_format,
+            max_readers,
+        })
+    }
+
+    /// Checks depends_on and orders services dependencies first, otherwise in file order.
+    fn start_order(
+        &self,
+        raw: &[Spanned<RawService>],
+        services: &[ServiceSpec],
+    ) -> Res<Vec<usize>> {
+        let mut deps: Vec<Vec<usize>> = Vec::with_capacity(services.len());
+        for (i, s) in raw.iter().enumerate() {
+            let mut mine = Vec::new();
+            for d in s.get_ref().depends_on.iter().flat_map(|d| d.get_ref()) {
+                let field = format!("service[{i}].depends_on");
+                let name = d.get_ref();
+                if *name == services[i].name {
+                    return Err(self.err(
+                        d.span(),
+                        field,
+                        format!("service `{name}` depends on itself"),
+                    ));
+                }
+                match services.iter().position(|o| o.name == *name) {
+                    Some(j) => mine.push(j),
+                    None => {
+                        return Err(self.err(d.span(), field, format!("unknown service `{name}`")));
+                    }
+                }
+            }
+            deps.push(mine);
+        }
+
+        // Repeatedly start the first service (in file order) whose dependencies have all started.
+        let n = services.len();
+        let mut started = vec![false; n];
+        let mut order = Vec::with_capacity(n);
+        while let Some(i) = (0..n).find(|&i| !started[i] && deps[i].iter().all(|&d| started[d])) {
+            started[i] = true;
+            order.push(i);
+        }
+        if order.len() == n {
+            return Ok(order);
+        }
+
+        // Every service left waits on another one left, so walking from any of them loops.
+        let mut walk = vec![(0..n).find(|&i| !started[i]).unwrap_or(0)];
+        let cycle = loop {
+            let cur = *walk.last().unwrap_or(&0);
+            let next = deps[cur]
+                .iter()
+                .copied()
+                .find(|&d| !started[d])
+                .unwrap_or(cur);
+            if let Some(pos) = walk.iter().position(|&w| w == next) {
+                break walk.split_off(pos);
+            }
+            walk.push(next);
+        };
+        // Report at the cycle's first service in file order.
+        let k = (0..cycle.len()).min_by_key(|&k| cycle[k]).unwrap_or(0);
+        let mut names: Vec<&str> = cycle[k..]
+            .iter()
+            .chain(&cycle[..k])
+            .map(|&c| services[c].name.as_str())
+            .collect();
+        names.push(names[0]);
+        let first = cycle[k];
+        let span = raw[first]
+            .get_ref()
+            .depends_on
+            .as_ref()
+            .map_or(raw[first].span(), |d| d.span());
+        Err(self.err(
+            span,
+            format!("service[{first}].depends_on"),
+            format!("dependency cycle: {}", names.join(" -> ")),
+        ))
+    }
+}
+
+/// Ok if `p` is a file with an execute bit.
+fn executable(p: &Path) -> Result<(), &'static str> {
+    let meta = std::fs::metadata(p).map_err(|_| "does not exist")?;
+    if !meta.is_file() {
+        return Err("is not a file");
+    }
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        if meta.permissions().mode() & 0o111 == 0 {
+            return Err("is not executable");
+        }
+    }
+    Ok(())
+}

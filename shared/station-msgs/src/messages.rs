@@ -1,0 +1,474 @@
+//! The fixed-layout messages. Units live in field names where they are not SI; poses name their
+//! frames (`ee_in_base`).
+
+use crate::FixedStr;
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Sequence number and sample time, present in every message so generic tools (the topic
+/// monitor, the recorder) can rate, age and gap-check any stream without knowing its type.
+pub trait Stamped {
+    fn seq(&self) -> u64;
+    /// CLOCK_MONOTONIC ns of when the data was true.
+    fn stamp_ns(&self) -> u64;
+}
+
+macro_rules! stamped {
+    ($($t:ty),* $(,)?) => {$(
+        impl Stamped for $t {
+            fn seq(&self) -> u64 { self.seq }
+            fn stamp_ns(&self) -> u64 { self.stamp_ns }
+        }
+    )*};
+}
+
+/// Pixel layouts a camera frame can carry.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum PixelFormat {
+    Rgb8 = 1,
+    Bgr8 = 2,
+    Gray8 = 3,
+}
+
+impl PixelFormat {
+    pub const fn bytes_per_pixel(self) -> usize {
+        match self {
+            PixelFormat::Rgb8 | PixelFormat::Bgr8 => 3,
+            PixelFormat::Gray8 => 1,
+        }
+    }
+
+    pub const fn code(self) -> u32 {
+        self as u32
+    }
+
+    pub const fn from_code(code: u32) -> Option<Self> {
+        match code {
+            1 => Some(PixelFormat::Rgb8),
+            2 => Some(PixelFormat::Bgr8),
+            3 => Some(PixelFormat::Gray8),
+            _ => None,
+        }
+    }
+}
+
+/// The fixed header in front of a camera frame's `[u8]` pixels (iceoryx2 user header).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("station.CameraFrameHeader.v1")]
+pub struct CameraFrameHeader {
+    pub seq: u64,
+    /// Middle of the exposure: when the picture was true.
+    pub exposure_ns: u64,
+    /// Just before the frame was handed to shared memory.
+    pub publish_ns: u64,
+    /// Start of the publishing process: a restarted grabber restarts `seq`, this tells them apart.
+    pub source_start_ns: u64,
+    pub width: u32,
+    pub height: u32,
+    /// Bytes from the start of one row to the next.
+    pub stride: u32,
+    /// A [`PixelFormat`] code; kept as an integer because a bad enum value read from shared
+    /// memory would be undefined behaviour.
+    pub pixel_format: u32,
+}
+
+impl CameraFrameHeader {
+    pub fn pixel_format(&self) -> Option<PixelFormat> {
+        PixelFormat::from_code(self.pixel_format)
+    }
+
+    /// Bytes the pixels take: `stride * height`.
+    pub fn frame_bytes(&self) -> usize {
+        self.stride as usize * self.height as usize
+    }
+}
+
+impl Stamped for CameraFrameHeader {
+    fn seq(&self) -> u64 {
+        self.seq
+    }
+    fn stamp_ns(&self) -> u64 {
+        self.exposure_ns
+    }
+}
+
+/// A rigid pose: position in metres and orientation as a unit quaternion (x, y, z, w).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+pub struct Pose {
+    pub position_m: [f64; 3],
+    pub orientation_xyzw: [f64; 4],
+}
+
+impl Default for Pose {
+    fn default() -> Self {
+        Self { position_m: [0.0; 3], orientation_xyzw: [0.0, 0.0, 0.0, 1.0] }
+    }
+}
+
+/// Who is driving the robot, as the controllers and the executor report it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum ControlMode {
+    Idle = 0,
+    Tracking = 1,
+    /// Targets went stale or were refused: holding the last pose at zero velocity.
+    Hold = 2,
+    /// The hardware braked on its own (lost commands, a reflex).
+    Braked = 3,
+    Fault = 4,
+}
+
+impl ControlMode {
+    pub const fn from_code(code: u32) -> Option<Self> {
+        match code {
+            0 => Some(ControlMode::Idle),
+            1 => Some(ControlMode::Tracking),
+            2 => Some(ControlMode::Hold),
+            3 => Some(ControlMode::Braked),
+            4 => Some(ControlMode::Fault),
+            _ => None,
+        }
+    }
+}
+
+pub const ARM_JOINTS: usize = 7;
+pub const HAND_ACTUATED: usize = 16;
+pub const HAND_JOINTS: usize = 20;
+
+/// The arm as its controller observes it, at 1 kHz.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("station.ArmState.v1")]
+pub struct ArmState {
+    pub seq: u64,
+    pub stamp_ns: u64,
+    pub q_rad: [f64; ARM_JOINTS],
+    pub dq_rad_s: [f64; ARM_JOINTS],
+    pub tau_nm: [f64; ARM_JOINTS],
+    pub ee_in_base: Pose,
+    /// Estimated external force (N) and torque (Nm) at the end effector, in the base frame.
+    pub wrench_ext_in_base: [f64; 6],
+    /// A [`ControlMode`] code.
+    pub mode: u32,
+    pub _pad: u32,
+}
+
+/// A Cartesian target for the impedance controller, at the 15 Hz policy or teleop rate.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("station.ArmTarget.v1")]
+pub struct ArmTarget {
+    pub seq: u64,
+    pub stamp_ns: u64,
+    pub ee_target_in_base: Pose,
+    /// Translational / rotational stiffness; zero means "keep the controller's defaults".
+    pub stiffness_translation_n_m: f64,
+    pub stiffness_rotation_nm_rad: f64,
+}
+
+/// The hand as its controller observes it.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("station.HandState.v1")]
+pub struct HandState {
+    pub seq: u64,
+    pub stamp_ns: u64,
+    pub actuated_rad: [f64; HAND_ACTUATED],
+    pub joints_rad: [f64; HAND_JOINTS],
+    pub mode: u32,
+    pub _pad: u32,
+}
+
+/// The 16 actuated joint targets of the hand.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("station.HandTarget.v1")]
+pub struct HandTarget {
+    pub seq: u64,
+    pub stamp_ns: u64,
+    pub actuated_rad: [f64; HAND_ACTUATED],
+}
+
+/// What the teleoperator asks for.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("station.TeleopCommand.v1")]
+pub struct TeleopCommand {
+    pub seq: u64,
+    pub stamp_ns: u64,
+    pub ee_target_in_base: Pose,
+    pub hand_rad: [f64; HAND_ACTUATED],
+    /// Non-zero while the operator holds the clutch (the robot follows only then).
+    pub clutch: u32,
+    /// One bit per button.
+    pub buttons: u32,
+}
+
+/// Horizon and size of one action chunk (DESIGN section 1): 48 actions of 3 + 6 + 16 numbers.
+pub const CHUNK_ACTIONS: usize = 48;
+pub const ACTION_DIM: usize = 25;
+pub const OBS_HORIZON: usize = 2;
+
+/// The executor asks the policy for the next chunk.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("station.PolicyRequest.v1")]
+pub struct PolicyRequest {
+    pub seq: u64,
+    pub stamp_ns: u64,
+    /// When the first action of the answer is to be played.
+    pub first_action_ns: u64,
+}
+
+/// An answer of the policy: 48 relative actions and everything needed to make them absolute.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("station.ActionChunk.v1")]
+pub struct ActionChunk {
+    pub seq: u64,
+    pub stamp_ns: u64,
+    pub request_seq: u64,
+    /// The last observed EE pose the relative actions are expressed in.
+    pub base_ee_in_base: Pose,
+    pub observation_stamps_ns: [u64; OBS_HORIZON],
+    pub first_action_ns: u64,
+    pub action_period_ns: u64,
+    /// Rows of (translation 3, rotation 6D 6, hand 16).
+    pub actions: [[f32; ACTION_DIM]; CHUNK_ACTIONS],
+    pub model_id: FixedStr<64>,
+    pub encode_ns: u64,
+    pub denoise_ns: u64,
+    pub total_ns: u64,
+}
+
+impl Default for ActionChunk {
+    fn default() -> Self {
+        Self {
+            seq: 0,
+            stamp_ns: 0,
+            request_seq: 0,
+            base_ee_in_base: Pose::default(),
+            observation_stamps_ns: [0; OBS_HORIZON],
+            first_action_ns: 0,
+            action_period_ns: 0,
+            actions: [[0.0; ACTION_DIM]; CHUNK_ACTIONS],
+            model_id: FixedStr::empty(),
+            encode_ns: 0,
+            denoise_ns: 0,
+            total_ns: 0,
+        }
+    }
+}
+
+/// Recording events: start, stop, label, discard.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("station.EpisodeEvent.v1")]
+pub struct EpisodeEvent {
+    pub seq: u64,
+    pub stamp_ns: u64,
+    pub kind: u32,
+    pub _pad: u32,
+    pub text: FixedStr<128>,
+}
+
+/// Lifecycle state a service reports in its heartbeat.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum ServiceState {
+    Starting = 0,
+    Ready = 1,
+    Stopping = 2,
+    /// Running but degraded: see `last_error`.
+    Degraded = 3,
+}
+
+impl ServiceState {
+    pub const fn from_code(code: u32) -> Option<Self> {
+        match code {
+            0 => Some(ServiceState::Starting),
+            1 => Some(ServiceState::Ready),
+            2 => Some(ServiceState::Stopping),
+            3 => Some(ServiceState::Degraded),
+            _ => None,
+        }
+    }
+
+    pub const fn label(self) -> &'static str {
+        match self {
+            ServiceState::Starting => "starting",
+            ServiceState::Ready => "ready",
+            ServiceState::Stopping => "stopping",
+            ServiceState::Degraded => "degraded",
+        }
+    }
+}
+
+/// What every service tells the orchestrator, at 10 Hz: its loop rate, the loop's latency and
+/// period error over the last window, and its counters.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("station.Heartbeat.v1")]
+pub struct Heartbeat {
+    pub seq: u64,
+    pub stamp_ns: u64,
+    pub pid: u32,
+    /// A [`ServiceState`] code.
+    pub state: u32,
+    pub service: FixedStr<48>,
+    /// Loop iterations per second over the last window.
+    pub loop_rate_hz: f64,
+    /// The rate the loop is configured for (0 for event-driven loops).
+    pub target_rate_hz: f64,
+    /// Work time per iteration over the last window.
+    pub latency_p50_ns: u64,
+    pub latency_p99_ns: u64,
+    pub latency_max_ns: u64,
+    /// Lateness of wake-ups against their absolute deadlines over the last window.
+    pub period_error_p99_ns: u64,
+    pub period_error_max_ns: u64,
+    pub iterations: u64,
+    /// Wake-ups later than one period.
+    pub deadline_misses: u64,
+    /// Messages this service could not publish (loan failed, no room).
+    pub publish_failures: u64,
+    pub errors: u64,
+    pub last_error: FixedStr<128>,
+}
+
+stamped!(ArmState, ArmTarget, HandState, HandTarget, TeleopCommand, PolicyRequest, ActionChunk, EpisodeEvent, Heartbeat);
+
+/// Most services one station may hold (sizes [`OrchestratorStatus`]).
+pub const MAX_SERVICES: usize = 32;
+
+/// Supervision state of one service, as the orchestrator sees it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum SupervisedState {
+    Pending = 0,
+    Starting = 1,
+    Ready = 2,
+    /// Running, but its heartbeat is late.
+    Unresponsive = 3,
+    /// Exited; a restart is scheduled.
+    Backoff = 4,
+    /// Exited and will not be restarted (policy, or restart cap reached).
+    Failed = 5,
+    Stopping = 6,
+    Stopped = 7,
+}
+
+impl SupervisedState {
+    pub const fn from_code(code: u32) -> Option<Self> {
+        use SupervisedState::*;
+        Some(match code {
+            0 => Pending,
+            1 => Starting,
+            2 => Ready,
+            3 => Unresponsive,
+            4 => Backoff,
+            5 => Failed,
+            6 => Stopping,
+            7 => Stopped,
+            _ => return None,
+        })
+    }
+
+    pub const fn label(self) -> &'static str {
+        use SupervisedState::*;
+        match self {
+            Pending => "pending",
+            Starting => "starting",
+            Ready => "ready",
+            Unresponsive => "unresponsive",
+            Backoff => "backoff",
+            Failed => "failed",
+            Stopping => "stopping",
+            Stopped => "stopped",
+        }
+    }
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+pub struct ServiceStatus {
+    pub name: FixedStr<48>,
+    pub pid: u32,
+    /// A [`SupervisedState`] code.
+    pub state: u32,
+    pub started_ns: u64,
+    pub restarts: u32,
+    pub critical: u32,
+    pub loop_rate_hz: f64,
+    pub latency_p50_ns: u64,
+    pub latency_p99_ns: u64,
+    pub heartbeat_age_ns: u64,
+    /// Bytes of iceoryx2 shared memory the process has mapped.
+    pub shm_mapped_bytes: u64,
+    pub last_error: FixedStr<128>,
+}
+
+/// The orchestrator's view of the station, published at a few Hz with history 1 so that
+/// `orchestrator status` gets the latest table the moment it subscribes.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("station.OrchestratorStatus.v1")]
+pub struct OrchestratorStatus {
+    pub seq: u64,
+    pub stamp_ns: u64,
+    pub orchestrator_pid: u32,
+    pub service_count: u32,
+    pub started_ns: u64,
+    pub station: FixedStr<64>,
+    /// Sum of the sizes of every shared-memory file of this station.
+    pub shm_total_bytes: u64,
+    pub services: [ServiceStatus; MAX_SERVICES],
+}
+
+impl Default for OrchestratorStatus {
+    fn default() -> Self {
+        Self {
+            seq: 0,
+            stamp_ns: 0,
+            orchestrator_pid: 0,
+            service_count: 0,
+            started_ns: 0,
+            station: FixedStr::empty(),
+            shm_total_bytes: 0,
+            services: [ServiceStatus::default(); MAX_SERVICES],
+        }
+    }
+}
+
+impl OrchestratorStatus {
+    pub fn services(&self) -> &[ServiceStatus] {
+        &self.services[..(self.service_count as usize).min(MAX_SERVICES)]
+    }
+}
+
+stamped!(OrchestratorStatus);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn codes_round_trip() {
+        for f in [PixelFormat::Rgb8, PixelFormat::Bgr8, PixelFormat::Gray8] {
+            assert_eq!(PixelFormat::from_code(f.code()), Some(f));
+        }
+        assert_eq!(PixelFormat::from_code(0), None);
+        for c in 0..8 {
+            assert_eq!(SupervisedState::from_code(c).map(|s| s as u32), Some(c));
+        }
+        assert_eq!(ServiceState::from_code(9), None);
+    }
+
+    #[test]
+    fn frame_bytes_uses_stride() {
+        let h = CameraFrameHeader { width: 640, height: 480, stride: 1920, ..Default::default() };
+        assert_eq!(h.frame_bytes(), 640 * 480 * 3);
+    }
+}

@@ -1,0 +1,138 @@
+//! Service names and their sizing. A topic's name, payload type and shared-memory settings are one
+//! value, so a reader and a writer cannot disagree on any of them.
+
+use crate::messages::*;
+use core::marker::PhantomData;
+
+/// How a topic's shared memory is sized. The publisher's data segment holds about
+/// `max_subscribers * buffer + history + max_loaned` samples, so these numbers are the memory bill.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Qos {
+    /// Samples a late subscriber receives on connecting.
+    pub history: usize,
+    /// Samples each subscriber queues; the oldest is overwritten when full (safe overflow).
+    pub buffer: usize,
+    pub max_subscribers: usize,
+    /// Two lets a replacement process open the topic while its dead predecessor is cleaned up,
+    /// and lets a hot-swapped policy publish beside the old one.
+    pub max_publishers: usize,
+}
+
+/// A typed topic: `T` is the payload (`[u8]` for frames), `H` the user header.
+#[derive(Debug)]
+pub struct Topic<T: ?Sized, H = ()> {
+    name: String,
+    qos: Qos,
+    _types: PhantomData<fn(&T, H)>,
+}
+
+impl<T: ?Sized, H> Clone for Topic<T, H> {
+    fn clone(&self) -> Self {
+        Self { name: self.name.clone(), qos: self.qos, _types: PhantomData }
+    }
+}
+
+impl<T: ?Sized, H> Topic<T, H> {
+    pub fn new(name: String, qos: Qos) -> Self {
+        Self { name, qos, _types: PhantomData }
+    }
+
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    pub fn qos(&self) -> Qos {
+        self.qos
+    }
+
+    /// The event service a reader sleeps on, paired with this topic.
+    pub fn event_name(&self) -> String {
+        format!("{}/event", self.name)
+    }
+}
+
+/// Frames of one camera: `[u8]` pixels behind a [`CameraFrameHeader`].
+/// `max_readers` comes from the station file; one more slot is kept for the topic monitor.
+pub fn camera_frame(camera: &str, max_readers: usize) -> Topic<[u8], CameraFrameHeader> {
+    Topic::new(
+        format!("camera/{camera}/frame/v1"),
+        Qos { history: 1, buffer: 2, max_subscribers: max_readers + 1, max_publishers: 2 },
+    )
+}
+
+/// The heartbeat of one service.
+pub fn heartbeat(service: &str) -> Topic<Heartbeat> {
+    Topic::new(
+        format!("health/{service}/v1"),
+        Qos { history: 1, buffer: 4, max_subscribers: 4, max_publishers: 2 },
+    )
+}
+
+/// The orchestrator's table of the station. One publisher: a second orchestrator on the same
+/// station cannot start.
+pub fn orchestrator_status() -> Topic<OrchestratorStatus> {
+    Topic::new(
+        "orchestrator/status/v1".to_string(),
+        Qos { history: 1, buffer: 2, max_subscribers: 8, max_publishers: 1 },
+    )
+}
+
+const STATE_QOS: Qos = Qos { history: 1, buffer: 16, max_subscribers: 8, max_publishers: 2 };
+const COMMAND_QOS: Qos = Qos { history: 1, buffer: 8, max_subscribers: 8, max_publishers: 2 };
+
+pub fn arm_state() -> Topic<ArmState> {
+    Topic::new("arm/state/v1".into(), STATE_QOS)
+}
+
+pub fn arm_target() -> Topic<ArmTarget> {
+    Topic::new("arm/target/v1".into(), COMMAND_QOS)
+}
+
+pub fn hand_state() -> Topic<HandState> {
+    Topic::new("hand/state/v1".into(), STATE_QOS)
+}
+
+pub fn hand_target() -> Topic<HandTarget> {
+    Topic::new("hand/target/v1".into(), COMMAND_QOS)
+}
+
+pub fn teleop_command() -> Topic<TeleopCommand> {
+    Topic::new("teleop/command/v1".into(), COMMAND_QOS)
+}
+
+pub fn policy_request() -> Topic<PolicyRequest> {
+    Topic::new("policy/request/v1".into(), COMMAND_QOS)
+}
+
+pub fn policy_chunk() -> Topic<ActionChunk> {
+    Topic::new("policy/chunk/v1".into(), COMMAND_QOS)
+}
+
+pub fn episode_event() -> Topic<EpisodeEvent> {
+    Topic::new("episode/event/v1".into(), Qos { history: 0, buffer: 32, max_subscribers: 8, max_publishers: 4 })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_name_is_versioned() {
+        let names = [
+            camera_frame("wrist_top", 4).name().to_string(),
+            heartbeat("camera_wrist_top").name().to_string(),
+            orchestrator_status().name().to_string(),
+            arm_state().name().to_string(),
+            arm_target().name().to_string(),
+            hand_state().name().to_string(),
+            hand_target().name().to_string(),
+            teleop_command().name().to_string(),
+            policy_request().name().to_string(),
+            policy_chunk().name().to_string(),
+            episode_event().name().to_string(),
+        ];
+        for n in names {
+            assert!(n.rsplit('/').next().unwrap().starts_with('v'), "{n} has no version");
+        }
+    }
+}

@@ -1,0 +1,118 @@
+use station_ipc::{Ipc, IpcError, Publisher};
+use station_msgs::{Heartbeat, ServiceState, monotonic_ns};
+use station_rt::LatencyHistogram;
+
+const HEARTBEAT_INTERVAL_NS: u64 = 100_000_000;
+// Latencies above 10 s are clamped (and counted): no loop of ours is meant to run that long.
+const HISTOGRAM_MAX_NS: u64 = 10_000_000_000;
+
+/// The service's heartbeat and the loop statistics it carries. Everything is allocated in
+/// `new`; recording and publishing allocate nothing, so this can sit inside a 1 kHz loop.
+pub struct Health {
+    publisher: Publisher<Heartbeat>,
+    beat: Heartbeat,
+    latency: LatencyHistogram,
+    period_error: LatencyHistogram,
+    window_start_ns: u64,
+    window_iterations: u64,
+    next_beat_ns: u64,
+}
+
+impl Health {
+    pub fn new(ipc: &Ipc, service: &str) -> Result<Self, IpcError> {
+        let publisher = ipc.publisher(&station_msgs::heartbeat(service))?;
+        let mut beat = Heartbeat { pid: std::process::id(), state: ServiceState::Starting as u32, ..Default::default() };
+        beat.service.set(service);
+        let now = monotonic_ns();
+        let mut health = Self {
+            publisher,
+            beat,
+            latency: LatencyHistogram::new(HISTOGRAM_MAX_NS),
+            period_error: LatencyHistogram::new(HISTOGRAM_MAX_NS),
+            window_start_ns: now,
+            window_iterations: 0,
+            next_beat_ns: now,
+        };
+        health.publish(now);
+        Ok(health)
+    }
+
+    /// The rate the loop is meant to run at, reported beside the measured one.
+    pub fn set_target_rate_hz(&mut self, hz: f64) {
+        self.beat.target_rate_hz = hz;
+    }
+
+    /// Tells the orchestrator the service is up: its topics are open and its loop starts now.
+    pub fn ready(&mut self) {
+        self.set_state(ServiceState::Ready);
+    }
+
+    /// Changes the reported state and publishes at once.
+    pub fn set_state(&mut self, state: ServiceState) {
+        self.beat.state = state as u32;
+        self.publish(monotonic_ns());
+    }
+
+    /// One loop iteration: how long its work took and how late it woke.
+    pub fn record_iteration(&mut self, work_ns: u64, period_error_ns: u64) {
+        self.window_iterations += 1;
+        self.beat.iterations += 1;
+        self.latency.record(work_ns);
+        self.period_error.record(period_error_ns);
+    }
+
+    pub fn record_deadline_misses(&mut self, misses: u64) {
+        self.beat.deadline_misses += misses;
+    }
+
+    /// Keeps the total of publish failures the service's publishers counted.
+    pub fn set_publish_failures(&mut self, total: u64) {
+        self.beat.publish_failures = total;
+    }
+
+    /// Counts an error and keeps its text for `orchestrator status` (cut to 128 bytes).
+    pub fn error(&mut self, message: &str) {
+        self.beat.errors += 1;
+        self.beat.last_error.set(message);
+    }
+
+    /// Like [`Self::error`] but formats in place, without allocating: for use inside loops.
+    pub fn error_fmt(&mut self, message: core::fmt::Arguments<'_>) {
+        use core::fmt::Write;
+        self.beat.errors += 1;
+        self.beat.last_error.set("");
+        // Writing into a FixedStr cannot fail; it cuts what does not fit.
+        let _ = self.beat.last_error.write_fmt(message);
+    }
+
+    pub fn iterations(&self) -> u64 {
+        self.beat.iterations
+    }
+
+    /// Publishes the heartbeat if one is due (10 Hz) and starts a new statistics window.
+    pub fn tick(&mut self, now_ns: u64) {
+        if now_ns >= self.next_beat_ns {
+            self.publish(now_ns);
+        }
+    }
+
+    fn publish(&mut self, now_ns: u64) {
+        let window_ns = now_ns.saturating_sub(self.window_start_ns);
+        let b = &mut self.beat;
+        b.seq += 1;
+        b.stamp_ns = now_ns;
+        b.loop_rate_hz = if window_ns > 0 { self.window_iterations as f64 * 1e9 / window_ns as f64 } else { 0.0 };
+        b.latency_p50_ns = self.latency.quantile_ns(0.5);
+        b.latency_p99_ns = self.latency.quantile_ns(0.99);
+        b.latency_max_ns = self.latency.max_ns();
+        b.period_error_p99_ns = self.period_error.quantile_ns(0.99);
+        b.period_error_max_ns = self.period_error.max_ns();
+        // A failed heartbeat is counted by the publisher; the orchestrator notices the silence.
+        let _ = self.publisher.send(&self.beat);
+        self.latency.reset();
+        self.period_error.reset();
+        self.window_start_ns = now_ns;
+        self.window_iterations = 0;
+        self.next_beat_ns = now_ns + HEARTBEAT_INTERVAL_NS;
+    }
+}

@@ -1,0 +1,136 @@
+//! The lifecycle every station process shares (copper-rs style: one way to start, one heartbeat,
+//! one way to stop):
+//!
+//! 1. [`start`] reads `--station <file> --service <name>`, loads and validates the station file,
+//!    installs the SIGINT/SIGTERM shutdown path, applies the service's real-time settings and
+//!    creates its iceoryx2 node and heartbeat publisher;
+//! 2. the service opens its topics and calls [`Health::ready`] — the orchestrator waits for it;
+//! 3. its loop records each iteration in [`Health`] (no allocation) and calls [`Health::tick`],
+//!    which publishes the heartbeat at 10 Hz;
+//! 4. when [`station_ipc::shutdown::requested`] turns true the loop ends and dropping the context
+//!    removes the node.
+
+mod health;
+
+pub use health::Health;
+
+use station_config::{ServiceSpec, Station};
+use station_ipc::{Ipc, IpcSettings};
+use station_rt::RtSettings;
+use std::path::PathBuf;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    #[error("usage: {program} --station <station.toml> --service <name> [service args...]: {problem}")]
+    Usage { program: String, problem: String },
+    #[error(transparent)]
+    Config(#[from] station_config::ConfigError),
+    #[error("{file}: no service named {service:?}")]
+    UnknownService { file: PathBuf, service: String },
+    #[error("service {service}: {message}")]
+    Setup { service: String, message: String },
+    #[error("service {service}: {source}")]
+    Ipc { service: String, source: station_ipc::IpcError },
+}
+
+/// The two arguments every service gets from the orchestrator, and whatever the station file
+/// adds after them.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ServiceArgs {
+    pub station_file: PathBuf,
+    pub service: String,
+    pub extra: Vec<String>,
+}
+
+impl ServiceArgs {
+    pub fn parse(mut args: impl Iterator<Item = String>) -> Result<Self, ServiceError> {
+        let program = args.next().unwrap_or_else(|| "service".into());
+        let usage = |problem: &str| ServiceError::Usage { program: program.clone(), problem: problem.into() };
+        let (mut station_file, mut service, mut extra) = (None, None, Vec::new());
+        while let Some(arg) = args.next() {
+            match arg.as_str() {
+                "--station" => station_file = Some(PathBuf::from(args.next().ok_or_else(|| usage("--station needs a value"))?)),
+                "--service" => service = Some(args.next().ok_or_else(|| usage("--service needs a value"))?),
+                _ => extra.push(arg),
+            }
+        }
+        Ok(Self {
+            station_file: station_file.ok_or_else(|| usage("--station is missing"))?,
+            service: service.ok_or_else(|| usage("--service is missing"))?,
+            extra,
+        })
+    }
+}
+
+/// Where the station's iceoryx2 files live, from its station file.
+pub fn ipc_settings(station: &Station) -> IpcSettings {
+    IpcSettings {
+        config_file: station.iceoryx2_config.clone(),
+        prefix: station.ipc_prefix.clone(),
+        root: station.ipc_root.clone(),
+    }
+}
+
+/// The directories a bare `binary` name is looked up in: the one holding the running program,
+/// so a station runs from the build it was started from.
+pub fn own_binary_dirs() -> Vec<PathBuf> {
+    std::env::current_exe().ok().and_then(|exe| exe.parent().map(PathBuf::from)).into_iter().collect()
+}
+
+/// A started service: its station, its own entry, its node and its heartbeat.
+pub struct ServiceContext {
+    pub args: ServiceArgs,
+    pub station: Station,
+    pub spec: ServiceSpec,
+    pub health: Health,
+    // Dropped last: the node outlives every port opened on it.
+    pub ipc: Ipc,
+}
+
+/// Steps 1 of the lifecycle (see the crate docs). Errors name the file, service or topic.
+pub fn start() -> Result<ServiceContext, ServiceError> {
+    start_with(ServiceArgs::parse(std::env::args())?)
+}
+
+pub fn start_with(args: ServiceArgs) -> Result<ServiceContext, ServiceError> {
+    station_ipc::shutdown::install()
+        .map_err(|e| ServiceError::Setup { service: args.service.clone(), message: format!("cannot install signal handlers: {e}") })?;
+    let station = Station::load(&args.station_file, &own_binary_dirs())?;
+    let spec = station
+        .service(&args.service)
+        .cloned()
+        .ok_or_else(|| ServiceError::UnknownService { file: args.station_file.clone(), service: args.service.clone() })?;
+    // Memory is locked only for real-time services: locking every camera's pages buys nothing.
+    station_rt::apply(
+        &spec.name,
+        &RtSettings { cpu_affinity: spec.cpu_affinity.clone(), rt_priority: spec.rt_priority, lock_memory: spec.rt_priority > 0 },
+    );
+    let ipc = Ipc::new(&spec.name, &ipc_settings(&station)).map_err(|source| ServiceError::Ipc { service: spec.name.clone(), source })?;
+    let health = Health::new(&ipc, &spec.name).map_err(|source| ServiceError::Ipc { service: spec.name.clone(), source })?;
+    Ok(ServiceContext { args, station, spec, health, ipc })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args(list: &[&str]) -> Result<ServiceArgs, ServiceError> {
+        ServiceArgs::parse(list.iter().map(|s| s.to_string()))
+    }
+
+    #[test]
+    fn parses_station_service_and_extra_args() {
+        let a = args(&["camera", "--station", "s.toml", "--verbose", "--service", "cam"]).unwrap();
+        assert_eq!(a.station_file, PathBuf::from("s.toml"));
+        assert_eq!(a.service, "cam");
+        assert_eq!(a.extra, vec!["--verbose".to_string()]);
+    }
+
+    #[test]
+    fn missing_arguments_are_named() {
+        let e = args(&["camera", "--station", "s.toml"]).unwrap_err().to_string();
+        assert!(e.contains("--service is missing"), "{e}");
+        let e = args(&["camera", "--service"]).unwrap_err().to_string();
+        assert!(e.contains("--service needs a value"), "{e}");
+    }
+}

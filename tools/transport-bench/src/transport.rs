@@ -1,0 +1,135 @@
+//! What the three transports share: the stamped header, the job a receiver is given, and the
+//! sender / receiver trait every transport implements.
+
+use iceoryx2::prelude::ZeroCopySend;
+use serde::{Deserialize, Serialize};
+use station_msgs::Qos;
+use std::time::Duration;
+
+/// Marks the last message of a run; it carries no latency sample.
+pub const END: u64 = 1;
+
+/// First samples of every run that are not recorded (page faults, connection set-up, cold caches).
+pub const WARMUP: u64 = 50;
+
+/// How long a blocking receiver sleeps at most before it looks at its deadline again.
+pub const WAIT: Duration = Duration::from_millis(20);
+
+/// Sizing of both iceoryx2 services, the same as a camera frame topic: one late-joiner sample,
+/// two queued per reader, safe overflow.
+pub const QOS: Qos = Qos { history: 1, buffer: 2, max_subscribers: 2, max_publishers: 2 };
+
+/// The user header in front of every payload (for the socket: the first bytes after the length).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[type_name("bench.StampHeader.v1")]
+pub struct StampHeader {
+    pub seq: u64,
+    pub flags: u64,
+    /// CLOCK_MONOTONIC ns, written after the payload, just before the send call.
+    pub send_ns: u64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Kind {
+    /// station_ipc's SlicePublisher / SliceSubscriber.
+    Typed,
+    /// iceoryx2 used directly with the same settings.
+    Raw,
+    /// A Unix domain stream socket that copies the bytes.
+    Uds,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// Spin on receive / a non-blocking read.
+    Busy,
+    /// Sleep on an iceoryx2 Listener / in a blocking read.
+    Blocking,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Rate {
+    /// Paced by a 1 ms PeriodicTimer.
+    Khz1,
+    /// Next message as soon as the receiver acked the previous one.
+    Flat,
+}
+
+impl Kind {
+    pub const ALL: [Kind; 3] = [Kind::Typed, Kind::Raw, Kind::Uds];
+    pub fn name(self) -> &'static str {
+        match self {
+            Kind::Typed => "typed",
+            Kind::Raw => "raw",
+            Kind::Uds => "uds",
+        }
+    }
+}
+
+impl Mode {
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Busy => "busy",
+            Mode::Blocking => "blocking",
+        }
+    }
+}
+
+impl Rate {
+    pub fn name(self) -> &'static str {
+        match self {
+            Rate::Khz1 => "1kHz",
+            Rate::Flat => "flat-out",
+        }
+    }
+}
+
+/// One run of one transport at one point, as the parent hands it to the receiver child.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Job {
+    pub kind: Kind,
+    pub mode: Mode,
+    pub rate: Rate,
+    pub payload: usize,
+    /// Unique per run: the iceoryx2 service name, or the socket file's stem.
+    pub name: String,
+    pub seconds: f64,
+}
+
+impl Job {
+    /// Identifies the point and transport across rounds.
+    pub fn key(&self) -> String {
+        format!("{}/{}/{}/{}", self.kind.name(), self.mode.name(), self.rate.name(), self.payload)
+    }
+}
+
+/// A message as the receiver saw it.
+#[derive(Debug, Clone, Copy)]
+pub struct Arrival {
+    pub header: StampHeader,
+    pub recv_ns: u64,
+}
+
+pub trait Sender {
+    /// Writes the payload, then the header with the send stamp last, then sends. Returns the stamp.
+    fn send(&mut self, seq: u64, flags: u64) -> anyhow::Result<u64>;
+}
+
+pub trait Receiver {
+    /// Called once the parent was told the receiver is ready (a socket accepts here).
+    fn start(&mut self) -> anyhow::Result<()> {
+        Ok(())
+    }
+
+    /// Busy mode: one non-blocking attempt. Blocking mode: sleeps at most [`WAIT`] for a message.
+    fn recv(&mut self) -> anyhow::Result<Option<Arrival>>;
+}
+
+/// iceoryx2 errors are `Debug` only; this turns them into anyhow errors with context.
+pub fn iox<E: core::fmt::Debug>(what: &'static str) -> impl FnOnce(E) -> anyhow::Error {
+    move |e| anyhow::anyhow!("{what}: {e:?}")
+}
