@@ -132,3 +132,16 @@ pub fn remove_empty_dirs(root: &Path) {
     }
     prune(root);
 }
+
+/// Removes the station's last iceoryx2 file, the node-counter segment every node creation opens
+/// and none removes, once no node of the station (alive or dead) is left. Returns whether it did.
+pub fn remove_domain_if_unused(config: &Config) -> Result<bool, IpcError> {
+    if !list_nodes(config)?.is_empty() {
+        return Ok(false);
+    }
+    // SAFETY: iceoryx2 requires that no process uses this domain (prefix + root) meanwhile. The
+    // domain belongs to one station and the caller runs after all its nodes are gone; a tool
+    // attaching in this instant would only get a fresh counter segment.
+    unsafe { iceoryx2::testing::remove_global_mgmt_segment::<Service>(config) }
+        .map_err(|e| node_err(format!("cannot remove the node-counter segment: {e:?}")))
+}

@@ -1,0 +1,29 @@
+//! `orchestrator down`: asks the running orchestrator to stop the station and waits until it has.
+
+use crate::{cli_node, load_station, status::fetch_status};
+use anyhow::bail;
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+pub fn down(station_path: &Path) -> anyhow::Result<()> {
+    let station = load_station(station_path)?;
+    let pid = {
+        let ipc = cli_node(&station, "down")?;
+        fetch_status(&ipc, &station, Duration::from_secs(2))?.orchestrator_pid as i32
+        // The node is dropped here, before the orchestrator cleans up, so it leaves nothing behind.
+    };
+    kill(Pid::from_raw(pid), Signal::SIGTERM).map_err(|e| anyhow::anyhow!("cannot signal orchestrator pid {pid}: {e}"))?;
+    // Every service may take the stop timeout, plus the orchestrator's own clean-up.
+    let patience = station.stop_timeout * (station.services.len() as u32 + 1) + Duration::from_secs(5);
+    let deadline = Instant::now() + patience;
+    while kill(Pid::from_raw(pid), None).is_ok() {
+        if Instant::now() > deadline {
+            bail!("orchestrator pid {pid} still runs {} s after SIGTERM", patience.as_secs());
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    println!("station {} is down", station.name);
+    Ok(())
+}

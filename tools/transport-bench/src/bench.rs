@@ -1,0 +1,289 @@
+//! The parent: owns the run's files and the receiver child, sends every message, and collects
+//! the results.
+
+use crate::child::HIGHEST_NS;
+use crate::proto::{Control, Pcts, Reply, Request};
+use crate::transport::{END, Job, Kind, Mode, Rate, Sender, WARMUP};
+use crate::{Args, Nodes, bench_config, raw, report, typed, uds};
+use anyhow::{Context, Result, bail};
+use iceoryx2::prelude::Config;
+use station_ipc::{resources, shutdown};
+use station_rt::{LatencyHistogram, PeriodicTimer, monotonic_ns};
+use std::collections::BTreeMap;
+use std::io::{ErrorKind, Read};
+use std::os::unix::net::{UnixListener, UnixStream};
+use std::path::PathBuf;
+use std::process::{Child, Command};
+use std::time::{Duration, Instant};
+
+pub const PAYLOADS: [usize; 4] = [64, 150 * 1024, 640 * 480 * 3, 4 * 1024 * 1024];
+const SENDER_CPU: usize = 0;
+const RECEIVER_CPU: usize = 1;
+/// A flat-out sender that waits this long for an ack goes on (and counts it).
+const ACK_TIMEOUT: Duration = Duration::from_millis(200);
+
+/// Everything known about one transport at one point, over all rounds.
+pub struct PointResult {
+    pub kind: Kind,
+    pub mode: Mode,
+    pub rate: Rate,
+    pub payload: usize,
+    pub sent: u64,
+    pub received: u64,
+    pub ack_timeouts: u64,
+    pub clamped: u64,
+    pub round_p50_ns: Vec<u64>,
+    pub merged: Pcts,
+    /// How long the sender's send call took, from the stamp to its return (parent side).
+    pub send_call: LatencyHistogram,
+}
+
+pub struct Settings {
+    pub seconds: f64,
+    pub rounds: usize,
+}
+
+/// The run's iceoryx2 prefix and root; dropping it removes whatever is left of them.
+struct Station {
+    prefix: String,
+    root: PathBuf,
+    config: Config,
+}
+
+impl Station {
+    fn new() -> Result<Self> {
+        let pid = std::process::id();
+        let prefix = format!("iox2bench{pid}_");
+        let root = PathBuf::from(format!("/tmp/iox2bench{pid}"));
+        std::fs::create_dir_all(&root).with_context(|| format!("create {}", root.display()))?;
+        let config = bench_config(&prefix, &root)?;
+        Ok(Self { prefix, root, config })
+    }
+
+    /// Removes dead nodes, shared-memory files and the root; returns the shm files that were
+    /// still there (none when iceoryx2 cleaned up after itself).
+    fn cleanup(&self) -> Vec<String> {
+        let _ = resources::remove_dead_nodes(&self.config, None);
+        let shm = resources::shm_files(&self.prefix);
+        for (path, _) in &shm {
+            let _ = std::fs::remove_file(path);
+        }
+        for path in resources::root_files(&self.root, &self.prefix) {
+            let _ = std::fs::remove_file(path);
+        }
+        resources::remove_empty_dirs(&self.root);
+        // What is left is ours alone (sockets): the root is unique to this process.
+        let _ = std::fs::remove_dir_all(&self.root);
+        shm.iter().map(|(p, _)| p.display().to_string()).collect()
+    }
+}
+
+impl Drop for Station {
+    fn drop(&mut self) {
+        self.cleanup();
+    }
+}
+
+/// The receiver child; killed and reaped on drop, whatever path we leave by.
+struct ChildGuard(Child);
+
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        if matches!(self.0.try_wait(), Ok(None)) {
+            let _ = self.0.kill();
+        }
+        let _ = self.0.wait();
+    }
+}
+
+pub fn run(args: &Args) -> Result<()> {
+    shutdown::install()?;
+    let settings = Settings {
+        seconds: args.seconds.unwrap_or(if args.quick { 0.2 } else { 1.5 }),
+        rounds: args.rounds.unwrap_or(if args.quick { 2 } else { 3 }).max(1),
+    };
+    let station = Station::new()?;
+    let started = Instant::now();
+    // Everything that holds iceoryx2 ports or the child lives inside `measure` and is gone when
+    // it returns, so the cleanup below sees only leftovers.
+    let results = measure(&station, &settings);
+    let leftover = station.cleanup();
+    let results = results?;
+    eprintln!("ran {:.0} s; shared-memory files removed at the end: {leftover:?}", started.elapsed().as_secs_f64());
+    report::write(&args.out, &settings, &results)
+}
+
+fn measure(station: &Station, settings: &Settings) -> Result<Vec<PointResult>> {
+    let ctl_path = station.root.join("ctl.sock");
+    let listener = UnixListener::bind(&ctl_path).with_context(|| format!("bind {}", ctl_path.display()))?;
+    let exe = std::env::current_exe().context("own executable")?;
+    let child = Command::new(exe)
+        .arg("__receiver")
+        .args(["--prefix", &station.prefix, "--root"])
+        .arg(&station.root)
+        .args(["--cpu", &RECEIVER_CPU.to_string()])
+        .spawn()
+        .context("spawn the receiver")?;
+    let mut child = ChildGuard(child);
+    let mut control = Control::new(accept(&listener, &mut child)?)?;
+    let mut ack = accept(&listener, &mut child)?;
+    ack.set_read_timeout(Some(ACK_TIMEOUT))?;
+    control.stream().set_read_timeout(Some(Duration::from_secs_f64(settings.seconds + 20.0)))?;
+    if let Err(e) = station_rt::set_cpu_affinity(&[SENDER_CPU]) {
+        eprintln!("warning: sender not pinned: {e}");
+    }
+    let nodes = Nodes::open(&station.prefix, &station.root, "tx")?;
+
+    let mut results: BTreeMap<(usize, Mode, Rate, Kind), PointResult> = BTreeMap::new();
+    let mut counter = 0u64;
+    // Rounds outermost: a burst of machine noise lands in one round of each point, for all
+    // three transports alike, and the median of rounds ignores it.
+    for round in 0..settings.rounds {
+        for payload in PAYLOADS {
+            for mode in [Mode::Busy, Mode::Blocking] {
+                for rate in [Rate::Khz1, Rate::Flat] {
+                    for kind in Kind::ALL {
+                        if shutdown::requested() {
+                            bail!("interrupted");
+                        }
+                        counter += 1;
+                        let name = format!("bench/{}/{}/{}/{payload}/{counter}", kind.name(), mode.name(), rate.name());
+                        let job = Job { kind, mode, rate, payload, name, seconds: settings.seconds };
+                        let entry = results.entry((payload, mode, rate, kind)).or_insert_with(|| PointResult {
+                            kind,
+                            mode,
+                            rate,
+                            payload,
+                            sent: 0,
+                            received: 0,
+                            ack_timeouts: 0,
+                            clamped: 0,
+                            round_p50_ns: Vec::new(),
+                            merged: Pcts::default(),
+                            send_call: LatencyHistogram::new(HIGHEST_NS),
+                        });
+                        run_one(&nodes, station, &job, &mut control, &mut ack, entry)
+                            .with_context(|| format!("round {round}, {}", job.key()))?;
+                        eprintln!(
+                            "round {} {:>5} {:>8} {:>8} {:>8} B  p50 {:>9.1} us",
+                            round + 1,
+                            kind.name(),
+                            mode.name(),
+                            rate.name(),
+                            payload,
+                            entry.round_p50_ns.last().copied().unwrap_or(0) as f64 / 1e3
+                        );
+                    }
+                }
+            }
+        }
+    }
+    control.send(&Request::Quit)?;
+    let until = Instant::now() + Duration::from_secs(5);
+    while matches!(child.0.try_wait(), Ok(None)) && Instant::now() < until {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    Ok(results.into_values().collect())
+}
+
+/// Accepts the child's next connection, giving up when it dies or takes too long.
+fn accept(listener: &UnixListener, child: &mut ChildGuard) -> Result<UnixStream> {
+    listener.set_nonblocking(true)?;
+    let until = Instant::now() + Duration::from_secs(30);
+    loop {
+        match listener.accept() {
+            Ok((stream, _)) => {
+                stream.set_nonblocking(false)?;
+                return Ok(stream);
+            }
+            Err(e) if e.kind() == ErrorKind::WouldBlock => {
+                if let Some(status) = child.0.try_wait()? {
+                    bail!("receiver exited before connecting: {status}");
+                }
+                if Instant::now() > until {
+                    bail!("receiver did not connect within 30 s");
+                }
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            Err(e) => return Err(e).context("accept the receiver"),
+        }
+    }
+}
+
+fn open_sender(nodes: &Nodes, station: &Station, job: &Job) -> Result<Box<dyn Sender>> {
+    Ok(match job.kind {
+        Kind::Typed => Box::new(typed::TypedSender::open(&nodes.ipc, job)?),
+        Kind::Raw => Box::new(raw::RawSender::open(&nodes.raw, job)?),
+        Kind::Uds => Box::new(uds::UdsSender::open(&station.root, job)?),
+    })
+}
+
+fn run_one(nodes: &Nodes, station: &Station, job: &Job, control: &mut Control, ack: &mut UnixStream, into: &mut PointResult) -> Result<()> {
+    control.send(&Request::Run(job.clone()))?;
+    match control.recv::<Reply>()? {
+        Reply::Ready => {}
+        Reply::Failed(e) => bail!("receiver failed: {e}"),
+        Reply::Done(_) => bail!("receiver answered Done before Ready"),
+    }
+    // Kept until the receiver reports, so the END message is never dropped with its publisher.
+    let mut tx = open_sender(nodes, station, job)?;
+    let (sent, ack_timeouts) = drive(tx.as_mut(), job, ack, &mut into.send_call)?;
+    let result = match control.recv::<Reply>()? {
+        Reply::Done(r) => r,
+        Reply::Failed(e) => bail!("receiver failed: {e}"),
+        Reply::Ready => bail!("receiver answered Ready twice"),
+    };
+    drop(tx);
+    drain(ack)?;
+    into.sent += sent;
+    into.received += result.received;
+    into.ack_timeouts += ack_timeouts;
+    into.clamped += result.clamped;
+    into.round_p50_ns.push(result.round.p50);
+    into.merged = result.merged;
+    Ok(())
+}
+
+/// Sends for `job.seconds`, paced or flat out, then the END message. Returns (sent, ack timeouts).
+fn drive(tx: &mut dyn Sender, job: &Job, ack: &mut UnixStream, send_call: &mut LatencyHistogram) -> Result<(u64, u64)> {
+    let mut timer = PeriodicTimer::new(Duration::from_millis(1));
+    let end = monotonic_ns() + (job.seconds * 1e9) as u64;
+    let (mut seq, mut ack_timeouts) = (0u64, 0u64);
+    let mut byte = [0u8; 1];
+    while monotonic_ns() < end && !shutdown::requested() {
+        if job.rate == Rate::Khz1 && timer.wait().interrupted {
+            continue;
+        }
+        let stamp = tx.send(seq, 0)?;
+        let returned = monotonic_ns();
+        if seq >= WARMUP {
+            send_call.record(returned - stamp);
+        }
+        seq += 1;
+        if job.rate == Rate::Flat {
+            // Flat out: the next message goes as soon as the receiver has this one.
+            match ack.read(&mut byte) {
+                Ok(1) => {}
+                Ok(_) => bail!("ack channel closed"),
+                Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => ack_timeouts += 1,
+                Err(e) if e.kind() == ErrorKind::Interrupted => {}
+                Err(e) => return Err(e).context("ack read"),
+            }
+        }
+    }
+    tx.send(seq, END)?;
+    Ok((seq, ack_timeouts))
+}
+
+/// Throws away acks that came after their sender stopped waiting.
+fn drain(ack: &mut UnixStream) -> Result<()> {
+    ack.set_nonblocking(true)?;
+    let mut buf = [0u8; 256];
+    while let Ok(n) = ack.read(&mut buf) {
+        if n == 0 {
+            break;
+        }
+    }
+    ack.set_nonblocking(false)?;
+    Ok(())
+}
