@@ -18,7 +18,7 @@ pub fn down(station_path: &Path) -> anyhow::Result<()> {
     // Every service may take the stop timeout, plus the orchestrator's own clean-up.
     let patience = station.stop_timeout * (station.services.len() as u32 + 1) + Duration::from_secs(5);
     let deadline = Instant::now() + patience;
-    while kill(Pid::from_raw(pid), None).is_ok() {
+    while process_running(pid) {
         if Instant::now() > deadline {
             bail!("orchestrator pid {pid} still runs {} s after SIGTERM", patience.as_secs());
         }
@@ -26,4 +26,14 @@ pub fn down(station_path: &Path) -> anyhow::Result<()> {
     }
     println!("station {} is down", station.name);
     Ok(())
+}
+
+/// True while `pid` exists and is not a zombie: an orchestrator that exited but was not yet
+/// reaped by its parent has finished its work.
+fn process_running(pid: i32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        // The state is the first field after the parenthesised command name.
+        Ok(stat) => stat.rsplit_once(')').is_some_and(|(_, rest)| !rest.trim_start().starts_with('Z')),
+        Err(_) => false,
+    }
 }

@@ -1,1 +1,227 @@
+//! Test stations: a station file in a temporary directory with its own iceoryx2 prefix and root,
+//! so tests run in parallel without seeing each other, and the real `orchestrator up` on it.
 
+use station_config::Station;
+use station_ipc::iceoryx2::config::Config;
+use station_ipc::{Ipc, IpcSettings};
+use station_msgs::{OrchestratorStatus, SupervisedState};
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// A built binary of the workspace, next to the test executable's `deps` directory.
+pub fn bin(name: &str) -> PathBuf {
+    // Tests run from target/<profile>/deps/; the binaries sit one level up.
+    let exe = std::env::current_exe().expect("test executable path");
+    let dir = exe.parent().and_then(Path::parent).expect("target profile directory");
+    let path = dir.join(name);
+    assert!(path.exists(), "{} is missing: build the binaries first (cargo build --workspace --bins)", path.display());
+    path
+}
+
+pub fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("workspace root").to_path_buf()
+}
+
+/// One camera of a test station.
+#[derive(Clone, Debug)]
+pub struct TestCamera {
+    pub name: &'static str,
+    pub width: u32,
+    pub height: u32,
+    pub rate_hz: f64,
+    pub pixel_format: &'static str,
+    pub critical: bool,
+    pub restart: &'static str,
+}
+
+impl TestCamera {
+    pub fn new(name: &'static str, width: u32, height: u32, rate_hz: f64) -> Self {
+        Self { name, width, height, rate_hz, pixel_format: "rgb8", critical: false, restart: "always" }
+    }
+
+    pub fn service(&self) -> String {
+        format!("camera_{}", self.name)
+    }
+}
+
+/// A station file in a fresh temporary directory.
+pub struct TestStation {
+    pub dir: PathBuf,
+    pub file: PathBuf,
+    pub prefix: String,
+    pub root: PathBuf,
+}
+
+static COUNTER: AtomicUsize = AtomicUsize::new(0);
+
+impl TestStation {
+    pub fn new(cameras: &[TestCamera]) -> Self {
+        let n = COUNTER.fetch_add(1, Ordering::SeqCst);
+        let tag = format!("{}_{n}", std::process::id());
+        let dir = std::env::temp_dir().join(format!("station-test-{tag}"));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        let prefix = format!("iox2t{tag}_");
+        let root = dir.join("ipc");
+        let mut text = format!(
+            "[station]\nname = \"test-station\"\niceoryx2_config = \"{}\"\nipc_prefix = \"{prefix}\"\nipc_root = \"{}\"\nstop_timeout_ms = 2000\n",
+            repo_root().join("configs/iceoryx2.toml").display(),
+            root.display()
+        );
+        for cam in cameras {
+            text += &format!(
+                "\n[[service]]\nname = \"{}\"\nbinary = \"camera\"\ncritical = {}\nrestart = {{ policy = \"{}\", backoff_initial_ms = 50, backoff_max_ms = 1000, max_restarts = 20 }}\n[service.camera]\nname = \"{}\"\nsource = \"synthetic\"\nwidth = {}\nheight = {}\nrate_hz = {}\npixel_format = \"{}\"\nmax_readers = 3\n",
+                cam.service(), cam.critical, cam.restart, cam.name, cam.width, cam.height, cam.rate_hz, cam.pixel_format
+            );
+        }
+        let file = dir.join("station.toml");
+        std::fs::write(&file, text).expect("write station file");
+        Self { dir, file, prefix, root }
+    }
+
+    pub fn ipc_settings(&self) -> IpcSettings {
+        IpcSettings { config_file: repo_root().join("configs/iceoryx2.toml"), prefix: self.prefix.clone(), root: self.root.clone() }
+    }
+
+    pub fn config(&self) -> Config {
+        station_ipc::load_config(&self.ipc_settings()).expect("iceoryx2 config")
+    }
+
+    /// A node for the test itself to read topics with.
+    pub fn node(&self, name: &str) -> Ipc {
+        Ipc::new(name, &self.ipc_settings()).expect("test node")
+    }
+
+    pub fn load(&self) -> Station {
+        Station::load(&self.file, &[bin("orchestrator").parent().unwrap().to_path_buf()]).expect("test station is valid")
+    }
+
+    /// Runs `orchestrator up` on this station; its output is kept for assertions.
+    pub fn up(&self) -> Orchestrator {
+        Orchestrator::start(&self.file)
+    }
+
+    pub fn shm_files(&self) -> Vec<PathBuf> {
+        station_ipc::resources::shm_files(&self.prefix).into_iter().map(|(p, _)| p).collect()
+    }
+
+    pub fn root_files(&self) -> Vec<PathBuf> {
+        station_ipc::resources::root_files(&self.root, &self.prefix)
+    }
+}
+
+impl Drop for TestStation {
+    fn drop(&mut self) {
+        // A failed test must not leave shared memory behind for the next run.
+        for path in self.shm_files() {
+            let _ = std::fs::remove_file(path);
+        }
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+/// A running `orchestrator up`, stopped (SIGTERM) on drop.
+pub struct Orchestrator {
+    pub child: Child,
+    pub output: Arc<Mutex<String>>,
+}
+
+impl Orchestrator {
+    pub fn start(station_file: &Path) -> Self {
+        let mut child = Command::new(bin("orchestrator"))
+            .arg("up")
+            .arg(station_file)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("orchestrator starts");
+        let output = Arc::new(Mutex::new(String::new()));
+        for stream in [child.stdout.take().map(|s| Box::new(s) as Box<dyn std::io::Read + Send>), child.stderr.take().map(|s| Box::new(s) as _)]
+            .into_iter()
+            .flatten()
+        {
+            let output = output.clone();
+            std::thread::spawn(move || {
+                for line in BufReader::new(stream).lines().map_while(Result::ok) {
+                    eprintln!("{line}");
+                    output.lock().unwrap().push_str(&(line + "\n"));
+                }
+            });
+        }
+        Self { child, output }
+    }
+
+    pub fn pid(&self) -> i32 {
+        self.child.id() as i32
+    }
+
+    pub fn log(&self) -> String {
+        self.output.lock().unwrap().clone()
+    }
+
+    /// Waits until the log contains `text`.
+    pub fn wait_for_log(&self, text: &str, timeout: Duration) -> bool {
+        let deadline = Instant::now() + timeout;
+        while Instant::now() < deadline {
+            if self.log().contains(text) {
+                return true;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        false
+    }
+
+    pub fn wait_exit(&mut self, timeout: Duration) -> Option<ExitStatus> {
+        let deadline = Instant::now() + timeout;
+        while Instant::now() < deadline {
+            if let Ok(Some(status)) = self.child.try_wait() {
+                return Some(status);
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        None
+    }
+
+    pub fn terminate(&mut self) -> Option<ExitStatus> {
+        let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(self.pid()), nix::sys::signal::Signal::SIGTERM);
+        self.wait_exit(Duration::from_secs(20))
+    }
+}
+
+impl Drop for Orchestrator {
+    fn drop(&mut self) {
+        if self.child.try_wait().ok().flatten().is_none() {
+            if self.terminate().is_none() {
+                let _ = self.child.kill();
+                let _ = self.child.wait();
+            }
+        }
+    }
+}
+
+/// Polls the orchestrator's status until `pred` holds.
+pub fn wait_status(ipc: &Ipc, timeout: Duration, pred: impl Fn(&OrchestratorStatus) -> bool) -> Option<OrchestratorStatus> {
+    let sub = ipc.subscriber(&station_msgs::orchestrator_status()).expect("status subscriber");
+    let deadline = Instant::now() + timeout;
+    while Instant::now() < deadline {
+        if let Ok(Some(s)) = sub.latest() {
+            if pred(&s) {
+                return Some(*s);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    None
+}
+
+pub fn all_ready(status: &OrchestratorStatus) -> bool {
+    status.service_count > 0 && status.services().iter().all(|s| s.state == SupervisedState::Ready as u32)
+}
+
+pub fn service_pid(status: &OrchestratorStatus, service: &str) -> Option<u32> {
+    status.services().iter().find(|s| s.name.as_str() == service).map(|s| s.pid).filter(|&p| p > 0)
+}

@@ -227,6 +227,7 @@ fn run_one(nodes: &Nodes, station: &Station, job: &Job, control: &mut Control, a
     }
     // Kept until the receiver reports, so the END message is never dropped with its publisher.
     let mut tx = open_sender(nodes, station, job)?;
+    reinstall_shutdown()?;
     let (sent, ack_timeouts) = drive(tx.as_mut(), job, ack, &mut into.send_call)?;
     let result = match control.recv::<Reply>()? {
         Reply::Done(r) => r,
@@ -273,6 +274,13 @@ fn drive(tx: &mut dyn Sender, job: &Job, ack: &mut UnixStream, send_call: &mut L
     }
     tx.send(seq, END)?;
     Ok((seq, ack_timeouts))
+}
+
+/// iceoryx2 (bb-posix `SignalHandler`, created lazily the first time a shared-memory segment
+/// is zeroed) replaces the process's SIGINT/SIGTERM handlers, so station_ipc's shutdown flag
+/// would never be set. Installing ours again after a service was opened restores Ctrl-C.
+pub fn reinstall_shutdown() -> Result<()> {
+    Ok(shutdown::install()?)
 }
 
 /// Throws away acks that came after their sender stopped waiting.

@@ -53,6 +53,7 @@ fn open(nodes: &Nodes, root: &Path, job: &Job) -> Result<Box<dyn Receiver>> {
 
 fn run_job(nodes: &Nodes, root: &Path, job: &Job, control: &mut Control, ack: &mut UnixStream, merged: &mut LatencyHistogram) -> Result<RunResult> {
     let mut rx = open(nodes, root, job)?;
+    crate::bench::reinstall_shutdown()?;
     control.send(&Reply::Ready)?;
     rx.start()?;
     let mut hist = LatencyHistogram::new(HIGHEST_NS);
