@@ -5,7 +5,10 @@ pub mod font;
 pub mod synthetic;
 
 use station_config::{CameraSource, CameraSpec};
-use station_msgs::PixelFormat;
+use station_ipc::{Ipc, IpcError, SlicePublisher};
+use station_msgs::{CameraFrameHeader, PixelFormat, monotonic_ns};
+use station_rt::Tick;
+use station_service::Health;
 
 /// Size and layout of the frames a source produces.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -55,5 +58,67 @@ pub fn open_source(spec: &CameraSpec) -> Result<Box<dyn FrameSource>, SourceErro
     let format = FrameFormat::packed(spec.width, spec.height, pixel_format(spec));
     match spec.source {
         CameraSource::Synthetic => Ok(Box::new(synthetic::TestPattern::new(format))),
+    }
+}
+
+/// One camera's publishing side: a source and the loaned-memory publisher it writes into.
+pub struct Grabber {
+    source: Box<dyn FrameSource>,
+    publisher: SlicePublisher<CameraFrameHeader>,
+    format: FrameFormat,
+    seq: u64,
+    source_start_ns: u64,
+}
+
+impl Grabber {
+    /// Opens the camera's frame topic with room for exactly one frame of the source's format
+    /// per sample.
+    pub fn new(ipc: &Ipc, spec: &CameraSpec, source: Box<dyn FrameSource>) -> Result<Self, IpcError> {
+        let format = source.format();
+        let topic = station_msgs::camera_frame(&spec.name, spec.max_readers);
+        let publisher = ipc.slice_publisher(&topic, format.frame_bytes())?;
+        Ok(Self { source, publisher, format, seq: 0, source_start_ns: monotonic_ns() })
+    }
+
+    pub fn format(&self) -> FrameFormat {
+        self.format
+    }
+
+    /// Frames published so far.
+    pub fn frames(&self) -> u64 {
+        self.seq
+    }
+
+    /// One timer tick: loan, let the source write the frame in place, stamp, send. Allocates
+    /// nothing and blocks on nothing; failures are counted in `health`.
+    pub fn grab(&mut self, tick: &Tick, health: &mut Health) {
+        let work_start = monotonic_ns();
+        health.record_deadline_misses(tick.skipped);
+        match self.publisher.loan(self.format.frame_bytes()) {
+            Ok(mut frame) => match self.source.fill(frame.payload_mut(), self.seq, tick.deadline_ns) {
+                Ok(exposure_ns) => {
+                    *frame.header_mut() = CameraFrameHeader {
+                        seq: self.seq,
+                        exposure_ns,
+                        publish_ns: monotonic_ns(),
+                        source_start_ns: self.source_start_ns,
+                        width: self.format.width,
+                        height: self.format.height,
+                        stride: self.format.stride,
+                        pixel_format: self.format.pixel_format.code(),
+                    };
+                    if let Err(e) = frame.send() {
+                        health.error_fmt(format_args!("{}: {e}", self.publisher.topic()));
+                    }
+                    self.seq += 1;
+                }
+                Err(e) => health.error_fmt(format_args!("{e}")),
+            },
+            Err(e) => health.error_fmt(format_args!("{}: {e}", self.publisher.topic())),
+        }
+        let now = monotonic_ns();
+        health.set_publish_failures(self.publisher.failures());
+        health.record_iteration(now - work_start, tick.lateness_ns);
+        health.tick(now);
     }
 }

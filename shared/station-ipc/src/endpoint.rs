@@ -113,6 +113,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Publisher<T> {
             .notifier_builder()
             .create()
             .map_err(|e| topic_err(topic.name(), "cannot create notifier", e))?;
+        crate::shutdown::reassert();
         Ok(Self { topic: topic.name().to_string(), publisher, notifier, failures: Cell::new(0) })
     }
 
@@ -161,6 +162,7 @@ impl<T: Debug + ZeroCopySend + 'static> Subscriber<T> {
             .create()
             .map_err(|e| topic_err(topic.name(), "cannot create subscriber", e))?;
         let listener = if wakeup { Some(create_listener(ipc, topic)?) } else { None };
+        crate::shutdown::reassert();
         Ok(Self { topic: topic.name().to_string(), subscriber, listener })
     }
 
@@ -245,6 +247,7 @@ impl<H: Debug + ZeroCopySend + Default + 'static> SlicePublisher<H> {
             .notifier_builder()
             .create()
             .map_err(|e| topic_err(topic.name(), "cannot create notifier", e))?;
+        crate::shutdown::reassert();
         Ok(Self { topic: topic.name().to_string(), publisher, notifier, max_len, failures: Cell::new(0) })
     }
 
@@ -327,6 +330,7 @@ impl<H: Debug + ZeroCopySend + Default + 'static> SliceSubscriber<H> {
             .create()
             .map_err(|e| topic_err(topic.name(), "cannot create subscriber", e))?;
         let listener = if wakeup { Some(create_listener(ipc, topic)?) } else { None };
+        crate::shutdown::reassert();
         Ok(Self { topic: topic.name().to_string(), subscriber, listener })
     }
 

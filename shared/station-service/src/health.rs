@@ -85,6 +85,11 @@ impl Health {
         let _ = self.beat.last_error.write_fmt(message);
     }
 
+    /// Heartbeats published so far.
+    pub fn heartbeats_sent(&self) -> u64 {
+        self.beat.seq
+    }
+
     pub fn iterations(&self) -> u64 {
         self.beat.iterations
     }
