@@ -133,12 +133,23 @@ fn after_the_orchestrator_is_killed_the_next_up_cleans_and_starts() {
     kill(Pid::from_raw(camera_pid as i32), Signal::SIGKILL).unwrap();
     kill(Pid::from_raw(first.pid()), Signal::SIGKILL).unwrap();
     first.wait_exit(Duration::from_secs(5)).expect("orchestrator gone");
-    let nodes = station_ipc::resources::list_nodes(&station.config()).unwrap();
-    assert!(nodes.iter().any(|n| n.name == "orchestrator" && !n.alive), "{nodes:?}");
-    assert!(nodes.iter().any(|n| n.name == cam.service() && !n.alive), "{nodes:?}");
+    // SIGKILL is delivered asynchronously: wait until both nodes read as dead.
+    let both_dead = |nodes: &[station_ipc::resources::NodeInfo]| {
+        ["orchestrator", cam.service().as_str()].iter().all(|name| nodes.iter().any(|n| n.name == *name && !n.alive))
+    };
+    let deadline = Instant::now() + Duration::from_secs(5);
+    let mut nodes = station_ipc::resources::list_nodes(&station.config()).unwrap();
+    while !both_dead(&nodes) && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(10));
+        nodes = station_ipc::resources::list_nodes(&station.config()).unwrap();
+    }
+    assert!(both_dead(&nodes), "{nodes:?}");
     assert!(!station.shm_files().is_empty());
 
     let mut second = station.up();
+    // No node of the test's own before the orchestrator is up: iceoryx2 cleans dead nodes when a
+    // node is created, and this test is about the orchestrator doing it.
+    assert!(second.wait_for_log("all 1 services ready", START), "{}", second.log());
     let ipc = station.node("test_reader2");
     let status = wait_status(&ipc, START, all_ready).unwrap_or_else(|| panic!("second up did not start:\n{}", second.log()));
     assert_eq!(status.orchestrator_pid as i32, second.pid());

@@ -1,6 +1,6 @@
 //! `orchestrator down`: asks the running orchestrator to stop the station and waits until it has.
 
-use crate::{cli_node, load_station, status::fetch_status};
+use crate::{load_station, status::fetch_status, with_cli_node};
 use anyhow::bail;
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
@@ -9,11 +9,8 @@ use std::time::{Duration, Instant};
 
 pub fn down(station_path: &Path) -> anyhow::Result<()> {
     let station = load_station(station_path)?;
-    let pid = {
-        let ipc = cli_node(&station, "down")?;
-        fetch_status(&ipc, &station, Duration::from_secs(2))?.orchestrator_pid as i32
-        // The node is dropped here, before the orchestrator cleans up, so it leaves nothing behind.
-    };
+    // The tool's node is gone before the orchestrator cleans up, so it leaves nothing behind.
+    let pid = with_cli_node(&station, "down", |ipc| Ok(fetch_status(ipc, &station, Duration::from_secs(2))?.orchestrator_pid as i32))?;
     kill(Pid::from_raw(pid), Signal::SIGTERM).map_err(|e| anyhow::anyhow!("cannot signal orchestrator pid {pid}: {e}"))?;
     // Every service may take the stop timeout, plus the orchestrator's own clean-up.
     let patience = station.stop_timeout * (station.services.len() as u32 + 1) + Duration::from_secs(5);

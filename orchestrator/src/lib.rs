@@ -28,10 +28,17 @@ pub fn ipc_settings(station: &Station) -> IpcSettings {
     IpcSettings { config_file: station.iceoryx2_config.clone(), prefix: station.ipc_prefix.clone(), root: station.ipc_root.clone() }
 }
 
-/// A short-lived node for a command-line tool (`status`, `down`).
-pub fn cli_node(station: &Station, what: &str) -> anyhow::Result<Ipc> {
-    Ipc::new(&format!("orchestrator_{what}_{}", std::process::id()), &ipc_settings(station))
-        .with_context(|| format!("station {}", station.path.display()))
+/// Runs a command-line tool (`status`, `down`) on a short-lived node of its own, and removes
+/// the station's last iceoryx2 file afterwards if the tool was alone (no station running).
+pub fn with_cli_node<T>(station: &Station, what: &str, f: impl FnOnce(&Ipc) -> anyhow::Result<T>) -> anyhow::Result<T> {
+    let ipc = Ipc::new(&format!("orchestrator_{what}_{}", std::process::id()), &ipc_settings(station))
+        .with_context(|| format!("station {}", station.path.display()))?;
+    let result = f(&ipc);
+    let config = ipc.config().clone();
+    drop(ipc);
+    let _ = station_ipc::resources::remove_domain_if_unused(&config);
+    station_ipc::resources::remove_empty_dirs(&station.ipc_root);
+    result
 }
 
 /// Formats nanoseconds for a table: "850 ns", "12.3 us", "4.56 ms", "1.20 s".

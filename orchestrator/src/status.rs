@@ -1,7 +1,7 @@
 //! `orchestrator status`: the running orchestrator's table, and `--topics`: every topic's rate,
 //! age and drops, read in place.
 
-use crate::{cli_node, human_bytes, human_ns, load_station};
+use crate::{human_bytes, human_ns, load_station, with_cli_node};
 use anyhow::bail;
 use station_config::Station;
 use station_ipc::Ipc;
@@ -25,8 +25,7 @@ pub fn fetch_status(ipc: &Ipc, station: &Station, timeout: Duration) -> anyhow::
 
 pub fn print_status(station_path: &Path) -> anyhow::Result<()> {
     let station = load_station(station_path)?;
-    let ipc = cli_node(&station, "status")?;
-    let status = fetch_status(&ipc, &station, Duration::from_secs(2))?;
+    let status = with_cli_node(&station, "status", |ipc| fetch_status(ipc, &station, Duration::from_secs(2)))?;
     print!("{}", format_status(&status, monotonic_ns()));
     Ok(())
 }
@@ -156,8 +155,8 @@ pub fn watch_topics(ipc: &Ipc, station: &Station, window: Duration) -> anyhow::R
 
 pub fn print_topics(station_path: &Path, window_s: f64) -> anyhow::Result<()> {
     let station = load_station(station_path)?;
-    let ipc = cli_node(&station, "topics")?;
-    let reports = watch_topics(&ipc, &station, Duration::from_secs_f64(window_s.max(0.1)))?;
+    let window = Duration::from_secs_f64(window_s.max(0.1));
+    let reports = with_cli_node(&station, "topics", |ipc| watch_topics(ipc, &station, window))?;
     println!("{:<36} {:>8} {:>9} {:>10} {:>6} {:>9} {:>10}", "TOPIC", "SAMPLES", "RATE Hz", "AGE", "GAPS", "RESTARTS", "PAYLOAD");
     for r in reports {
         println!(

@@ -60,6 +60,11 @@ static COUNTER: AtomicUsize = AtomicUsize::new(0);
 
 impl TestStation {
     pub fn new(cameras: &[TestCamera]) -> Self {
+        Self::with_station_fields(cameras, "")
+    }
+
+    /// Like `new`, with extra lines for the `[station]` table (e.g. `heartbeat_timeout_ms = 400`).
+    pub fn with_station_fields(cameras: &[TestCamera], station_fields: &str) -> Self {
         let n = COUNTER.fetch_add(1, Ordering::SeqCst);
         let tag = format!("{}_{n}", std::process::id());
         let dir = std::env::temp_dir().join(format!("station-test-{tag}"));
@@ -68,7 +73,7 @@ impl TestStation {
         let prefix = format!("iox2t{tag}_");
         let root = dir.join("ipc");
         let mut text = format!(
-            "[station]\nname = \"test-station\"\niceoryx2_config = \"{}\"\nipc_prefix = \"{prefix}\"\nipc_root = \"{}\"\nstop_timeout_ms = 2000\n",
+            "[station]\nname = \"test-station\"\niceoryx2_config = \"{}\"\nipc_prefix = \"{prefix}\"\nipc_root = \"{}\"\nstop_timeout_ms = 2000\n{station_fields}",
             repo_root().join("configs/iceoryx2.toml").display(),
             root.display()
         );

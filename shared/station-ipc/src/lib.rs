@@ -52,7 +52,26 @@ pub fn load_config(settings: &IpcSettings) -> Result<Config, IpcError> {
     let root = settings.root.to_str().ok_or_else(|| err("root is not UTF-8".into()))?;
     let root = Path::new(root.as_bytes()).map_err(|e| err(format!("root {root:?} is not a valid path: {e:?}")))?;
     config.global.set_root_path(&root);
+    make_global(&config)?;
     Ok(config)
+}
+
+/// iceoryx2 falls back to its process-wide config in a few places (cleaning a dead node whose
+/// details are gone); left unset it searches the disk and warns. Make it the station's config:
+/// iceoryx2 only loads the global config from a file, so write ours to a private temporary file,
+/// load it, and remove it. Once per process; later calls keep the first.
+fn make_global(config: &Config) -> Result<(), IpcError> {
+    let path = std::env::temp_dir().join(format!("station-iceoryx2-{}.toml", std::process::id()));
+    let err = |message: String| IpcError::Config { file: path.clone(), message };
+    let text = toml::to_string(config).map_err(|e| err(format!("cannot be written: {e}")))?;
+    std::fs::write(&path, text).map_err(|e| err(format!("cannot be written: {e}")))?;
+    let file = path.to_str().and_then(|p| FilePath::new(p.as_bytes()).ok());
+    let result = match file {
+        Some(file) => Config::setup_global_config_from_file(&file).map(|_| ()).map_err(|e| err(format!("cannot be loaded: {e:?}"))),
+        None => Err(err("not a valid path".into())),
+    };
+    let _ = std::fs::remove_file(&path);
+    result
 }
 
 /// Quiets iceoryx2's own logger to warnings (its info lines would drown ours) unless

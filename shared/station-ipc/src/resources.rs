@@ -62,6 +62,8 @@ pub fn remove_dead_nodes(config: &Config, only: Option<&str>) -> Result<Cleanup,
             }
             match view.try_remove_stale_resources() {
                 Ok(()) => cleanup.removed.push(name),
+                // Someone else in this process is already removing it: nothing left to do here.
+                Err(iceoryx2::node::NodeCleanupFailure::AnotherInstanceIsCleaningUpTheNode) => {}
                 Err(e) => cleanup.failed.push(format!("{name}: {e:?}")),
             }
         }

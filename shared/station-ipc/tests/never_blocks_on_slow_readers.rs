@@ -1,0 +1,41 @@
+//! A writer must never wait for a reader: a reader that stops reading keeps only the newest
+//! samples (safe overflow) and the writer's sends all succeed at once.
+
+use station_ipc::{Ipc, IpcSettings};
+use station_msgs::{CameraFrameHeader, Qos, Topic};
+use std::path::Path;
+
+#[test]
+fn a_reader_that_never_reads_gets_the_newest_samples_and_the_writer_never_fails() {
+    let prefix = format!("iox2o{}_", std::process::id());
+    let root = std::env::temp_dir().join(format!("ipc-overflow-{}", std::process::id()));
+    let settings = IpcSettings {
+        config_file: Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/iceoryx2.toml"),
+        prefix: prefix.clone(),
+        root: root.clone(),
+    };
+    {
+        let ipc = Ipc::new("overflow_test", &settings).unwrap();
+        let topic: Topic<[u8], CameraFrameHeader> =
+            Topic::new("test/overflow/v1".into(), Qos { history: 1, buffer: 2, max_subscribers: 2, max_publishers: 1 });
+        let publisher = ipc.slice_publisher(&topic, 4096).unwrap();
+        let stalled = ipc.slice_subscriber(&topic).unwrap();
+        for seq in 0..1000u64 {
+            let mut loan = publisher.loan(4096).expect("a sample is always free: readers hold none");
+            loan.header_mut().seq = seq;
+            loan.payload_mut().fill(seq as u8);
+            assert_eq!(loan.send().unwrap(), 1, "delivered to the one reader");
+        }
+        assert_eq!(publisher.failures(), 0);
+        // Only the newest `buffer` samples are queued; everything older was overwritten.
+        let got: Vec<u64> = std::iter::from_fn(|| stalled.receive().unwrap().map(|s| s.user_header().seq)).collect();
+        assert_eq!(got, vec![998, 999]);
+        // A larger loan than reserved is refused and counted, never grown in the loop.
+        assert!(publisher.loan(4097).is_err());
+        assert_eq!(publisher.failures(), 1);
+    }
+    for (path, _) in station_ipc::resources::shm_files(&prefix) {
+        let _ = std::fs::remove_file(path);
+    }
+    let _ = std::fs::remove_dir_all(root);
+}
