@@ -341,8 +341,8 @@ impl Supervisor {
                     return self.kill_and_lose(i, why);
                 }
             }
-            SupervisedState::Backoff => {
-                if svc.restart_at.is_some_and(|t| now >= t) {
+            SupervisedState::Backoff
+                if svc.restart_at.is_some_and(|t| now >= t) => {
                     // A killed predecessor cannot remove its own node: do it before the new
                     // process opens the same services.
                     if let Err(e) = remove_dead_nodes(&self.config, Some(&self.services[i].spec.name)) {
@@ -354,7 +354,6 @@ impl Supervisor {
                         return self.lost(i, why, false);
                     }
                 }
-            }
             _ => {}
         }
         None
@@ -425,13 +424,11 @@ impl Supervisor {
                         svc.last_error = "process runs but its iceoryx2 node is gone".into();
                     }
                 }
-                if nodes.iter().any(|n| !n.alive) {
-                    if let Ok(cleanup) = remove_dead_nodes(&self.config, None) {
-                        if !cleanup.removed.is_empty() {
+                if nodes.iter().any(|n| !n.alive)
+                    && let Ok(cleanup) = remove_dead_nodes(&self.config, None)
+                        && !cleanup.removed.is_empty() {
                             println!("orchestrator: cleaned dead node(s): {}", cleanup.removed.join(", "));
                         }
-                    }
-                }
             }
             Err(e) => eprintln!("orchestrator: warning: {e}"),
         }

@@ -199,12 +199,11 @@ impl Orchestrator {
 
 impl Drop for Orchestrator {
     fn drop(&mut self) {
-        if self.child.try_wait().ok().flatten().is_none() {
-            if self.terminate().is_none() {
+        if self.child.try_wait().ok().flatten().is_none()
+            && self.terminate().is_none() {
                 let _ = self.child.kill();
                 let _ = self.child.wait();
             }
-        }
     }
 }
 
@@ -213,11 +212,10 @@ pub fn wait_status(ipc: &Ipc, timeout: Duration, pred: impl Fn(&OrchestratorStat
     let sub = ipc.subscriber(&station_msgs::orchestrator_status()).expect("status subscriber");
     let deadline = Instant::now() + timeout;
     while Instant::now() < deadline {
-        if let Ok(Some(s)) = sub.latest() {
-            if pred(&s) {
+        if let Ok(Some(s)) = sub.latest()
+            && pred(&s) {
                 return Some(*s);
             }
-        }
         std::thread::sleep(Duration::from_millis(10));
     }
     None

@@ -53,7 +53,7 @@ impl TestPattern {
             for x in x0..(x0 + box_w).min(w) {
                 let gx = (x - x0) / cell;
                 let gy = (y - y0) / cell;
-                let lit = gy >= 1 && gy <= GLYPH_H && gx >= 1 && {
+                let lit = (1..=GLYPH_H).contains(&gy) && gx >= 1 && {
                     let k = (gx - 1) / (GLYPH_W + 1);
                     let col = (gx - 1) % (GLYPH_W + 1);
                     k < n && col < GLYPH_W && ink(buf[k], col, gy - 1)

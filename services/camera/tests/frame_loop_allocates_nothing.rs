@@ -6,11 +6,10 @@
 
 use camera::{Grabber, open_source};
 use station_config::{CameraSource, CameraSpec, PixelFormat};
-use station_ipc::{Ipc, IpcSettings};
+use station_ipc::Ipc;
 use station_rt::Tick;
 use station_service::Health;
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 struct CountingAllocator;
@@ -43,13 +42,8 @@ static GLOBAL: CountingAllocator = CountingAllocator;
 
 #[test]
 fn grabbing_and_heartbeats_allocate_nothing_after_start() {
-    let dir = std::env::temp_dir().join(format!("camera-alloc-{}", std::process::id()));
-    let prefix = format!("iox2a{}_", std::process::id());
-    let settings = IpcSettings {
-        config_file: Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/iceoryx2.toml"),
-        prefix: prefix.clone(),
-        root: dir.clone(),
-    };
+    let domain = station_ipc::resources::ScratchDomain::new("alloc");
+    let settings = domain.settings.clone();
     let spec = CameraSpec {
         name: "alloc_test".into(),
         source: CameraSource::Synthetic,
@@ -95,8 +89,4 @@ fn grabbing_and_heartbeats_allocate_nothing_after_start() {
         assert!(LARGEST.load(Ordering::SeqCst) <= 64, "an allocation of {} bytes", LARGEST.load(Ordering::SeqCst));
         assert_eq!(live_after, live_before, "the loop kept heap memory");
     }
-    for (path, _) in station_ipc::resources::shm_files(&prefix) {
-        let _ = std::fs::remove_file(path);
-    }
-    let _ = std::fs::remove_dir_all(dir);
 }

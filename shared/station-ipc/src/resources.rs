@@ -147,3 +147,28 @@ pub fn remove_domain_if_unused(config: &Config) -> Result<bool, IpcError> {
     unsafe { iceoryx2::testing::remove_global_mgmt_segment::<Service>(config) }
         .map_err(|e| node_err(format!("cannot remove the node-counter segment: {e:?}")))
 }
+
+/// A private iceoryx2 domain (prefix and root of its own) for tests and benchmarks, so they never
+/// see another process's services; its files are removed on drop.
+pub struct ScratchDomain {
+    pub settings: crate::IpcSettings,
+}
+
+impl ScratchDomain {
+    /// `tag` names the user (`[A-Za-z0-9_]`); the process id makes it unique.
+    pub fn new(tag: &str) -> Self {
+        let unique = format!("{tag}{}", std::process::id());
+        let root = std::env::temp_dir().join(format!("iox2-{unique}"));
+        let config_file = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/iceoryx2.toml");
+        Self { settings: crate::IpcSettings { config_file, prefix: format!("{unique}_"), root } }
+    }
+}
+
+impl Drop for ScratchDomain {
+    fn drop(&mut self) {
+        for (path, _) in shm_files(&self.settings.prefix) {
+            let _ = fs::remove_file(path);
+        }
+        let _ = fs::remove_dir_all(&self.settings.root);
+    }
+}

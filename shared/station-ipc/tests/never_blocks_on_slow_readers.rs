@@ -1,19 +1,13 @@
 //! A writer must never wait for a reader: a reader that stops reading keeps only the newest
 //! samples (safe overflow) and the writer's sends all succeed at once.
 
-use station_ipc::{Ipc, IpcSettings};
+use station_ipc::Ipc;
 use station_msgs::{CameraFrameHeader, Qos, Topic};
-use std::path::Path;
 
 #[test]
 fn a_reader_that_never_reads_gets_the_newest_samples_and_the_writer_never_fails() {
-    let prefix = format!("iox2o{}_", std::process::id());
-    let root = std::env::temp_dir().join(format!("ipc-overflow-{}", std::process::id()));
-    let settings = IpcSettings {
-        config_file: Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/iceoryx2.toml"),
-        prefix: prefix.clone(),
-        root: root.clone(),
-    };
+    let domain = station_ipc::resources::ScratchDomain::new("ovf");
+    let settings = domain.settings.clone();
     {
         let ipc = Ipc::new("overflow_test", &settings).unwrap();
         let topic: Topic<[u8], CameraFrameHeader> =
@@ -34,8 +28,4 @@ fn a_reader_that_never_reads_gets_the_newest_samples_and_the_writer_never_fails(
         assert!(publisher.loan(4097).is_err());
         assert_eq!(publisher.failures(), 1);
     }
-    for (path, _) in station_ipc::resources::shm_files(&prefix) {
-        let _ = std::fs::remove_file(path);
-    }
-    let _ = std::fs::remove_dir_all(root);
 }

@@ -1,20 +1,14 @@
 //! iceoryx2 installs its own SIGTERM handler when it first zeroes shared memory; our shutdown
 //! path must still see the signal after ports are opened.
 
-use station_ipc::{Ipc, IpcSettings, shutdown};
+use station_ipc::{Ipc, shutdown};
 use station_msgs::{Qos, Topic};
-use std::path::Path;
 
 #[test]
 fn sigterm_sets_the_shutdown_flag_after_ports_are_opened() {
     shutdown::install().unwrap();
-    let prefix = format!("iox2s{}_", std::process::id());
-    let root = std::env::temp_dir().join(format!("ipc-shutdown-{}", std::process::id()));
-    let settings = IpcSettings {
-        config_file: Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/iceoryx2.toml"),
-        prefix: prefix.clone(),
-        root: root.clone(),
-    };
+    let domain = station_ipc::resources::ScratchDomain::new("sig");
+    let settings = domain.settings.clone();
     {
         let ipc = Ipc::new("shutdown_test", &settings).unwrap();
         let topic: Topic<[u8], station_msgs::CameraFrameHeader> =
@@ -29,8 +23,4 @@ fn sigterm_sets_the_shutdown_flag_after_ports_are_opened() {
         assert!(shutdown::requested(), "SIGTERM did not reach our handler");
         assert_eq!(shutdown::signal(), Some(nix::sys::signal::Signal::SIGTERM));
     }
-    for (path, _) in station_ipc::resources::shm_files(&prefix) {
-        let _ = std::fs::remove_file(path);
-    }
-    let _ = std::fs::remove_dir_all(root);
 }

@@ -89,7 +89,7 @@ mod tests {
         assert!(FixedStr::<4>::empty().is_empty());
         let mut w = FixedStr::<6>::empty();
         use core::fmt::Write;
-        write!(w, "{}-{}", 12, "abcdef").unwrap();
+        write!(w, "{}-abcdef", 12).unwrap();
         assert_eq!(w.as_str(), "12-abc");
     }
 }

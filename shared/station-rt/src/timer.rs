@@ -12,13 +12,11 @@ pub fn monotonic_ns() -> u64 {
 /// sleep, so the caller can look at its shutdown flag.
 pub fn sleep_until_ns(deadline_ns: u64) -> bool {
     let ts = TimeSpec::new((deadline_ns / 1_000_000_000) as i64, (deadline_ns % 1_000_000_000) as i64);
-    loop {
-        match clock_nanosleep(ClockId::CLOCK_MONOTONIC, ClockNanosleepFlags::TIMER_ABSTIME, &ts) {
-            Ok(_) => return true,
-            Err(nix::Error::EINTR) => return false,
-            // Other errors (EINVAL) cannot happen with a valid absolute time; retrying would spin.
-            Err(_) => return true,
-        }
+    match clock_nanosleep(ClockId::CLOCK_MONOTONIC, ClockNanosleepFlags::TIMER_ABSTIME, &ts) {
+        Ok(_) => true,
+        Err(nix::Error::EINTR) => false,
+        // Other errors (EINVAL) cannot happen with a valid absolute time; retrying would spin.
+        Err(_) => true,
     }
 }
 

@@ -118,6 +118,12 @@ impl Health {
         self.period_error.reset();
         self.window_start_ns = now_ns;
         self.window_iterations = 0;
-        self.next_beat_ns = now_ns + HEARTBEAT_INTERVAL_NS;
+        // Keep to the 10 Hz grid on average (a 30 Hz loop sees the deadline up to a frame late);
+        // after a long stall, restart the grid from now instead of bursting.
+        self.next_beat_ns = if now_ns < self.next_beat_ns + HEARTBEAT_INTERVAL_NS {
+            self.next_beat_ns + HEARTBEAT_INTERVAL_NS
+        } else {
+            now_ns + HEARTBEAT_INTERVAL_NS
+        };
     }
 }

@@ -105,7 +105,7 @@ fn size_name(bytes: usize) -> String {
     }
 }
 
-fn find<'a>(rows: &'a [Row], kind: Kind, mode: Mode, rate: Rate, payload: usize) -> Option<&'a Row> {
+fn find(rows: &[Row], kind: Kind, mode: Mode, rate: Rate, payload: usize) -> Option<&Row> {
     rows.iter().find(|r| r.transport == kind && r.mode == mode && r.rate == rate && r.payload_bytes == payload)
 }
 
