@@ -19,12 +19,28 @@ fn frames_arrive_at_the_configured_rate_with_increasing_sequence_and_correct_hea
     let station = TestStation::new(&cams);
     let orch = station.up();
     let ipc = station.node("test_reader");
-    assert!(wait_status(&ipc, START, all_ready).is_some(), "station did not become ready:\n{}", orch.log());
+    assert!(
+        wait_status(&ipc, START, all_ready).is_some(),
+        "station did not become ready:\n{}",
+        orch.log()
+    );
 
     for cam in &cams {
-        let spec = station.load().service(&cam.service()).unwrap().camera.clone().unwrap();
-        let sub = ipc.waiting_slice_subscriber(&station_msgs::camera_frame(cam.name, spec.max_readers)).unwrap();
-        let pf = if cam.pixel_format == "gray8" { PixelFormat::Gray8 } else { PixelFormat::Rgb8 };
+        let spec = station
+            .load()
+            .service(&cam.service())
+            .unwrap()
+            .camera
+            .clone()
+            .unwrap();
+        let sub = ipc
+            .waiting_slice_subscriber(&station_msgs::camera_frame(cam.name, spec.max_readers))
+            .unwrap();
+        let pf = if cam.pixel_format == "gray8" {
+            PixelFormat::Gray8
+        } else {
+            PixelFormat::Rgb8
+        };
         let format = FrameFormat::packed(cam.width, cam.height, pf);
         let period_ns = spec.period().as_nanos() as u64;
         // Drop the history sample and whatever queued before the window starts.
@@ -38,7 +54,12 @@ fn frames_arrive_at_the_configured_rate_with_increasing_sequence_and_correct_hea
             }
             while let Some(frame) = sub.receive().unwrap() {
                 let h = *frame.user_header();
-                assert_eq!((h.width, h.height, h.stride), (cam.width, cam.height, format.stride), "{}", cam.name);
+                assert_eq!(
+                    (h.width, h.height, h.stride),
+                    (cam.width, cam.height, format.stride),
+                    "{}",
+                    cam.name
+                );
                 assert_eq!(h.pixel_format(), Some(pf));
                 assert_eq!(frame.payload().len(), h.frame_bytes());
                 assert!(h.publish_ns >= h.exposure_ns && h.exposure_ns >= h.source_start_ns);
@@ -50,12 +71,25 @@ fn frames_arrive_at_the_configured_rate_with_increasing_sequence_and_correct_hea
         }
         let expected = cam.rate_hz * window.as_secs_f64();
         let got = frames.len() as f64;
-        assert!((got - expected).abs() <= expected * 0.2, "{}: {got} frames in 2 s, expected about {expected}", cam.name);
+        assert!(
+            (got - expected).abs() <= expected * 0.2,
+            "{}: {got} frames in 2 s, expected about {expected}",
+            cam.name
+        );
         for pair in frames.windows(2) {
-            assert_eq!(pair[1].seq, pair[0].seq + 1, "{}: sequence skipped", cam.name);
+            assert_eq!(
+                pair[1].seq,
+                pair[0].seq + 1,
+                "{}: sequence skipped",
+                cam.name
+            );
             let dt = pair[1].exposure_ns - pair[0].exposure_ns;
             // Exposures sit on the camera's absolute period grid (whole periods apart).
-            assert!(dt >= period_ns && dt % period_ns == 0, "{}: exposure step {dt} ns, period {period_ns}", cam.name);
+            assert!(
+                dt >= period_ns && dt % period_ns == 0,
+                "{}: exposure step {dt} ns, period {period_ns}",
+                cam.name
+            );
         }
     }
 }
@@ -66,8 +100,11 @@ fn a_killed_camera_is_restarted_within_500ms_and_an_open_subscriber_keeps_receiv
     let station = TestStation::new(std::slice::from_ref(&cam));
     let orch = station.up();
     let ipc = station.node("test_reader");
-    let status = wait_status(&ipc, START, all_ready).unwrap_or_else(|| panic!("not ready:\n{}", orch.log()));
-    let sub = ipc.waiting_slice_subscriber(&station_msgs::camera_frame(cam.name, 3)).unwrap();
+    let status =
+        wait_status(&ipc, START, all_ready).unwrap_or_else(|| panic!("not ready:\n{}", orch.log()));
+    let sub = ipc
+        .waiting_slice_subscriber(&station_msgs::camera_frame(cam.name, 3))
+        .unwrap();
     let deadline = Instant::now() + Duration::from_secs(5);
     let first_source = loop {
         sub.wait(Duration::from_millis(100));
@@ -105,16 +142,31 @@ fn a_killed_camera_is_restarted_within_500ms_and_an_open_subscriber_keeps_receiv
             }
             break (src, count + more);
         }
-        assert!(Instant::now() < deadline, "no frame from a restarted camera:\n{}", orch.log());
+        assert!(
+            Instant::now() < deadline,
+            "no frame from a restarted camera:\n{}",
+            orch.log()
+        );
     };
     let restart_ms = (new_source - killed_ns) as f64 / 1e6;
     assert!(restart_ms < 500.0, "camera back after {restart_ms:.0} ms");
-    assert!(frames_after >= 5, "only {frames_after} frames after the restart");
+    assert!(
+        frames_after >= 5,
+        "only {frames_after} frames after the restart"
+    );
     let status = wait_status(&ipc, Duration::from_secs(5), all_ready).unwrap();
-    let svc = status.services().iter().find(|s| s.name.as_str() == cam.service()).unwrap();
+    let svc = status
+        .services()
+        .iter()
+        .find(|s| s.name.as_str() == cam.service())
+        .unwrap();
     assert_eq!(svc.restarts, 1);
     assert_ne!(svc.pid, pid);
-    assert!(svc.last_error.as_str().contains("SIGKILL"), "{}", svc.last_error);
+    assert!(
+        svc.last_error.as_str().contains("SIGKILL"),
+        "{}",
+        svc.last_error
+    );
 }
 
 #[test]
@@ -132,10 +184,14 @@ fn after_the_orchestrator_is_killed_the_next_up_cleans_and_starts() {
     kill(Pid::from_raw(first.pid()), Signal::SIGSTOP).unwrap();
     kill(Pid::from_raw(camera_pid as i32), Signal::SIGKILL).unwrap();
     kill(Pid::from_raw(first.pid()), Signal::SIGKILL).unwrap();
-    first.wait_exit(Duration::from_secs(5)).expect("orchestrator gone");
+    first
+        .wait_exit(Duration::from_secs(5))
+        .expect("orchestrator gone");
     // SIGKILL is delivered asynchronously: wait until both nodes read as dead.
     let both_dead = |nodes: &[station_ipc::resources::NodeInfo]| {
-        ["orchestrator", cam.service().as_str()].iter().all(|name| nodes.iter().any(|n| n.name == *name && !n.alive))
+        ["orchestrator", cam.service().as_str()]
+            .iter()
+            .all(|name| nodes.iter().any(|n| n.name == *name && !n.alive))
     };
     let deadline = Instant::now() + Duration::from_secs(5);
     let mut nodes = station_ipc::resources::list_nodes(&station.config()).unwrap();
@@ -149,38 +205,84 @@ fn after_the_orchestrator_is_killed_the_next_up_cleans_and_starts() {
     let mut second = station.up();
     // No node of the test's own before the orchestrator is up: iceoryx2 cleans dead nodes when a
     // node is created, and this test is about the orchestrator doing it.
-    assert!(second.wait_for_log("all 1 services ready", START), "{}", second.log());
+    assert!(
+        second.wait_for_log("all 1 services ready", START),
+        "{}",
+        second.log()
+    );
     let ipc = station.node("test_reader2");
-    let status = wait_status(&ipc, START, all_ready).unwrap_or_else(|| panic!("second up did not start:\n{}", second.log()));
+    let status = wait_status(&ipc, START, all_ready)
+        .unwrap_or_else(|| panic!("second up did not start:\n{}", second.log()));
     assert_eq!(status.orchestrator_pid as i32, second.pid());
-    assert!(second.log().contains("removed stale resources of dead node(s)"), "{}", second.log());
+    assert!(
+        second
+            .log()
+            .contains("removed stale resources of dead node(s)"),
+        "{}",
+        second.log()
+    );
     let nodes = station_ipc::resources::list_nodes(&station.config()).unwrap();
-    assert!(nodes.iter().all(|n| n.alive), "dead nodes remain: {nodes:?}");
+    assert!(
+        nodes.iter().all(|n| n.alive),
+        "dead nodes remain: {nodes:?}"
+    );
     drop(ipc);
-    assert!(second.terminate().is_some_and(|s| s.success()), "{}", second.log());
+    assert!(
+        second.terminate().is_some_and(|s| s.success()),
+        "{}",
+        second.log()
+    );
     assert!(station.shm_files().is_empty(), "{:?}", station.shm_files());
 }
 
 #[test]
 fn down_stops_every_service_and_leaves_no_iceoryx2_file() {
-    let cams = [TestCamera::new("a", 160, 120, 30.0), TestCamera::new("b", 160, 120, 30.0)];
+    let cams = [
+        TestCamera::new("a", 160, 120, 30.0),
+        TestCamera::new("b", 160, 120, 30.0),
+    ];
     let station = TestStation::new(&cams);
     let mut orch = station.up();
     {
         let ipc = station.node("test_reader");
-        assert!(wait_status(&ipc, START, all_ready).is_some(), "{}", orch.log());
+        assert!(
+            wait_status(&ipc, START, all_ready).is_some(),
+            "{}",
+            orch.log()
+        );
         assert!(!station.shm_files().is_empty());
     }
-    let out = std::process::Command::new(bin("orchestrator")).arg("down").arg(&station.file).output().unwrap();
-    assert!(out.status.success(), "down failed: {}", String::from_utf8_lossy(&out.stderr));
-    let status = orch.wait_exit(Duration::from_secs(10)).expect("orchestrator exits after down");
+    let out = std::process::Command::new(bin("orchestrator"))
+        .arg("down")
+        .arg(&station.file)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "down failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let status = orch
+        .wait_exit(Duration::from_secs(10))
+        .expect("orchestrator exits after down");
     assert!(status.success(), "{}", orch.log());
     let log = orch.log();
     // Reverse order: b was started after a, so it stops first.
-    let (stop_a, stop_b) = (log.find("stopped camera_a").unwrap(), log.find("stopped camera_b").unwrap());
+    let (stop_a, stop_b) = (
+        log.find("stopped camera_a").unwrap(),
+        log.find("stopped camera_b").unwrap(),
+    );
     assert!(stop_b < stop_a, "{log}");
-    assert!(station.shm_files().is_empty(), "left in /dev/shm: {:?}", station.shm_files());
-    assert!(station.root_files().is_empty(), "left under the root: {:?}", station.root_files());
+    assert!(
+        station.shm_files().is_empty(),
+        "left in /dev/shm: {:?}",
+        station.shm_files()
+    );
+    assert!(
+        station.root_files().is_empty(),
+        "left under the root: {:?}",
+        station.root_files()
+    );
 }
 
 #[test]
@@ -196,7 +298,9 @@ fn losing_a_critical_service_stops_the_station() {
     };
     let pid = service_pid(&status, &critical.service()).unwrap();
     kill(Pid::from_raw(pid as i32), Signal::SIGKILL).unwrap();
-    let exit = orch.wait_exit(Duration::from_secs(10)).expect("orchestrator stops the station");
+    let exit = orch
+        .wait_exit(Duration::from_secs(10))
+        .expect("orchestrator stops the station");
     assert!(!exit.success());
     let log = orch.log();
     assert!(log.contains("critical service camera_crit"), "{log}");
@@ -207,10 +311,16 @@ fn losing_a_critical_service_stops_the_station() {
 #[test]
 fn a_malformed_station_file_starts_nothing_and_names_file_line_and_field() {
     let station = TestStation::new(&[TestCamera::new("x", 160, 120, 30.0)]);
-    let text = std::fs::read_to_string(&station.file).unwrap().replace("rate_hz = 30", "rate_hz = 0");
+    let text = std::fs::read_to_string(&station.file)
+        .unwrap()
+        .replace("rate_hz = 30", "rate_hz = 0");
     std::fs::write(&station.file, &text).unwrap();
     let line = text.lines().position(|l| l.starts_with("rate_hz")).unwrap() + 1;
-    let out = std::process::Command::new(bin("orchestrator")).arg("up").arg(&station.file).output().unwrap();
+    let out = std::process::Command::new(bin("orchestrator"))
+        .arg("up")
+        .arg(&station.file)
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains(&format!("station.toml:{line}:")), "{err}");
@@ -231,14 +341,31 @@ fn the_default_station_sized_shared_memory_stays_under_128_mib() {
     let orch = station.up();
     let ipc = station.node("test_reader");
     // A reader on every camera, as the policy and recorder will be.
-    let readers: Vec<_> = cams.iter().map(|c| ipc.slice_subscriber(&station_msgs::camera_frame(c.name, 3)).unwrap()).collect();
-    let status = wait_status(&ipc, START, |s| all_ready(s) && s.shm_total_bytes > 0 && s.services().iter().all(|x| x.shm_mapped_bytes > 0))
-        .unwrap_or_else(|| panic!("{}", orch.log()));
+    let readers: Vec<_> = cams
+        .iter()
+        .map(|c| {
+            ipc.slice_subscriber(&station_msgs::camera_frame(c.name, 3))
+                .unwrap()
+        })
+        .collect();
+    let status = wait_status(&ipc, START, |s| {
+        all_ready(s) && s.shm_total_bytes > 0 && s.services().iter().all(|x| x.shm_mapped_bytes > 0)
+    })
+    .unwrap_or_else(|| panic!("{}", orch.log()));
     let total = status.shm_total_bytes;
-    assert!(total < 128 << 20, "station holds {} MiB of shared memory", total >> 20);
+    assert!(
+        total < 128 << 20,
+        "station holds {} MiB of shared memory",
+        total >> 20
+    );
     // Each camera at least maps its own frames.
     for s in status.services() {
-        assert!(s.shm_mapped_bytes >= 640 * 480 * 3, "{} maps {} bytes", s.name, s.shm_mapped_bytes);
+        assert!(
+            s.shm_mapped_bytes >= 640 * 480 * 3,
+            "{} maps {} bytes",
+            s.name,
+            s.shm_mapped_bytes
+        );
         assert_eq!(s.state, SupervisedState::Ready as u32);
     }
     drop(readers);

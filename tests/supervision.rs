@@ -10,13 +10,20 @@ use std::time::Duration;
 const START: Duration = Duration::from_secs(20);
 
 fn state_of(status: &station_msgs::OrchestratorStatus, service: &str) -> Option<SupervisedState> {
-    status.services().iter().find(|s| s.name.as_str() == service).and_then(|s| SupervisedState::from_code(s.state))
+    status
+        .services()
+        .iter()
+        .find(|s| s.name.as_str() == service)
+        .and_then(|s| SupervisedState::from_code(s.state))
 }
 
 #[test]
 fn a_hung_service_is_declared_unresponsive_killed_and_restarted() {
     let cam = TestCamera::new("hung", 160, 120, 30.0);
-    let station = TestStation::with_station_fields(std::slice::from_ref(&cam), "heartbeat_timeout_ms = 400\n");
+    let station = TestStation::with_station_fields(
+        std::slice::from_ref(&cam),
+        "heartbeat_timeout_ms = 400\n",
+    );
     let orch = station.up();
     let ipc = station.node("test_reader");
     let status = wait_status(&ipc, START, all_ready).unwrap_or_else(|| panic!("{}", orch.log()));
@@ -27,11 +34,18 @@ fn a_hung_service_is_declared_unresponsive_killed_and_restarted() {
         all_ready(s) && service_pid(s, &cam.service()).is_some_and(|p| p != pid)
     })
     .unwrap_or_else(|| panic!("not restarted:\n{}", orch.log()));
-    let svc = restarted.services().iter().find(|s| s.name.as_str() == cam.service()).unwrap();
+    let svc = restarted
+        .services()
+        .iter()
+        .find(|s| s.name.as_str() == cam.service())
+        .unwrap();
     assert_eq!(svc.restarts, 1);
     assert!(orch.log().contains("no heartbeat for"), "{}", orch.log());
     // The hung process was killed, not left behind.
-    assert!(kill(Pid::from_raw(pid as i32), None).is_err(), "hung pid {pid} still exists");
+    assert!(
+        kill(Pid::from_raw(pid as i32), None).is_err(),
+        "hung pid {pid} still exists"
+    );
 }
 
 #[test]
@@ -44,10 +58,19 @@ fn on_failure_does_not_restart_a_clean_exit_and_never_does_not_restart_a_crash()
     let orch = station.up();
     let ipc = station.node("test_reader");
     let status = wait_status(&ipc, START, all_ready).unwrap_or_else(|| panic!("{}", orch.log()));
-    kill(Pid::from_raw(service_pid(&status, &clean.service()).unwrap() as i32), Signal::SIGTERM).unwrap();
-    kill(Pid::from_raw(service_pid(&status, &crash.service()).unwrap() as i32), Signal::SIGKILL).unwrap();
+    kill(
+        Pid::from_raw(service_pid(&status, &clean.service()).unwrap() as i32),
+        Signal::SIGTERM,
+    )
+    .unwrap();
+    kill(
+        Pid::from_raw(service_pid(&status, &crash.service()).unwrap() as i32),
+        Signal::SIGKILL,
+    )
+    .unwrap();
     let after = wait_status(&ipc, Duration::from_secs(10), |s| {
-        state_of(s, &clean.service()) == Some(SupervisedState::Stopped) && state_of(s, &crash.service()) == Some(SupervisedState::Failed)
+        state_of(s, &clean.service()) == Some(SupervisedState::Stopped)
+            && state_of(s, &crash.service()) == Some(SupervisedState::Failed)
     })
     .unwrap_or_else(|| panic!("{}", orch.log()));
     std::thread::sleep(Duration::from_millis(500));
@@ -56,7 +79,16 @@ fn on_failure_does_not_restart_a_clean_exit_and_never_does_not_restart_a_crash()
         assert_eq!(s.restarts, 0, "{} was restarted", s.name);
         assert_eq!(s.pid, 0);
     }
-    assert_eq!(after.services().iter().find(|s| s.name.as_str() == clean.service()).unwrap().last_error.as_str(), "exited cleanly");
+    assert_eq!(
+        after
+            .services()
+            .iter()
+            .find(|s| s.name.as_str() == clean.service())
+            .unwrap()
+            .last_error
+            .as_str(),
+        "exited cleanly"
+    );
 }
 
 #[test]
@@ -64,50 +96,95 @@ fn the_restart_cap_stops_a_service_that_keeps_dying() {
     let cam = TestCamera::new("flaky", 160, 120, 30.0);
     let station = TestStation::new(std::slice::from_ref(&cam));
     // At most two restarts in a row.
-    let text = std::fs::read_to_string(&station.file).unwrap().replace("max_restarts = 20", "max_restarts = 2");
+    let text = std::fs::read_to_string(&station.file)
+        .unwrap()
+        .replace("max_restarts = 20", "max_restarts = 2");
     std::fs::write(&station.file, text).unwrap();
     let orch = station.up();
     let ipc = station.node("test_reader");
     let mut last_pid = 0;
     for round in 0..3 {
-        let status = wait_status(&ipc, START, |s| all_ready(s) && service_pid(s, &cam.service()).is_some_and(|p| p != last_pid))
-            .unwrap_or_else(|| panic!("round {round}:\n{}", orch.log()));
+        let status = wait_status(&ipc, START, |s| {
+            all_ready(s) && service_pid(s, &cam.service()).is_some_and(|p| p != last_pid)
+        })
+        .unwrap_or_else(|| panic!("round {round}:\n{}", orch.log()));
         last_pid = service_pid(&status, &cam.service()).unwrap();
         kill(Pid::from_raw(last_pid as i32), Signal::SIGKILL).unwrap();
     }
-    let failed = wait_status(&ipc, Duration::from_secs(10), |s| state_of(s, &cam.service()) == Some(SupervisedState::Failed))
-        .unwrap_or_else(|| panic!("{}", orch.log()));
+    let failed = wait_status(&ipc, Duration::from_secs(10), |s| {
+        state_of(s, &cam.service()) == Some(SupervisedState::Failed)
+    })
+    .unwrap_or_else(|| panic!("{}", orch.log()));
     let svc = &failed.services()[0];
     assert_eq!(svc.restarts, 2);
-    assert!(svc.last_error.as_str().contains("gave up after 2 restarts"), "{}", svc.last_error);
+    assert!(
+        svc.last_error.as_str().contains("gave up after 2 restarts"),
+        "{}",
+        svc.last_error
+    );
 }
 
 #[test]
 fn status_prints_every_service_and_topics_shows_rates_and_ages() {
-    let cams = [TestCamera::new("left", 160, 120, 30.0), TestCamera::new("right", 160, 120, 15.0)];
+    let cams = [
+        TestCamera::new("left", 160, 120, 30.0),
+        TestCamera::new("right", 160, 120, 15.0),
+    ];
     let station = TestStation::new(&cams);
     let orch = station.up();
     {
         let ipc = station.node("test_reader");
         wait_status(&ipc, START, all_ready).unwrap_or_else(|| panic!("{}", orch.log()));
     }
-    let out = Command::new(bin("orchestrator")).arg("status").arg(&station.file).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = Command::new(bin("orchestrator"))
+        .arg("status")
+        .arg(&station.file)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let table = String::from_utf8_lossy(&out.stdout);
-    for header in ["SERVICE", "PID", "STATE", "UPTIME", "RESTARTS", "RATE Hz", "LAT p50", "SHM", "LAST ERROR"] {
+    for header in [
+        "SERVICE",
+        "PID",
+        "STATE",
+        "UPTIME",
+        "RESTARTS",
+        "RATE Hz",
+        "LAT p50",
+        "SHM",
+        "LAST ERROR",
+    ] {
         assert!(table.contains(header), "{header} missing:\n{table}");
     }
     for cam in &cams {
-        let line = table.lines().find(|l| l.starts_with(&cam.service())).unwrap_or_else(|| panic!("{table}"));
+        let line = table
+            .lines()
+            .find(|l| l.starts_with(&cam.service()))
+            .unwrap_or_else(|| panic!("{table}"));
         assert!(line.contains("ready"), "{line}");
     }
 
-    let out = Command::new(bin("orchestrator")).args(["status", "--topics", "--window", "1.5"]).arg(&station.file).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = Command::new(bin("orchestrator"))
+        .args(["status", "--topics", "--window", "1.5"])
+        .arg(&station.file)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let table = String::from_utf8_lossy(&out.stdout);
     for cam in &cams {
         let topic = format!("camera/{}/frame/v1", cam.name);
-        let line = table.lines().find(|l| l.starts_with(&topic)).unwrap_or_else(|| panic!("{topic} missing:\n{table}"));
+        let line = table
+            .lines()
+            .find(|l| l.starts_with(&topic))
+            .unwrap_or_else(|| panic!("{topic} missing:\n{table}"));
         let rate: f64 = line.split_whitespace().nth(2).unwrap().parse().unwrap();
         assert!((rate - cam.rate_hz).abs() < cam.rate_hz * 0.25, "{line}");
     }
@@ -117,9 +194,17 @@ fn status_prints_every_service_and_topics_shows_rates_and_ages() {
 #[test]
 fn status_without_a_running_orchestrator_says_so() {
     let station = TestStation::new(&[TestCamera::new("idle", 160, 120, 30.0)]);
-    let out = Command::new(bin("orchestrator")).arg("status").arg(&station.file).output().unwrap();
+    let out = Command::new(bin("orchestrator"))
+        .arg("status")
+        .arg(&station.file)
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("no orchestrator is running station"), "{err}");
-    assert!(station.shm_files().is_empty(), "status left files: {:?}", station.shm_files());
+    assert!(
+        station.shm_files().is_empty(),
+        "status left files: {:?}",
+        station.shm_files()
+    );
 }

@@ -21,18 +21,33 @@ pub fn load_station(path: &Path) -> anyhow::Result<Station> {
 /// Service binaries are looked up beside the orchestrator's own executable first: a station
 /// runs the build it was started from.
 pub fn binary_dirs() -> Vec<PathBuf> {
-    std::env::current_exe().ok().and_then(|exe| exe.parent().map(PathBuf::from)).into_iter().collect()
+    std::env::current_exe()
+        .ok()
+        .and_then(|exe| exe.parent().map(PathBuf::from))
+        .into_iter()
+        .collect()
 }
 
 pub fn ipc_settings(station: &Station) -> IpcSettings {
-    IpcSettings { config_file: station.iceoryx2_config.clone(), prefix: station.ipc_prefix.clone(), root: station.ipc_root.clone() }
+    IpcSettings {
+        config_file: station.iceoryx2_config.clone(),
+        prefix: station.ipc_prefix.clone(),
+        root: station.ipc_root.clone(),
+    }
 }
 
 /// Runs a command-line tool (`status`, `down`) on a short-lived node of its own, and removes
 /// the station's last iceoryx2 file afterwards if the tool was alone (no station running).
-pub fn with_cli_node<T>(station: &Station, what: &str, f: impl FnOnce(&Ipc) -> anyhow::Result<T>) -> anyhow::Result<T> {
-    let ipc = Ipc::new(&format!("orchestrator_{what}_{}", std::process::id()), &ipc_settings(station))
-        .with_context(|| format!("station {}", station.path.display()))?;
+pub fn with_cli_node<T>(
+    station: &Station,
+    what: &str,
+    f: impl FnOnce(&Ipc) -> anyhow::Result<T>,
+) -> anyhow::Result<T> {
+    let ipc = Ipc::new(
+        &format!("orchestrator_{what}_{}", std::process::id()),
+        &ipc_settings(station),
+    )
+    .with_context(|| format!("station {}", station.path.display()))?;
     let result = f(&ipc);
     let config = ipc.config().clone();
     drop(ipc);

@@ -6,7 +6,10 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "orchestrator", about = "Starts, watches, restarts and stops the station's processes")]
+#[command(
+    name = "orchestrator",
+    about = "Starts, watches, restarts and stops the station's processes"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -43,8 +46,16 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Up { station } => supervisor::up(&station),
         Command::Down { station } => down::down(&station),
-        Command::Status { station, topics: false, .. } => status::print_status(&station),
-        Command::Status { station, topics: true, window } => status::print_topics(&station, window),
+        Command::Status {
+            station,
+            topics: false,
+            ..
+        } => status::print_status(&station),
+        Command::Status {
+            station,
+            topics: true,
+            window,
+        } => status::print_topics(&station, window),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

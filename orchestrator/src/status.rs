@@ -11,7 +11,11 @@ use std::time::{Duration, Instant};
 
 /// Waits for the orchestrator's latest status (it publishes with history, so a new reader gets
 /// the last table at once, or with its next publication).
-pub fn fetch_status(ipc: &Ipc, station: &Station, timeout: Duration) -> anyhow::Result<OrchestratorStatus> {
+pub fn fetch_status(
+    ipc: &Ipc,
+    station: &Station,
+    timeout: Duration,
+) -> anyhow::Result<OrchestratorStatus> {
     let sub = ipc.subscriber(&station_msgs::orchestrator_status())?;
     let deadline = Instant::now() + timeout;
     while Instant::now() < deadline {
@@ -20,12 +24,18 @@ pub fn fetch_status(ipc: &Ipc, station: &Station, timeout: Duration) -> anyhow::
         }
         std::thread::sleep(Duration::from_millis(10));
     }
-    bail!("no orchestrator is running station {} (no status within {} ms)", station.path.display(), timeout.as_millis())
+    bail!(
+        "no orchestrator is running station {} (no status within {} ms)",
+        station.path.display(),
+        timeout.as_millis()
+    )
 }
 
 pub fn print_status(station_path: &Path) -> anyhow::Result<()> {
     let station = load_station(station_path)?;
-    let status = with_cli_node(&station, "status", |ipc| fetch_status(ipc, &station, Duration::from_secs(2)))?;
+    let status = with_cli_node(&station, "status", |ipc| {
+        fetch_status(ipc, &station, Duration::from_secs(2))
+    })?;
     print!("{}", format_status(&status, monotonic_ns()));
     Ok(())
 }
@@ -40,16 +50,33 @@ pub fn format_status(status: &OrchestratorStatus, now_ns: u64) -> String {
     );
     out += &format!(
         "{:<24} {:>7} {:<12} {:>9} {:>8} {:>9} {:>10} {:>10} {:>9}  {}\n",
-        "SERVICE", "PID", "STATE", "UPTIME", "RESTARTS", "RATE Hz", "LAT p50", "LAT p99", "SHM", "LAST ERROR"
+        "SERVICE",
+        "PID",
+        "STATE",
+        "UPTIME",
+        "RESTARTS",
+        "RATE Hz",
+        "LAT p50",
+        "LAT p99",
+        "SHM",
+        "LAST ERROR"
     );
     for s in status.services() {
         let state = SupervisedState::from_code(s.state).map_or("?", |s| s.label());
-        let uptime = if s.started_ns > 0 { human_ns(now_ns.saturating_sub(s.started_ns)) } else { "-".into() };
+        let uptime = if s.started_ns > 0 {
+            human_ns(now_ns.saturating_sub(s.started_ns))
+        } else {
+            "-".into()
+        };
         let critical = if s.critical != 0 { "*" } else { "" };
         out += &format!(
             "{:<24} {:>7} {:<12} {:>9} {:>8} {:>9.1} {:>10} {:>10} {:>9}  {}\n",
             format!("{}{critical}", s.name),
-            if s.pid > 0 { s.pid.to_string() } else { "-".into() },
+            if s.pid > 0 {
+                s.pid.to_string()
+            } else {
+                "-".into()
+            },
             state,
             uptime,
             s.restarts,
@@ -103,14 +130,24 @@ impl TopicTally {
 }
 
 /// Watches every topic of the station for `window`.
-pub fn watch_topics(ipc: &Ipc, station: &Station, window: Duration) -> anyhow::Result<Vec<TopicReport>> {
+pub fn watch_topics(
+    ipc: &Ipc,
+    station: &Station,
+    window: Duration,
+) -> anyhow::Result<Vec<TopicReport>> {
     let mut frames = Vec::new();
     for (_, cam) in station.cameras() {
-        frames.push((ipc.slice_subscriber(&station_msgs::camera_frame(&cam.name, cam.max_readers))?, TopicTally::default()));
+        frames.push((
+            ipc.slice_subscriber(&station_msgs::camera_frame(&cam.name, cam.max_readers))?,
+            TopicTally::default(),
+        ));
     }
     let mut beats = Vec::new();
     for svc in &station.services {
-        beats.push((ipc.subscriber(&station_msgs::heartbeat(&svc.name))?, TopicTally::default()));
+        beats.push((
+            ipc.subscriber(&station_msgs::heartbeat(&svc.name))?,
+            TopicTally::default(),
+        ));
     }
     let status = ipc.subscriber(&station_msgs::orchestrator_status())?;
     let mut status_tally = TopicTally::default();
@@ -156,8 +193,13 @@ pub fn watch_topics(ipc: &Ipc, station: &Station, window: Duration) -> anyhow::R
 pub fn print_topics(station_path: &Path, window_s: f64) -> anyhow::Result<()> {
     let station = load_station(station_path)?;
     let window = Duration::from_secs_f64(window_s.max(0.1));
-    let reports = with_cli_node(&station, "topics", |ipc| watch_topics(ipc, &station, window))?;
-    println!("{:<36} {:>8} {:>9} {:>10} {:>6} {:>9} {:>10}", "TOPIC", "SAMPLES", "RATE Hz", "AGE", "GAPS", "RESTARTS", "PAYLOAD");
+    let reports = with_cli_node(&station, "topics", |ipc| {
+        watch_topics(ipc, &station, window)
+    })?;
+    println!(
+        "{:<36} {:>8} {:>9} {:>10} {:>6} {:>9} {:>10}",
+        "TOPIC", "SAMPLES", "RATE Hz", "AGE", "GAPS", "RESTARTS", "PAYLOAD"
+    );
     for r in reports {
         println!(
             "{:<36} {:>8} {:>9.1} {:>10} {:>6} {:>9} {:>10}",

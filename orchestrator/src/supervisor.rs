@@ -12,7 +12,10 @@ use nix::unistd::Pid;
 use station_config::{RestartPolicy, ServiceSpec, Station};
 use station_ipc::resources::{self, list_nodes, remove_dead_nodes};
 use station_ipc::{Ipc, Publisher, Subscriber, shutdown};
-use station_msgs::{Heartbeat, MAX_SERVICES, OrchestratorStatus, ServiceState, ServiceStatus, SupervisedState, monotonic_ns};
+use station_msgs::{
+    Heartbeat, MAX_SERVICES, OrchestratorStatus, ServiceState, ServiceStatus, SupervisedState,
+    monotonic_ns,
+};
 use std::io::{BufRead, BufReader};
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::Path;
@@ -62,11 +65,20 @@ pub fn up(station_path: &Path) -> anyhow::Result<()> {
 
     prepare_clean_slate(&station, &config)?;
     let ipc = Ipc::with_config(ORCHESTRATOR_NODE, &config)?;
-    let status_pub = ipc.publisher(&station_msgs::orchestrator_status()).with_context(|| {
-        format!("station {}: is another orchestrator running it?", station.path.display())
-    })?;
+    let status_pub = ipc
+        .publisher(&station_msgs::orchestrator_status())
+        .with_context(|| {
+            format!(
+                "station {}: is another orchestrator running it?",
+                station.path.display()
+            )
+        })?;
     if station.services.len() > MAX_SERVICES {
-        bail!("{}: {} services, at most {MAX_SERVICES} are supported", station.path.display(), station.services.len());
+        bail!(
+            "{}: {} services, at most {MAX_SERVICES} are supported",
+            station.path.display(),
+            station.services.len()
+        );
     }
 
     let mut services = Vec::with_capacity(station.services.len());
@@ -90,13 +102,33 @@ pub fn up(station_path: &Path) -> anyhow::Result<()> {
             shm_mapped_bytes: 0,
         });
     }
-    println!("orchestrator: station {} ({} services) from {}", station.name, services.len(), station.path.display());
+    println!(
+        "orchestrator: station {} ({} services) from {}",
+        station.name,
+        services.len(),
+        station.path.display()
+    );
 
-    let mut sup = Supervisor { station, config, services, status_pub, launch_order: Vec::new(), started_ns: monotonic_ns(), status_seq: 0, shm_total: 0 };
+    let mut sup = Supervisor {
+        station,
+        config,
+        services,
+        status_pub,
+        launch_order: Vec::new(),
+        started_ns: monotonic_ns(),
+        status_seq: 0,
+        shm_total: 0,
+    };
     let exit = sup.run();
     sup.stop_all();
     sup.publish_status();
-    let Supervisor { station, config, status_pub, services, .. } = sup;
+    let Supervisor {
+        station,
+        config,
+        status_pub,
+        services,
+        ..
+    } = sup;
     drop(status_pub);
     drop(services);
     drop(ipc);
@@ -110,10 +142,20 @@ pub fn up(station_path: &Path) -> anyhow::Result<()> {
 
 /// Refuses to start beside a live orchestrator, stops services a dead one left running, and
 /// removes the nodes and shared memory that dead processes left.
-fn prepare_clean_slate(station: &Station, config: &station_ipc::iceoryx2::config::Config) -> anyhow::Result<()> {
+fn prepare_clean_slate(
+    station: &Station,
+    config: &station_ipc::iceoryx2::config::Config,
+) -> anyhow::Result<()> {
     let nodes = list_nodes(config)?;
-    if let Some(live) = nodes.iter().find(|n| n.alive && n.name == ORCHESTRATOR_NODE) {
-        bail!("station {} is already run by orchestrator pid {}", station.path.display(), live.pid.unwrap_or(0));
+    if let Some(live) = nodes
+        .iter()
+        .find(|n| n.alive && n.name == ORCHESTRATOR_NODE)
+    {
+        bail!(
+            "station {} is already run by orchestrator pid {}",
+            station.path.display(),
+            live.pid.unwrap_or(0)
+        );
     }
     // Services of a killed orchestrator get SIGTERM from the kernel (parent-death signal); give
     // them the stop timeout to go, then make sure.
@@ -123,7 +165,10 @@ fn prepare_clean_slate(station: &Station, config: &station_ipc::iceoryx2::config
         .filter_map(|n| n.pid)
         .collect();
     if !leftovers.is_empty() {
-        println!("orchestrator: stopping {} service process(es) left by an earlier run", leftovers.len());
+        println!(
+            "orchestrator: stopping {} service process(es) left by an earlier run",
+            leftovers.len()
+        );
         for &pid in &leftovers {
             let _ = kill(Pid::from_raw(pid), Signal::SIGTERM);
         }
@@ -140,7 +185,10 @@ fn prepare_clean_slate(station: &Station, config: &station_ipc::iceoryx2::config
     }
     let cleanup = remove_dead_nodes(config, None)?;
     if !cleanup.removed.is_empty() {
-        println!("orchestrator: removed stale resources of dead node(s): {}", cleanup.removed.join(", "));
+        println!(
+            "orchestrator: removed stale resources of dead node(s): {}",
+            cleanup.removed.join(", ")
+        );
     }
     for failure in &cleanup.failed {
         eprintln!("orchestrator: warning: could not clean dead node {failure}");
@@ -168,7 +216,10 @@ fn finish_clean(station: &Station, config: &station_ipc::iceoryx2::config::Confi
             files.len()
         );
     } else {
-        println!("orchestrator: station {} stopped, no iceoryx2 file left", station.name);
+        println!(
+            "orchestrator: station {} stopped, no iceoryx2 file left",
+            station.name
+        );
     }
 }
 
@@ -196,7 +247,10 @@ impl Supervisor {
         let mut announced_ready = false;
         loop {
             if shutdown::requested() {
-                println!("orchestrator: {} received, stopping the station", shutdown::signal().map_or("stop request".into(), |s| s.to_string()));
+                println!(
+                    "orchestrator: {} received, stopping the station",
+                    shutdown::signal().map_or("stop request".into(), |s| s.to_string())
+                );
                 return Exit::Requested;
             }
             let now = Instant::now();
@@ -216,7 +270,12 @@ impl Supervisor {
                 self.publish_status();
                 next_status = now + STATUS_PERIOD;
             }
-            if !announced_ready && self.services.iter().all(|s| s.state == SupervisedState::Ready) {
+            if !announced_ready
+                && self
+                    .services
+                    .iter()
+                    .all(|s| s.state == SupervisedState::Ready)
+            {
                 announced_ready = true;
                 println!("orchestrator: all {} services ready", self.services.len());
             }
@@ -231,16 +290,19 @@ impl Supervisor {
             if self.services[i].state != SupervisedState::Pending {
                 continue;
             }
-            let deps_ready = self.services[i]
-                .spec
-                .depends_on
-                .iter()
-                .all(|d| self.services.iter().any(|s| &s.spec.name == d && s.state == SupervisedState::Ready));
+            let deps_ready = self.services[i].spec.depends_on.iter().all(|d| {
+                self.services
+                    .iter()
+                    .any(|s| &s.spec.name == d && s.state == SupervisedState::Ready)
+            });
             if !deps_ready {
                 continue;
             }
             if let Err(e) = self.spawn(i) {
-                return Some(Exit::StartupFailed(format!("{}: {e:#}", self.services[i].spec.name)));
+                return Some(Exit::StartupFailed(format!(
+                    "{}: {e:#}",
+                    self.services[i].spec.name
+                )));
             }
             self.launch_order.push(i);
         }
@@ -278,7 +340,9 @@ impl Supervisor {
                 Ok(())
             });
         }
-        let mut child = cmd.spawn().with_context(|| format!("cannot start {}", spec.binary.display()))?;
+        let mut child = cmd
+            .spawn()
+            .with_context(|| format!("cannot start {}", spec.binary.display()))?;
         forward_output(&spec.name, &mut child);
         svc.pid = child.id();
         svc.child = Some(child);
@@ -323,13 +387,23 @@ impl Supervisor {
 
         match svc.state {
             SupervisedState::Starting => {
-                if svc.last_beat.is_some_and(|b| b.state == ServiceState::Ready as u32) {
+                if svc
+                    .last_beat
+                    .is_some_and(|b| b.state == ServiceState::Ready as u32)
+                {
                     svc.state = SupervisedState::Ready;
                     svc.was_ready = true;
                     let took = svc.started.map_or(Duration::ZERO, |s| now - s);
-                    println!("orchestrator: {} ready after {}", svc.spec.name, human_ns(took.as_nanos() as u64));
+                    println!(
+                        "orchestrator: {} ready after {}",
+                        svc.spec.name,
+                        human_ns(took.as_nanos() as u64)
+                    );
                 } else if svc.started.is_some_and(|s| now - s > ready_timeout) {
-                    let why = format!("did not report ready within {} ms", ready_timeout.as_millis());
+                    let why = format!(
+                        "did not report ready within {} ms",
+                        ready_timeout.as_millis()
+                    );
                     return self.kill_and_lose(i, why);
                 }
             }
@@ -341,19 +415,21 @@ impl Supervisor {
                     return self.kill_and_lose(i, why);
                 }
             }
-            SupervisedState::Backoff
-                if svc.restart_at.is_some_and(|t| now >= t) => {
-                    // A killed predecessor cannot remove its own node: do it before the new
-                    // process opens the same services.
-                    if let Err(e) = remove_dead_nodes(&self.config, Some(&self.services[i].spec.name)) {
-                        eprintln!("orchestrator: warning: cleaning {}: {e}", self.services[i].spec.name);
-                    }
-                    self.services[i].restarts += 1;
-                    if let Err(e) = self.spawn(i) {
-                        let why = format!("restart failed: {e:#}");
-                        return self.lost(i, why, false);
-                    }
+            SupervisedState::Backoff if svc.restart_at.is_some_and(|t| now >= t) => {
+                // A killed predecessor cannot remove its own node: do it before the new
+                // process opens the same services.
+                if let Err(e) = remove_dead_nodes(&self.config, Some(&self.services[i].spec.name)) {
+                    eprintln!(
+                        "orchestrator: warning: cleaning {}: {e}",
+                        self.services[i].spec.name
+                    );
                 }
+                self.services[i].restarts += 1;
+                if let Err(e) = self.spawn(i) {
+                    let why = format!("restart failed: {e:#}");
+                    return self.lost(i, why, false);
+                }
+            }
             _ => {}
         }
         None
@@ -393,20 +469,37 @@ impl Supervisor {
             RestartPolicy::Always => true,
         };
         if !wants_restart {
-            svc.state = if success { SupervisedState::Stopped } else { SupervisedState::Failed };
+            svc.state = if success {
+                SupervisedState::Stopped
+            } else {
+                SupervisedState::Failed
+            };
             return None;
         }
         if svc.consecutive_failures >= restart.max_restarts {
             svc.state = SupervisedState::Failed;
-            svc.last_error = format!("{why}; gave up after {} restarts in a row", restart.max_restarts);
-            eprintln!("orchestrator: {name}: restart cap of {} reached, not restarting", restart.max_restarts);
+            svc.last_error = format!(
+                "{why}; gave up after {} restarts in a row",
+                restart.max_restarts
+            );
+            eprintln!(
+                "orchestrator: {name}: restart cap of {} reached, not restarting",
+                restart.max_restarts
+            );
             return None;
         }
-        let delay = backoff(restart.backoff_initial, restart.backoff_max, svc.consecutive_failures);
+        let delay = backoff(
+            restart.backoff_initial,
+            restart.backoff_max,
+            svc.consecutive_failures,
+        );
         svc.consecutive_failures += 1;
         svc.state = SupervisedState::Backoff;
         svc.restart_at = Some(Instant::now() + delay);
-        eprintln!("orchestrator: restarting {name} in {} ms", delay.as_millis());
+        eprintln!(
+            "orchestrator: restarting {name} in {} ms",
+            delay.as_millis()
+        );
         None
     }
 
@@ -419,23 +512,36 @@ impl Supervisor {
                     if svc.state != SupervisedState::Ready || svc.pid == 0 {
                         continue;
                     }
-                    let alive = nodes.iter().any(|n| n.alive && n.name == svc.spec.name && n.pid == Some(svc.pid as i32));
+                    let alive = nodes.iter().any(|n| {
+                        n.alive && n.name == svc.spec.name && n.pid == Some(svc.pid as i32)
+                    });
                     if !alive {
                         svc.last_error = "process runs but its iceoryx2 node is gone".into();
                     }
                 }
                 if nodes.iter().any(|n| !n.alive)
                     && let Ok(cleanup) = remove_dead_nodes(&self.config, None)
-                        && !cleanup.removed.is_empty() {
-                            println!("orchestrator: cleaned dead node(s): {}", cleanup.removed.join(", "));
-                        }
+                    && !cleanup.removed.is_empty()
+                {
+                    println!(
+                        "orchestrator: cleaned dead node(s): {}",
+                        cleanup.removed.join(", ")
+                    );
+                }
             }
             Err(e) => eprintln!("orchestrator: warning: {e}"),
         }
         for svc in &mut self.services {
-            svc.shm_mapped_bytes = if svc.pid > 0 { resources::mapped_shm_bytes(svc.pid as i32, &prefix) } else { 0 };
+            svc.shm_mapped_bytes = if svc.pid > 0 {
+                resources::mapped_shm_bytes(svc.pid as i32, &prefix)
+            } else {
+                0
+            };
         }
-        self.shm_total = resources::shm_files(&prefix).iter().map(|(_, size)| size).sum();
+        self.shm_total = resources::shm_files(&prefix)
+            .iter()
+            .map(|(_, size)| size)
+            .sum();
     }
 
     fn publish_status(&mut self) {
@@ -462,7 +568,9 @@ impl Supervisor {
                 loop_rate_hz: beat.loop_rate_hz,
                 latency_p50_ns: beat.latency_p50_ns,
                 latency_p99_ns: beat.latency_p99_ns,
-                heartbeat_age_ns: svc.last_beat_at.map_or(0, |t| t.elapsed().as_nanos() as u64),
+                heartbeat_age_ns: svc
+                    .last_beat_at
+                    .map_or(0, |t| t.elapsed().as_nanos() as u64),
                 shm_mapped_bytes: svc.shm_mapped_bytes,
                 ..Default::default()
             };
@@ -494,14 +602,24 @@ impl Supervisor {
             let status = loop {
                 match child.try_wait() {
                     Ok(Some(status)) => break Some(status),
-                    Ok(None) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(5)),
+                    Ok(None) if Instant::now() < deadline => {
+                        std::thread::sleep(Duration::from_millis(5))
+                    }
                     _ => break None,
                 }
             };
             match status {
-                Some(status) => println!("orchestrator: stopped {} ({})", svc.spec.name, describe_exit(status).0),
+                Some(status) => println!(
+                    "orchestrator: stopped {} ({})",
+                    svc.spec.name,
+                    describe_exit(status).0
+                ),
                 None => {
-                    eprintln!("orchestrator: {} ignored SIGTERM for {} ms, killing it", svc.spec.name, stop_timeout.as_millis());
+                    eprintln!(
+                        "orchestrator: {} ignored SIGTERM for {} ms, killing it",
+                        svc.spec.name,
+                        stop_timeout.as_millis()
+                    );
                     let _ = child.kill();
                     let _ = child.wait();
                 }
@@ -516,7 +634,9 @@ impl Supervisor {
 
 /// `initial * 2^failures`, capped.
 fn backoff(initial: Duration, max: Duration, failures: u32) -> Duration {
-    initial.saturating_mul(1u32.checked_shl(failures.min(31)).unwrap_or(u32::MAX)).min(max)
+    initial
+        .saturating_mul(1u32.checked_shl(failures.min(31)).unwrap_or(u32::MAX))
+        .min(max)
 }
 
 fn describe_exit(status: ExitStatus) -> (String, bool) {

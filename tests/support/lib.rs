@@ -16,14 +16,24 @@ use std::time::{Duration, Instant};
 pub fn bin(name: &str) -> PathBuf {
     // Tests run from target/<profile>/deps/; the binaries sit one level up.
     let exe = std::env::current_exe().expect("test executable path");
-    let dir = exe.parent().and_then(Path::parent).expect("target profile directory");
+    let dir = exe
+        .parent()
+        .and_then(Path::parent)
+        .expect("target profile directory");
     let path = dir.join(name);
-    assert!(path.exists(), "{} is missing: build the binaries first (cargo build --workspace --bins)", path.display());
+    assert!(
+        path.exists(),
+        "{} is missing: build the binaries first (cargo build --workspace --bins)",
+        path.display()
+    );
     path
 }
 
 pub fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("workspace root").to_path_buf()
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("workspace root")
+        .to_path_buf()
 }
 
 /// One camera of a test station.
@@ -40,7 +50,15 @@ pub struct TestCamera {
 
 impl TestCamera {
     pub fn new(name: &'static str, width: u32, height: u32, rate_hz: f64) -> Self {
-        Self { name, width, height, rate_hz, pixel_format: "rgb8", critical: false, restart: "always" }
+        Self {
+            name,
+            width,
+            height,
+            rate_hz,
+            pixel_format: "rgb8",
+            critical: false,
+            restart: "always",
+        }
     }
 
     pub fn service(&self) -> String {
@@ -80,16 +98,32 @@ impl TestStation {
         for cam in cameras {
             text += &format!(
                 "\n[[service]]\nname = \"{}\"\nbinary = \"camera\"\ncritical = {}\nrestart = {{ policy = \"{}\", backoff_initial_ms = 50, backoff_max_ms = 1000, max_restarts = 20 }}\n[service.camera]\nname = \"{}\"\nsource = \"synthetic\"\nwidth = {}\nheight = {}\nrate_hz = {}\npixel_format = \"{}\"\nmax_readers = 3\n",
-                cam.service(), cam.critical, cam.restart, cam.name, cam.width, cam.height, cam.rate_hz, cam.pixel_format
+                cam.service(),
+                cam.critical,
+                cam.restart,
+                cam.name,
+                cam.width,
+                cam.height,
+                cam.rate_hz,
+                cam.pixel_format
             );
         }
         let file = dir.join("station.toml");
         std::fs::write(&file, text).expect("write station file");
-        Self { dir, file, prefix, root }
+        Self {
+            dir,
+            file,
+            prefix,
+            root,
+        }
     }
 
     pub fn ipc_settings(&self) -> IpcSettings {
-        IpcSettings { config_file: repo_root().join("configs/iceoryx2.toml"), prefix: self.prefix.clone(), root: self.root.clone() }
+        IpcSettings {
+            config_file: repo_root().join("configs/iceoryx2.toml"),
+            prefix: self.prefix.clone(),
+            root: self.root.clone(),
+        }
     }
 
     pub fn config(&self) -> Config {
@@ -102,7 +136,11 @@ impl TestStation {
     }
 
     pub fn load(&self) -> Station {
-        Station::load(&self.file, &[bin("orchestrator").parent().unwrap().to_path_buf()]).expect("test station is valid")
+        Station::load(
+            &self.file,
+            &[bin("orchestrator").parent().unwrap().to_path_buf()],
+        )
+        .expect("test station is valid")
     }
 
     /// Runs `orchestrator up` on this station; its output is kept for assertions.
@@ -111,7 +149,10 @@ impl TestStation {
     }
 
     pub fn shm_files(&self) -> Vec<PathBuf> {
-        station_ipc::resources::shm_files(&self.prefix).into_iter().map(|(p, _)| p).collect()
+        station_ipc::resources::shm_files(&self.prefix)
+            .into_iter()
+            .map(|(p, _)| p)
+            .collect()
     }
 
     pub fn root_files(&self) -> Vec<PathBuf> {
@@ -145,9 +186,15 @@ impl Orchestrator {
             .spawn()
             .expect("orchestrator starts");
         let output = Arc::new(Mutex::new(String::new()));
-        for stream in [child.stdout.take().map(|s| Box::new(s) as Box<dyn std::io::Read + Send>), child.stderr.take().map(|s| Box::new(s) as _)]
-            .into_iter()
-            .flatten()
+        for stream in [
+            child
+                .stdout
+                .take()
+                .map(|s| Box::new(s) as Box<dyn std::io::Read + Send>),
+            child.stderr.take().map(|s| Box::new(s) as _),
+        ]
+        .into_iter()
+        .flatten()
         {
             let output = output.clone();
             std::thread::spawn(move || {
@@ -192,39 +239,57 @@ impl Orchestrator {
     }
 
     pub fn terminate(&mut self) -> Option<ExitStatus> {
-        let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(self.pid()), nix::sys::signal::Signal::SIGTERM);
+        let _ = nix::sys::signal::kill(
+            nix::unistd::Pid::from_raw(self.pid()),
+            nix::sys::signal::Signal::SIGTERM,
+        );
         self.wait_exit(Duration::from_secs(20))
     }
 }
 
 impl Drop for Orchestrator {
     fn drop(&mut self) {
-        if self.child.try_wait().ok().flatten().is_none()
-            && self.terminate().is_none() {
-                let _ = self.child.kill();
-                let _ = self.child.wait();
-            }
+        if self.child.try_wait().ok().flatten().is_none() && self.terminate().is_none() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
     }
 }
 
 /// Polls the orchestrator's status until `pred` holds.
-pub fn wait_status(ipc: &Ipc, timeout: Duration, pred: impl Fn(&OrchestratorStatus) -> bool) -> Option<OrchestratorStatus> {
-    let sub = ipc.subscriber(&station_msgs::orchestrator_status()).expect("status subscriber");
+pub fn wait_status(
+    ipc: &Ipc,
+    timeout: Duration,
+    pred: impl Fn(&OrchestratorStatus) -> bool,
+) -> Option<OrchestratorStatus> {
+    let sub = ipc
+        .subscriber(&station_msgs::orchestrator_status())
+        .expect("status subscriber");
     let deadline = Instant::now() + timeout;
     while Instant::now() < deadline {
         if let Ok(Some(s)) = sub.latest()
-            && pred(&s) {
-                return Some(*s);
-            }
+            && pred(&s)
+        {
+            return Some(*s);
+        }
         std::thread::sleep(Duration::from_millis(10));
     }
     None
 }
 
 pub fn all_ready(status: &OrchestratorStatus) -> bool {
-    status.service_count > 0 && status.services().iter().all(|s| s.state == SupervisedState::Ready as u32)
+    status.service_count > 0
+        && status
+            .services()
+            .iter()
+            .all(|s| s.state == SupervisedState::Ready as u32)
 }
 
 pub fn service_pid(status: &OrchestratorStatus, service: &str) -> Option<u32> {
-    status.services().iter().find(|s| s.name.as_str() == service).map(|s| s.pid).filter(|&p| p > 0)
+    status
+        .services()
+        .iter()
+        .find(|s| s.name.as_str() == service)
+        .map(|s| s.pid)
+        .filter(|&p| p > 0)
 }

@@ -21,7 +21,12 @@ pub struct FrameFormat {
 
 impl FrameFormat {
     pub fn packed(width: u32, height: u32, pixel_format: PixelFormat) -> Self {
-        Self { width, height, stride: width * pixel_format.bytes_per_pixel() as u32, pixel_format }
+        Self {
+            width,
+            height,
+            stride: width * pixel_format.bytes_per_pixel() as u32,
+            pixel_format,
+        }
     }
 
     pub fn frame_bytes(&self) -> usize {
@@ -73,11 +78,21 @@ pub struct Grabber {
 impl Grabber {
     /// Opens the camera's frame topic with room for exactly one frame of the source's format
     /// per sample.
-    pub fn new(ipc: &Ipc, spec: &CameraSpec, source: Box<dyn FrameSource>) -> Result<Self, IpcError> {
+    pub fn new(
+        ipc: &Ipc,
+        spec: &CameraSpec,
+        source: Box<dyn FrameSource>,
+    ) -> Result<Self, IpcError> {
         let format = source.format();
         let topic = station_msgs::camera_frame(&spec.name, spec.max_readers);
         let publisher = ipc.slice_publisher(&topic, format.frame_bytes())?;
-        Ok(Self { source, publisher, format, seq: 0, source_start_ns: monotonic_ns() })
+        Ok(Self {
+            source,
+            publisher,
+            format,
+            seq: 0,
+            source_start_ns: monotonic_ns(),
+        })
     }
 
     pub fn format(&self) -> FrameFormat {
@@ -95,7 +110,10 @@ impl Grabber {
         let work_start = monotonic_ns();
         health.record_deadline_misses(tick.skipped);
         match self.publisher.loan(self.format.frame_bytes()) {
-            Ok(mut frame) => match self.source.fill(frame.payload_mut(), self.seq, tick.deadline_ns) {
+            Ok(mut frame) => match self
+                .source
+                .fill(frame.payload_mut(), self.seq, tick.deadline_ns)
+            {
                 Ok(exposure_ns) => {
                     *frame.header_mut() = CameraFrameHeader {
                         seq: self.seq,

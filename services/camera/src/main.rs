@@ -21,10 +21,15 @@ fn main() -> ExitCode {
 fn run() -> anyhow::Result<()> {
     let mut ctx = station_service::start()?;
     let spec = ctx.spec.camera.clone().ok_or_else(|| {
-        anyhow!("{}: service {:?} has no [service.camera] section", ctx.station.path.display(), ctx.spec.name)
+        anyhow!(
+            "{}: service {:?} has no [service.camera] section",
+            ctx.station.path.display(),
+            ctx.spec.name
+        )
     })?;
     let source = open_source(&spec)?;
-    let mut grabber = Grabber::new(&ctx.ipc, &spec, source).with_context(|| format!("camera {}", spec.name))?;
+    let mut grabber =
+        Grabber::new(&ctx.ipc, &spec, source).with_context(|| format!("camera {}", spec.name))?;
 
     let mut timer = PeriodicTimer::new(spec.period());
     ctx.health.set_target_rate_hz(spec.rate_hz);

@@ -32,10 +32,16 @@ impl TestPattern {
             match format.pixel_format {
                 PixelFormat::Rgb8 => strip.extend_from_slice(&rgb),
                 PixelFormat::Bgr8 => strip.extend_from_slice(&[rgb[2], rgb[1], rgb[0]]),
-                PixelFormat::Gray8 => strip.push(((rgb[0] as u16 * 3 + rgb[1] as u16 * 6 + rgb[2] as u16) / 10) as u8),
+                PixelFormat::Gray8 => {
+                    strip.push(((rgb[0] as u16 * 3 + rgb[1] as u16 * 6 + rgb[2] as u16) / 10) as u8)
+                }
             }
         }
-        Self { format, strip, period_px }
+        Self {
+            format,
+            strip,
+            period_px,
+        }
     }
 
     fn draw_counter(&self, out: &mut [u8], seq: u64) {
@@ -84,7 +90,11 @@ impl FrameSource for TestPattern {
         let row_bytes = self.format.width as usize * bpp;
         let stride = self.format.stride as usize;
         let shift = seq as usize * SHIFT_PER_FRAME;
-        for (y, row) in out.chunks_exact_mut(stride).take(self.format.height as usize).enumerate() {
+        for (y, row) in out
+            .chunks_exact_mut(stride)
+            .take(self.format.height as usize)
+            .enumerate()
+        {
             // Shifting each row by its index makes the bands diagonal.
             let start = ((shift + y) % self.period_px) * bpp;
             row[..row_bytes].copy_from_slice(&self.strip[start..start + row_bytes]);
@@ -114,7 +124,9 @@ pub fn read_counter(format: &FrameFormat, frame: &[u8]) -> Option<u64> {
         if (x0 + (gx0 + GLYPH_W) * cell) > format.width as usize {
             break;
         }
-        let digit = (0..10u8).find(|&d| (0..GLYPH_H).all(|r| (0..GLYPH_W).all(|c| ink(d, c, r) == lit(gx0 + c, 1 + r))));
+        let digit = (0..10u8).find(|&d| {
+            (0..GLYPH_H).all(|r| (0..GLYPH_W).all(|c| ink(d, c, r) == lit(gx0 + c, 1 + r)))
+        });
         match digit {
             Some(d) => {
                 value = value.checked_mul(10)? + d as u64;
@@ -142,7 +154,11 @@ mod tests {
         for pf in [PixelFormat::Rgb8, PixelFormat::Bgr8, PixelFormat::Gray8] {
             let format = FrameFormat::packed(320, 240, pf);
             for seq in [0, 7, 42, 123_456] {
-                assert_eq!(read_counter(&format, &render(format, seq)), Some(seq), "{pf:?} {seq}");
+                assert_eq!(
+                    read_counter(&format, &render(format, seq)),
+                    Some(seq),
+                    "{pf:?} {seq}"
+                );
             }
         }
     }
@@ -158,8 +174,17 @@ mod tests {
 
     #[test]
     fn padding_bytes_of_a_wide_stride_are_written() {
-        let format = FrameFormat { width: 30, height: 20, stride: 100, pixel_format: PixelFormat::Rgb8 };
+        let format = FrameFormat {
+            width: 30,
+            height: 20,
+            stride: 100,
+            pixel_format: PixelFormat::Rgb8,
+        };
         let frame = render(format, 3);
-        assert!(frame.chunks(100).all(|row| row[90..].iter().all(|&b| b == 0)));
+        assert!(
+            frame
+                .chunks(100)
+                .all(|row| row[90..].iter().all(|&b| b == 0))
+        );
     }
 }

@@ -58,8 +58,15 @@ fn grabbing_and_heartbeats_allocate_nothing_after_start() {
         let mut health = Health::new(&ipc, "camera_alloc_test").unwrap();
         let mut grabber = Grabber::new(&ipc, &spec, open_source(&spec).unwrap()).unwrap();
         // A reader, so frames are really delivered (and some dropped by safe overflow).
-        let reader = ipc.slice_subscriber(&station_msgs::camera_frame("alloc_test", 2)).unwrap();
-        let mut tick = Tick { deadline_ns: 1, lateness_ns: 10, skipped: 0, interrupted: false };
+        let reader = ipc
+            .slice_subscriber(&station_msgs::camera_frame("alloc_test", 2))
+            .unwrap();
+        let mut tick = Tick {
+            deadline_ns: 1,
+            lateness_ns: 10,
+            skipped: 0,
+            interrupted: false,
+        };
         // Warm-up: first connections to the reader may set up state.
         for _ in 0..5 {
             grabber.grab(&tick, &mut health);
@@ -82,11 +89,22 @@ fn grabbing_and_heartbeats_allocate_nothing_after_start() {
         }
         let allocations = ALLOCATIONS.load(Ordering::SeqCst) - before;
         let live_after = LIVE_BYTES.load(Ordering::SeqCst);
-        let samples = (grabber.frames() - frames_before) + (health.heartbeats_sent() - beats_before);
+        let samples =
+            (grabber.frames() - frames_before) + (health.heartbeats_sent() - beats_before);
         assert_eq!(grabber.frames(), 305);
-        assert!(health.heartbeats_sent() > beats_before, "no heartbeat was published in the window");
-        assert_eq!(allocations, samples, "{allocations} allocations for {samples} published samples");
-        assert!(LARGEST.load(Ordering::SeqCst) <= 64, "an allocation of {} bytes", LARGEST.load(Ordering::SeqCst));
+        assert!(
+            health.heartbeats_sent() > beats_before,
+            "no heartbeat was published in the window"
+        );
+        assert_eq!(
+            allocations, samples,
+            "{allocations} allocations for {samples} published samples"
+        );
+        assert!(
+            LARGEST.load(Ordering::SeqCst) <= 64,
+            "an allocation of {} bytes",
+            LARGEST.load(Ordering::SeqCst)
+        );
         assert_eq!(live_after, live_before, "the loop kept heap memory");
     }
 }

@@ -9,15 +9,18 @@ use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 use iceoryx2::sample_mut_uninit::SampleMutUninit;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
+use station_msgs::Topic;
 use std::cell::Cell;
 use std::time::Duration;
-use station_msgs::Topic;
 
 type RawPublisher<T, H> = iceoryx2::port::publisher::Publisher<Service, T, H>;
 type RawSubscriber<T, H> = iceoryx2::port::subscriber::Subscriber<Service, T, H>;
 
 fn topic_err(topic: &str, what: &str, e: impl Debug) -> IpcError {
-    IpcError::Topic { topic: topic.to_string(), message: format!("{what}: {e:?}") }
+    IpcError::Topic {
+        topic: topic.to_string(),
+        message: format!("{what}: {e:?}"),
+    }
 }
 
 type PubSubBuilder<T, H> = iceoryx2::service::builder::publish_subscribe::Builder<T, H, Service>;
@@ -44,19 +47,40 @@ fn service_name<T: ?Sized, H>(topic: &Topic<T, H>) -> Result<ServiceName, IpcErr
 }
 
 // iceoryx2 opens fixed-size and slice services through two different impls, hence two functions.
-fn open_service<T: Debug + ZeroCopySend>(ipc: &Ipc, topic: &Topic<T>) -> Result<PortFactory<Service, T, ()>, IpcError> {
-    let builder = ipc.node().service_builder(&service_name(topic)?).publish_subscribe::<T>();
-    configure(builder, topic).open_or_create().map_err(|e| topic_err(topic.name(), "cannot open service", e))
+fn open_service<T: Debug + ZeroCopySend>(
+    ipc: &Ipc,
+    topic: &Topic<T>,
+) -> Result<PortFactory<Service, T, ()>, IpcError> {
+    let builder = ipc
+        .node()
+        .service_builder(&service_name(topic)?)
+        .publish_subscribe::<T>();
+    configure(builder, topic)
+        .open_or_create()
+        .map_err(|e| topic_err(topic.name(), "cannot open service", e))
 }
 
-fn open_slice_service<H: Debug + ZeroCopySend>(ipc: &Ipc, topic: &Topic<[u8], H>) -> Result<PortFactory<Service, [u8], H>, IpcError> {
-    let builder = ipc.node().service_builder(&service_name(topic)?).publish_subscribe::<[u8]>().user_header::<H>();
-    configure(builder, topic).open_or_create().map_err(|e| topic_err(topic.name(), "cannot open service", e))
+fn open_slice_service<H: Debug + ZeroCopySend>(
+    ipc: &Ipc,
+    topic: &Topic<[u8], H>,
+) -> Result<PortFactory<Service, [u8], H>, IpcError> {
+    let builder = ipc
+        .node()
+        .service_builder(&service_name(topic)?)
+        .publish_subscribe::<[u8]>()
+        .user_header::<H>();
+    configure(builder, topic)
+        .open_or_create()
+        .map_err(|e| topic_err(topic.name(), "cannot open service", e))
 }
 
-fn open_event<T: ?Sized, H>(ipc: &Ipc, topic: &Topic<T, H>) -> Result<iceoryx2::service::port_factory::event::PortFactory<Service>, IpcError> {
+fn open_event<T: ?Sized, H>(
+    ipc: &Ipc,
+    topic: &Topic<T, H>,
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<Service>, IpcError> {
     let event_name = topic.event_name();
-    let name = ServiceName::new(&event_name).map_err(|e| topic_err(&event_name, "invalid service name", e))?;
+    let name = ServiceName::new(&event_name)
+        .map_err(|e| topic_err(&event_name, "invalid service name", e))?;
     let qos = topic.qos();
     ipc.node()
         .service_builder(&name)
@@ -114,7 +138,12 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Publisher<T> {
             .create()
             .map_err(|e| topic_err(topic.name(), "cannot create notifier", e))?;
         crate::shutdown::reassert();
-        Ok(Self { topic: topic.name().to_string(), publisher, notifier, failures: Cell::new(0) })
+        Ok(Self {
+            topic: topic.name().to_string(),
+            publisher,
+            notifier,
+            failures: Cell::new(0),
+        })
     }
 
     /// Writes `value` into a loaned sample, sends it and wakes sleeping readers. Never blocks;
@@ -124,7 +153,12 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Publisher<T> {
             .publisher
             .loan_uninit()
             .map_err(PublishError::Loan)
-            .and_then(|sample| sample.write_payload(*value).send().map_err(PublishError::Send));
+            .and_then(|sample| {
+                sample
+                    .write_payload(*value)
+                    .send()
+                    .map_err(PublishError::Send)
+            });
         match result {
             Ok(n) => {
                 // A failed wake-up only delays readers that sleep; the sample is already delivered.
@@ -161,14 +195,24 @@ impl<T: Debug + ZeroCopySend + 'static> Subscriber<T> {
             .subscriber_builder()
             .create()
             .map_err(|e| topic_err(topic.name(), "cannot create subscriber", e))?;
-        let listener = if wakeup { Some(create_listener(ipc, topic)?) } else { None };
+        let listener = if wakeup {
+            Some(create_listener(ipc, topic)?)
+        } else {
+            None
+        };
         crate::shutdown::reassert();
-        Ok(Self { topic: topic.name().to_string(), subscriber, listener })
+        Ok(Self {
+            topic: topic.name().to_string(),
+            subscriber,
+            listener,
+        })
     }
 
     /// The oldest queued sample, if any; it stays in shared memory until dropped.
     pub fn receive(&self) -> Result<Option<Sample<Service, T, ()>>, IpcError> {
-        self.subscriber.receive().map_err(|e| topic_err(&self.topic, "receive failed", e))
+        self.subscriber
+            .receive()
+            .map_err(|e| topic_err(&self.topic, "receive failed", e))
     }
 
     /// Drains the queue and returns the newest sample only.
@@ -191,7 +235,10 @@ impl<T: Debug + ZeroCopySend + 'static> Subscriber<T> {
     }
 }
 
-fn create_listener<T: ?Sized, H>(ipc: &Ipc, topic: &Topic<T, H>) -> Result<Listener<Service>, IpcError> {
+fn create_listener<T: ?Sized, H>(
+    ipc: &Ipc,
+    topic: &Topic<T, H>,
+) -> Result<Listener<Service>, IpcError> {
     open_event(ipc, topic)?
         .listener_builder()
         .create()
@@ -233,7 +280,11 @@ pub struct SliceLoan<'a, H: Debug + ZeroCopySend + Default + 'static> {
 impl<H: Debug + ZeroCopySend + Default + 'static> SlicePublisher<H> {
     /// `max_len` bytes per sample are reserved once, at creation (static allocation: the loop
     /// never asks iceoryx2 for more memory).
-    pub(crate) fn open(ipc: &Ipc, topic: &Topic<[u8], H>, max_len: usize) -> Result<Self, IpcError> {
+    pub(crate) fn open(
+        ipc: &Ipc,
+        topic: &Topic<[u8], H>,
+        max_len: usize,
+    ) -> Result<Self, IpcError> {
         let service = open_slice_service(ipc, topic)?;
         let publisher = service
             .publisher_builder()
@@ -248,7 +299,13 @@ impl<H: Debug + ZeroCopySend + Default + 'static> SlicePublisher<H> {
             .create()
             .map_err(|e| topic_err(topic.name(), "cannot create notifier", e))?;
         crate::shutdown::reassert();
-        Ok(Self { topic: topic.name().to_string(), publisher, notifier, max_len, failures: Cell::new(0) })
+        Ok(Self {
+            topic: topic.name().to_string(),
+            publisher,
+            notifier,
+            max_len,
+            failures: Cell::new(0),
+        })
     }
 
     /// Loans `len` bytes of shared memory. Fails (and counts it) when `len` exceeds the size
@@ -256,10 +313,16 @@ impl<H: Debug + ZeroCopySend + Default + 'static> SlicePublisher<H> {
     pub fn loan(&self, len: usize) -> Result<SliceLoan<'_, H>, PublishError> {
         if len > self.max_len {
             self.failures.set(self.failures.get() + 1);
-            return Err(PublishError::TooLarge { requested: len, reserved: self.max_len });
+            return Err(PublishError::TooLarge {
+                requested: len,
+                reserved: self.max_len,
+            });
         }
         match self.publisher.loan_slice_uninit(len) {
-            Ok(sample) => Ok(SliceLoan { sample, owner: self }),
+            Ok(sample) => Ok(SliceLoan {
+                sample,
+                owner: self,
+            }),
             Err(e) => {
                 self.failures.set(self.failures.get() + 1);
                 Err(PublishError::Loan(e))
@@ -329,13 +392,23 @@ impl<H: Debug + ZeroCopySend + Default + 'static> SliceSubscriber<H> {
             .subscriber_builder()
             .create()
             .map_err(|e| topic_err(topic.name(), "cannot create subscriber", e))?;
-        let listener = if wakeup { Some(create_listener(ipc, topic)?) } else { None };
+        let listener = if wakeup {
+            Some(create_listener(ipc, topic)?)
+        } else {
+            None
+        };
         crate::shutdown::reassert();
-        Ok(Self { topic: topic.name().to_string(), subscriber, listener })
+        Ok(Self {
+            topic: topic.name().to_string(),
+            subscriber,
+            listener,
+        })
     }
 
     pub fn receive(&self) -> Result<Option<SliceSample<H>>, IpcError> {
-        self.subscriber.receive().map_err(|e| topic_err(&self.topic, "receive failed", e))
+        self.subscriber
+            .receive()
+            .map_err(|e| topic_err(&self.topic, "receive failed", e))
     }
 
     /// Drains the queue and returns the newest frame only.
@@ -357,29 +430,48 @@ impl<H: Debug + ZeroCopySend + Default + 'static> SliceSubscriber<H> {
 }
 
 impl Ipc {
-    pub fn publisher<T: Debug + ZeroCopySend + Copy + 'static>(&self, topic: &Topic<T>) -> Result<Publisher<T>, IpcError> {
+    pub fn publisher<T: Debug + ZeroCopySend + Copy + 'static>(
+        &self,
+        topic: &Topic<T>,
+    ) -> Result<Publisher<T>, IpcError> {
         Publisher::open(self, topic)
     }
 
     /// A subscriber that is polled (`receive`, `latest`).
-    pub fn subscriber<T: Debug + ZeroCopySend + 'static>(&self, topic: &Topic<T>) -> Result<Subscriber<T>, IpcError> {
+    pub fn subscriber<T: Debug + ZeroCopySend + 'static>(
+        &self,
+        topic: &Topic<T>,
+    ) -> Result<Subscriber<T>, IpcError> {
         Subscriber::open(self, topic, false)
     }
 
     /// A subscriber that can also sleep until data arrives (`wait`).
-    pub fn waiting_subscriber<T: Debug + ZeroCopySend + 'static>(&self, topic: &Topic<T>) -> Result<Subscriber<T>, IpcError> {
+    pub fn waiting_subscriber<T: Debug + ZeroCopySend + 'static>(
+        &self,
+        topic: &Topic<T>,
+    ) -> Result<Subscriber<T>, IpcError> {
         Subscriber::open(self, topic, true)
     }
 
-    pub fn slice_publisher<H: Debug + ZeroCopySend + Default + 'static>(&self, topic: &Topic<[u8], H>, max_len: usize) -> Result<SlicePublisher<H>, IpcError> {
+    pub fn slice_publisher<H: Debug + ZeroCopySend + Default + 'static>(
+        &self,
+        topic: &Topic<[u8], H>,
+        max_len: usize,
+    ) -> Result<SlicePublisher<H>, IpcError> {
         SlicePublisher::open(self, topic, max_len)
     }
 
-    pub fn slice_subscriber<H: Debug + ZeroCopySend + Default + 'static>(&self, topic: &Topic<[u8], H>) -> Result<SliceSubscriber<H>, IpcError> {
+    pub fn slice_subscriber<H: Debug + ZeroCopySend + Default + 'static>(
+        &self,
+        topic: &Topic<[u8], H>,
+    ) -> Result<SliceSubscriber<H>, IpcError> {
         SliceSubscriber::open(self, topic, false)
     }
 
-    pub fn waiting_slice_subscriber<H: Debug + ZeroCopySend + Default + 'static>(&self, topic: &Topic<[u8], H>) -> Result<SliceSubscriber<H>, IpcError> {
+    pub fn waiting_slice_subscriber<H: Debug + ZeroCopySend + Default + 'static>(
+        &self,
+        topic: &Topic<[u8], H>,
+    ) -> Result<SliceSubscriber<H>, IpcError> {
         SliceSubscriber::open(self, topic, true)
     }
 }

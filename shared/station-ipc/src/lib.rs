@@ -14,7 +14,10 @@ mod endpoint;
 pub mod resources;
 pub mod shutdown;
 
-pub use endpoint::{PublishError, Publisher, SamplePublisher, SliceLoan, SlicePublisher, SliceSample, SliceSubscriber, Subscriber, WaitOutcome};
+pub use endpoint::{
+    PublishError, Publisher, SamplePublisher, SliceLoan, SlicePublisher, SliceSample,
+    SliceSubscriber, Subscriber, WaitOutcome,
+};
 pub use iceoryx2;
 
 use iceoryx2::prelude::*;
@@ -43,14 +46,30 @@ pub struct IpcSettings {
 
 /// Loads the station's iceoryx2 config and applies its prefix and root.
 pub fn load_config(settings: &IpcSettings) -> Result<Config, IpcError> {
-    let err = |message: String| IpcError::Config { file: settings.config_file.clone(), message };
-    let path = settings.config_file.to_str().ok_or_else(|| err("path is not UTF-8".into()))?;
-    let file = FilePath::new(path.as_bytes()).map_err(|e| err(format!("not a valid path: {e:?}")))?;
-    let mut config = Config::from_file(&file).map_err(|e| err(format!("cannot be loaded: {e:?}")))?;
-    config.global.prefix = FileName::new(settings.prefix.as_bytes())
-        .map_err(|e| err(format!("prefix {:?} is not a valid file name: {e:?}", settings.prefix)))?;
-    let root = settings.root.to_str().ok_or_else(|| err("root is not UTF-8".into()))?;
-    let root = Path::new(root.as_bytes()).map_err(|e| err(format!("root {root:?} is not a valid path: {e:?}")))?;
+    let err = |message: String| IpcError::Config {
+        file: settings.config_file.clone(),
+        message,
+    };
+    let path = settings
+        .config_file
+        .to_str()
+        .ok_or_else(|| err("path is not UTF-8".into()))?;
+    let file =
+        FilePath::new(path.as_bytes()).map_err(|e| err(format!("not a valid path: {e:?}")))?;
+    let mut config =
+        Config::from_file(&file).map_err(|e| err(format!("cannot be loaded: {e:?}")))?;
+    config.global.prefix = FileName::new(settings.prefix.as_bytes()).map_err(|e| {
+        err(format!(
+            "prefix {:?} is not a valid file name: {e:?}",
+            settings.prefix
+        ))
+    })?;
+    let root = settings
+        .root
+        .to_str()
+        .ok_or_else(|| err("root is not UTF-8".into()))?;
+    let root = Path::new(root.as_bytes())
+        .map_err(|e| err(format!("root {root:?} is not a valid path: {e:?}")))?;
     config.global.set_root_path(&root);
     make_global(&config)?;
     Ok(config)
@@ -62,12 +81,17 @@ pub fn load_config(settings: &IpcSettings) -> Result<Config, IpcError> {
 /// load it, and remove it. Once per process; later calls keep the first.
 fn make_global(config: &Config) -> Result<(), IpcError> {
     let path = std::env::temp_dir().join(format!("station-iceoryx2-{}.toml", std::process::id()));
-    let err = |message: String| IpcError::Config { file: path.clone(), message };
+    let err = |message: String| IpcError::Config {
+        file: path.clone(),
+        message,
+    };
     let text = toml::to_string(config).map_err(|e| err(format!("cannot be written: {e}")))?;
     std::fs::write(&path, text).map_err(|e| err(format!("cannot be written: {e}")))?;
     let file = path.to_str().and_then(|p| FilePath::new(p.as_bytes()).ok());
     let result = match file {
-        Some(file) => Config::setup_global_config_from_file(&file).map(|_| ()).map_err(|e| err(format!("cannot be loaded: {e:?}"))),
+        Some(file) => Config::setup_global_config_from_file(&file)
+            .map(|_| ())
+            .map_err(|e| err(format!("cannot be loaded: {e:?}"))),
         None => Err(err("not a valid path".into())),
     };
     let _ = std::fs::remove_file(&path);
@@ -96,15 +120,22 @@ impl Ipc {
 
     pub fn with_config(node_name: &str, config: &Config) -> Result<Self, IpcError> {
         init_logging();
-        let err = |message: String| IpcError::Node { node: node_name.to_string(), message };
-        let name = NodeName::new(node_name).map_err(|e| err(format!("invalid node name: {e:?}")))?;
+        let err = |message: String| IpcError::Node {
+            node: node_name.to_string(),
+            message,
+        };
+        let name =
+            NodeName::new(node_name).map_err(|e| err(format!("invalid node name: {e:?}")))?;
         let node = NodeBuilder::new()
             .name(&name)
             .config(config)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<Service>()
             .map_err(|e| err(format!("cannot be created: {e:?}")))?;
-        Ok(Self { node, name: node_name.to_string() })
+        Ok(Self {
+            node,
+            name: node_name.to_string(),
+        })
     }
 
     pub fn node(&self) -> &Node<Service> {

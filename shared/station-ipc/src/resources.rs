@@ -16,7 +16,10 @@ pub struct NodeInfo {
 }
 
 fn node_err(message: String) -> IpcError {
-    IpcError::Node { node: "(listing)".into(), message }
+    IpcError::Node {
+        node: "(listing)".into(),
+        message,
+    }
 }
 
 /// Every node of the station, alive or dead.
@@ -56,7 +59,11 @@ pub fn remove_dead_nodes(config: &Config, only: Option<&str>) -> Result<Cleanup,
     let mut cleanup = Cleanup::default();
     Node::<Service>::list(config, |state| {
         if let NodeState::Dead(view) = state {
-            let name = view.details().as_ref().map(|d| d.name().as_str().to_string()).unwrap_or_else(|| "(unnamed)".into());
+            let name = view
+                .details()
+                .as_ref()
+                .map(|d| d.name().as_str().to_string())
+                .unwrap_or_else(|| "(unnamed)".into());
             if only.is_some_and(|o| o != name) {
                 return CallbackProgression::Continue;
             }
@@ -83,7 +90,9 @@ pub fn root_files(root: &Path, prefix: &str) -> Vec<PathBuf> {
     let mut out = Vec::new();
     let mut stack = vec![root.to_path_buf()];
     while let Some(dir) = stack.pop() {
-        let Ok(entries) = fs::read_dir(&dir) else { continue };
+        let Ok(entries) = fs::read_dir(&dir) else {
+            continue;
+        };
         for entry in entries.flatten() {
             let path = entry.path();
             if path.is_dir() {
@@ -97,7 +106,9 @@ pub fn root_files(root: &Path, prefix: &str) -> Vec<PathBuf> {
 }
 
 fn files_with_prefix(dir: &Path, prefix: &str) -> Vec<(PathBuf, u64)> {
-    let Ok(entries) = fs::read_dir(dir) else { return Vec::new() };
+    let Ok(entries) = fs::read_dir(dir) else {
+        return Vec::new();
+    };
     entries
         .flatten()
         .filter(|e| e.file_name().to_string_lossy().starts_with(prefix))
@@ -108,7 +119,9 @@ fn files_with_prefix(dir: &Path, prefix: &str) -> Vec<(PathBuf, u64)> {
 /// Bytes of the station's shared-memory files that process `pid` has mapped (read from
 /// `/proc/<pid>/maps`). Zero when the process is gone.
 pub fn mapped_shm_bytes(pid: i32, prefix: &str) -> u64 {
-    let Ok(maps) = fs::read_to_string(format!("/proc/{pid}/maps")) else { return 0 };
+    let Ok(maps) = fs::read_to_string(format!("/proc/{pid}/maps")) else {
+        return 0;
+    };
     let needle = format!("/dev/shm/{prefix}");
     maps.lines()
         .filter(|line| line.contains(&needle))
@@ -122,7 +135,9 @@ pub fn mapped_shm_bytes(pid: i32, prefix: &str) -> u64 {
 /// Removes the directories iceoryx2 made under `root` once they are empty (it leaves them).
 pub fn remove_empty_dirs(root: &Path) {
     fn prune(dir: &Path) -> bool {
-        let Ok(entries) = fs::read_dir(dir) else { return false };
+        let Ok(entries) = fs::read_dir(dir) else {
+            return false;
+        };
         let mut empty = true;
         for entry in entries.flatten() {
             let path = entry.path();
@@ -160,7 +175,13 @@ impl ScratchDomain {
         let unique = format!("{tag}{}", std::process::id());
         let root = std::env::temp_dir().join(format!("iox2-{unique}"));
         let config_file = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/iceoryx2.toml");
-        Self { settings: crate::IpcSettings { config_file, prefix: format!("{unique}_"), root } }
+        Self {
+            settings: crate::IpcSettings {
+                config_file,
+                prefix: format!("{unique}_"),
+                root,
+            },
+        }
     }
 }
 

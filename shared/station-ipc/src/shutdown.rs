@@ -23,7 +23,11 @@ extern "C" fn on_signal(signal: i32) {
 
 /// Installs the SIGINT/SIGTERM handler. Call once, first thing in `main`.
 pub fn install() -> Result<(), nix::Error> {
-    let action = SigAction::new(SigHandler::Handler(on_signal), SaFlags::empty(), SigSet::empty());
+    let action = SigAction::new(
+        SigHandler::Handler(on_signal),
+        SaFlags::empty(),
+        SigSet::empty(),
+    );
     for signal in [Signal::SIGINT, Signal::SIGTERM] {
         // SAFETY: the handler only stores to atomics, which is async-signal-safe.
         unsafe { sigaction(signal, &action) }?;

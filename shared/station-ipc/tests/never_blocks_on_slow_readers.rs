@@ -10,19 +10,30 @@ fn a_reader_that_never_reads_gets_the_newest_samples_and_the_writer_never_fails(
     let settings = domain.settings.clone();
     {
         let ipc = Ipc::new("overflow_test", &settings).unwrap();
-        let topic: Topic<[u8], CameraFrameHeader> =
-            Topic::new("test/overflow/v1".into(), Qos { history: 1, buffer: 2, max_subscribers: 2, max_publishers: 1 });
+        let topic: Topic<[u8], CameraFrameHeader> = Topic::new(
+            "test/overflow/v1".into(),
+            Qos {
+                history: 1,
+                buffer: 2,
+                max_subscribers: 2,
+                max_publishers: 1,
+            },
+        );
         let publisher = ipc.slice_publisher(&topic, 4096).unwrap();
         let stalled = ipc.slice_subscriber(&topic).unwrap();
         for seq in 0..1000u64 {
-            let mut loan = publisher.loan(4096).expect("a sample is always free: readers hold none");
+            let mut loan = publisher
+                .loan(4096)
+                .expect("a sample is always free: readers hold none");
             loan.header_mut().seq = seq;
             loan.payload_mut().fill(seq as u8);
             assert_eq!(loan.send().unwrap(), 1, "delivered to the one reader");
         }
         assert_eq!(publisher.failures(), 0);
         // Only the newest `buffer` samples are queued; everything older was overwritten.
-        let got: Vec<u64> = std::iter::from_fn(|| stalled.receive().unwrap().map(|s| s.user_header().seq)).collect();
+        let got: Vec<u64> =
+            std::iter::from_fn(|| stalled.receive().unwrap().map(|s| s.user_header().seq))
+                .collect();
         assert_eq!(got, vec![998, 999]);
         // A larger loan than reserved is refused and counted, never grown in the loop.
         assert!(publisher.loan(4097).is_err());

@@ -11,8 +11,15 @@ fn sigterm_sets_the_shutdown_flag_after_ports_are_opened() {
     let settings = domain.settings.clone();
     {
         let ipc = Ipc::new("shutdown_test", &settings).unwrap();
-        let topic: Topic<[u8], station_msgs::CameraFrameHeader> =
-            Topic::new("test/frames/v1".into(), Qos { history: 1, buffer: 2, max_subscribers: 2, max_publishers: 1 });
+        let topic: Topic<[u8], station_msgs::CameraFrameHeader> = Topic::new(
+            "test/frames/v1".into(),
+            Qos {
+                history: 1,
+                buffer: 2,
+                max_subscribers: 2,
+                max_publishers: 1,
+            },
+        );
         let publisher = ipc.slice_publisher(&topic, 1 << 20).unwrap();
         let _subscriber = ipc.slice_subscriber(&topic).unwrap();
         let mut loan = publisher.loan(1 << 20).unwrap();

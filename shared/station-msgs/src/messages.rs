@@ -103,7 +103,10 @@ pub struct Pose {
 
 impl Default for Pose {
     fn default() -> Self {
-        Self { position_m: [0.0; 3], orientation_xyzw: [0.0, 0.0, 0.0, 1.0] }
+        Self {
+            position_m: [0.0; 3],
+            orientation_xyzw: [0.0, 0.0, 0.0, 1.0],
+        }
     }
 }
 
@@ -338,7 +341,17 @@ pub struct Heartbeat {
     pub last_error: FixedStr<128>,
 }
 
-stamped!(ArmState, ArmTarget, HandState, HandTarget, TeleopCommand, PolicyRequest, ActionChunk, EpisodeEvent, Heartbeat);
+stamped!(
+    ArmState,
+    ArmTarget,
+    HandState,
+    HandTarget,
+    TeleopCommand,
+    PolicyRequest,
+    ActionChunk,
+    EpisodeEvent,
+    Heartbeat
+);
 
 /// Most services one station may hold (sizes [`OrchestratorStatus`]).
 pub const MAX_SERVICES: usize = 32;
@@ -468,7 +481,12 @@ mod tests {
 
     #[test]
     fn frame_bytes_uses_stride() {
-        let h = CameraFrameHeader { width: 640, height: 480, stride: 1920, ..Default::default() };
+        let h = CameraFrameHeader {
+            width: 640,
+            height: 480,
+            stride: 1920,
+            ..Default::default()
+        };
         assert_eq!(h.frame_bytes(), 640 * 480 * 3);
     }
 }

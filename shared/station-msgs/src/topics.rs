@@ -28,13 +28,21 @@ pub struct Topic<T: ?Sized, H = ()> {
 
 impl<T: ?Sized, H> Clone for Topic<T, H> {
     fn clone(&self) -> Self {
-        Self { name: self.name.clone(), qos: self.qos, _types: PhantomData }
+        Self {
+            name: self.name.clone(),
+            qos: self.qos,
+            _types: PhantomData,
+        }
     }
 }
 
 impl<T: ?Sized, H> Topic<T, H> {
     pub fn new(name: String, qos: Qos) -> Self {
-        Self { name, qos, _types: PhantomData }
+        Self {
+            name,
+            qos,
+            _types: PhantomData,
+        }
     }
 
     pub fn name(&self) -> &str {
@@ -56,7 +64,12 @@ impl<T: ?Sized, H> Topic<T, H> {
 pub fn camera_frame(camera: &str, max_readers: usize) -> Topic<[u8], CameraFrameHeader> {
     Topic::new(
         format!("camera/{camera}/frame/v1"),
-        Qos { history: 1, buffer: 2, max_subscribers: max_readers + 1, max_publishers: 2 },
+        Qos {
+            history: 1,
+            buffer: 2,
+            max_subscribers: max_readers + 1,
+            max_publishers: 2,
+        },
     )
 }
 
@@ -64,7 +77,12 @@ pub fn camera_frame(camera: &str, max_readers: usize) -> Topic<[u8], CameraFrame
 pub fn heartbeat(service: &str) -> Topic<Heartbeat> {
     Topic::new(
         format!("health/{service}/v1"),
-        Qos { history: 1, buffer: 4, max_subscribers: 4, max_publishers: 2 },
+        Qos {
+            history: 1,
+            buffer: 4,
+            max_subscribers: 4,
+            max_publishers: 2,
+        },
     )
 }
 
@@ -73,12 +91,27 @@ pub fn heartbeat(service: &str) -> Topic<Heartbeat> {
 pub fn orchestrator_status() -> Topic<OrchestratorStatus> {
     Topic::new(
         "orchestrator/status/v1".to_string(),
-        Qos { history: 1, buffer: 2, max_subscribers: 8, max_publishers: 1 },
+        Qos {
+            history: 1,
+            buffer: 2,
+            max_subscribers: 8,
+            max_publishers: 1,
+        },
     )
 }
 
-const STATE_QOS: Qos = Qos { history: 1, buffer: 16, max_subscribers: 8, max_publishers: 2 };
-const COMMAND_QOS: Qos = Qos { history: 1, buffer: 8, max_subscribers: 8, max_publishers: 2 };
+const STATE_QOS: Qos = Qos {
+    history: 1,
+    buffer: 16,
+    max_subscribers: 8,
+    max_publishers: 2,
+};
+const COMMAND_QOS: Qos = Qos {
+    history: 1,
+    buffer: 8,
+    max_subscribers: 8,
+    max_publishers: 2,
+};
 
 pub fn arm_state() -> Topic<ArmState> {
     Topic::new("arm/state/v1".into(), STATE_QOS)
@@ -109,7 +142,15 @@ pub fn policy_chunk() -> Topic<ActionChunk> {
 }
 
 pub fn episode_event() -> Topic<EpisodeEvent> {
-    Topic::new("episode/event/v1".into(), Qos { history: 0, buffer: 32, max_subscribers: 8, max_publishers: 4 })
+    Topic::new(
+        "episode/event/v1".into(),
+        Qos {
+            history: 0,
+            buffer: 32,
+            max_subscribers: 8,
+            max_publishers: 4,
+        },
+    )
 }
 
 #[cfg(test)]
@@ -132,7 +173,10 @@ mod tests {
             episode_event().name().to_string(),
         ];
         for n in names {
-            assert!(n.rsplit('/').next().unwrap().starts_with('v'), "{n} has no version");
+            assert!(
+                n.rsplit('/').next().unwrap().starts_with('v'),
+                "{n} has no version"
+            );
         }
     }
 }

@@ -14,9 +14,14 @@ impl LatencyHistogram {
     pub fn new(highest_ns: u64) -> Self {
         let highest_ns = highest_ns.max(2);
         // Bounds are valid by construction (1 < highest, 3 digits): a failure is a programming error.
-        let mut hist = Histogram::new_with_bounds(1, highest_ns, 3).expect("valid histogram bounds");
+        let mut hist =
+            Histogram::new_with_bounds(1, highest_ns, 3).expect("valid histogram bounds");
         hist.auto(false);
-        Self { hist, highest_ns, clamped: 0 }
+        Self {
+            hist,
+            highest_ns,
+            clamped: 0,
+        }
     }
 
     pub fn record(&mut self, value_ns: u64) {
@@ -36,15 +41,27 @@ impl LatencyHistogram {
 
     /// `q` in [0, 1]; 0 when empty.
     pub fn quantile_ns(&self, q: f64) -> u64 {
-        if self.hist.is_empty() { 0 } else { self.hist.value_at_quantile(q) }
+        if self.hist.is_empty() {
+            0
+        } else {
+            self.hist.value_at_quantile(q)
+        }
     }
 
     pub fn max_ns(&self) -> u64 {
-        if self.hist.is_empty() { 0 } else { self.hist.max() }
+        if self.hist.is_empty() {
+            0
+        } else {
+            self.hist.max()
+        }
     }
 
     pub fn min_ns(&self) -> u64 {
-        if self.hist.is_empty() { 0 } else { self.hist.min() }
+        if self.hist.is_empty() {
+            0
+        } else {
+            self.hist.min()
+        }
     }
 
     pub fn mean_ns(&self) -> f64 {

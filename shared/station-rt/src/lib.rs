@@ -9,5 +9,7 @@ mod setup;
 mod timer;
 
 pub use histogram::LatencyHistogram;
-pub use setup::{RtError, RtReport, RtSettings, apply, lock_memory, set_cpu_affinity, set_fifo_priority};
+pub use setup::{
+    RtError, RtReport, RtSettings, apply, lock_memory, set_cpu_affinity, set_fifo_priority,
+};
 pub use timer::{PeriodicTimer, Tick, monotonic_ns, sleep_until_ns};

@@ -7,8 +7,13 @@ pub enum RtError {
     #[error("CPU {cpu} cannot be used for affinity: {source}")]
     BadCpu { cpu: usize, source: nix::Error },
     #[error("sched_setaffinity to CPUs {cpus:?} refused: {source}")]
-    Affinity { cpus: Vec<usize>, source: nix::Error },
-    #[error("SCHED_FIFO priority {priority} refused by the kernel: {source} (needs CAP_SYS_NICE or an rtprio limit)")]
+    Affinity {
+        cpus: Vec<usize>,
+        source: nix::Error,
+    },
+    #[error(
+        "SCHED_FIFO priority {priority} refused by the kernel: {source} (needs CAP_SYS_NICE or an rtprio limit)"
+    )]
     Fifo { priority: u8, source: nix::Error },
     #[error("mlockall refused: {source} (needs CAP_IPC_LOCK or a memlock limit)")]
     Mlock { source: nix::Error },
@@ -35,14 +40,18 @@ pub struct RtReport {
 
 impl RtReport {
     pub fn fully_applied(&self) -> bool {
-        [&self.affinity, &self.fifo, &self.mlock].iter().all(|r| !matches!(r, Some(Err(_))))
+        [&self.affinity, &self.fifo, &self.mlock]
+            .iter()
+            .all(|r| !matches!(r, Some(Err(_))))
     }
 
     pub fn refusals(&self) -> impl Iterator<Item = &RtError> {
-        [&self.affinity, &self.fifo, &self.mlock].into_iter().filter_map(|r| match r {
-            Some(Err(e)) => Some(e),
-            _ => None,
-        })
+        [&self.affinity, &self.fifo, &self.mlock]
+            .into_iter()
+            .filter_map(|r| match r {
+                Some(Err(e)) => Some(e),
+                _ => None,
+            })
     }
 }
 
@@ -62,7 +71,10 @@ pub fn apply(who: &str, settings: &RtSettings) -> RtReport {
     }
     let refused: Vec<String> = report.refusals().map(|e| e.to_string()).collect();
     if !refused.is_empty() {
-        eprintln!("warning: {who}: running without full real-time set-up: {}", refused.join("; "));
+        eprintln!(
+            "warning: {who}: running without full real-time set-up: {}",
+            refused.join("; ")
+        );
     }
     report
 }
@@ -70,20 +82,34 @@ pub fn apply(who: &str, settings: &RtSettings) -> RtReport {
 pub fn set_cpu_affinity(cpus: &[usize]) -> Result<(), RtError> {
     let mut set = CpuSet::new();
     for &cpu in cpus {
-        set.set(cpu).map_err(|source| RtError::BadCpu { cpu, source })?;
+        set.set(cpu)
+            .map_err(|source| RtError::BadCpu { cpu, source })?;
     }
-    sched_setaffinity(Pid::from_raw(0), &set).map_err(|source| RtError::Affinity { cpus: cpus.to_vec(), source })
+    sched_setaffinity(Pid::from_raw(0), &set).map_err(|source| RtError::Affinity {
+        cpus: cpus.to_vec(),
+        source,
+    })
 }
 
 pub fn set_fifo_priority(priority: u8) -> Result<(), RtError> {
-    let param = libc::sched_param { sched_priority: i32::from(priority) };
+    let param = libc::sched_param {
+        sched_priority: i32::from(priority),
+    };
     // SAFETY: plain syscall on the calling process with a parameter we own. nix has no wrapper.
     let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
-    if rc == 0 { Ok(()) } else { Err(RtError::Fifo { priority, source: nix::Error::last() }) }
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(RtError::Fifo {
+            priority,
+            source: nix::Error::last(),
+        })
+    }
 }
 
 pub fn lock_memory() -> Result<(), RtError> {
-    mlockall(MlockAllFlags::MCL_CURRENT | MlockAllFlags::MCL_FUTURE).map_err(|source| RtError::Mlock { source })
+    mlockall(MlockAllFlags::MCL_CURRENT | MlockAllFlags::MCL_FUTURE)
+        .map_err(|source| RtError::Mlock { source })
 }
 
 #[cfg(test)]
@@ -93,9 +119,13 @@ mod tests {
     #[test]
     fn affinity_to_cpu0_works_and_a_huge_cpu_is_refused() {
         assert!(set_cpu_affinity(&[0]).is_ok());
-        assert!(matches!(set_cpu_affinity(&[100_000]), Err(RtError::BadCpu { .. })));
+        assert!(matches!(
+            set_cpu_affinity(&[100_000]),
+            Err(RtError::BadCpu { .. })
+        ));
         // Put the test thread back on every CPU for the tests that follow.
-        let all: Vec<usize> = (0..std::thread::available_parallelism().map_or(1, |n| n.get())).collect();
+        let all: Vec<usize> =
+            (0..std::thread::available_parallelism().map_or(1, |n| n.get())).collect();
         let _ = set_cpu_affinity(&all);
     }
 

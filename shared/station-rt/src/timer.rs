@@ -11,8 +11,15 @@ pub fn monotonic_ns() -> u64 {
 /// Sleeps until an absolute CLOCK_MONOTONIC time. Returns false if a signal interrupted the
 /// sleep, so the caller can look at its shutdown flag.
 pub fn sleep_until_ns(deadline_ns: u64) -> bool {
-    let ts = TimeSpec::new((deadline_ns / 1_000_000_000) as i64, (deadline_ns % 1_000_000_000) as i64);
-    match clock_nanosleep(ClockId::CLOCK_MONOTONIC, ClockNanosleepFlags::TIMER_ABSTIME, &ts) {
+    let ts = TimeSpec::new(
+        (deadline_ns / 1_000_000_000) as i64,
+        (deadline_ns % 1_000_000_000) as i64,
+    );
+    match clock_nanosleep(
+        ClockId::CLOCK_MONOTONIC,
+        ClockNanosleepFlags::TIMER_ABSTIME,
+        &ts,
+    ) {
         Ok(_) => true,
         Err(nix::Error::EINTR) => false,
         // Other errors (EINVAL) cannot happen with a valid absolute time; retrying would spin.
@@ -50,7 +57,10 @@ impl PeriodicTimer {
 
     pub fn starting_at(period: Duration, first_deadline_ns: u64) -> Self {
         let period_ns = (period.as_nanos() as u64).max(1);
-        Self { period_ns, next_ns: first_deadline_ns }
+        Self {
+            period_ns,
+            next_ns: first_deadline_ns,
+        }
     }
 
     pub fn period_ns(&self) -> u64 {
@@ -64,13 +74,23 @@ impl PeriodicTimer {
     pub fn wait(&mut self) -> Tick {
         let deadline_ns = self.next_ns;
         if !sleep_until_ns(deadline_ns) {
-            return Tick { deadline_ns, lateness_ns: 0, skipped: 0, interrupted: true };
+            return Tick {
+                deadline_ns,
+                lateness_ns: 0,
+                skipped: 0,
+                interrupted: true,
+            };
         }
         let now = monotonic_ns();
         let lateness_ns = now.saturating_sub(deadline_ns);
         let skipped = lateness_ns / self.period_ns;
         self.next_ns = deadline_ns + (skipped + 1) * self.period_ns;
-        Tick { deadline_ns, lateness_ns, skipped, interrupted: false }
+        Tick {
+            deadline_ns,
+            lateness_ns,
+            skipped,
+            interrupted: false,
+        }
     }
 }
 
@@ -88,8 +108,15 @@ mod tests {
         for _ in 0..20 {
             let tick = timer.wait();
             assert!(!tick.interrupted);
-            assert!(monotonic_ns() >= tick.deadline_ns, "woke before its deadline");
-            assert_eq!((tick.deadline_ns - start) % 2_000_000, 0, "deadline off the grid");
+            assert!(
+                monotonic_ns() >= tick.deadline_ns,
+                "woke before its deadline"
+            );
+            assert_eq!(
+                (tick.deadline_ns - start) % 2_000_000,
+                0,
+                "deadline off the grid"
+            );
             skipped += tick.skipped;
             last = tick.deadline_ns;
         }

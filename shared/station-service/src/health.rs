@@ -21,7 +21,11 @@ pub struct Health {
 impl Health {
     pub fn new(ipc: &Ipc, service: &str) -> Result<Self, IpcError> {
         let publisher = ipc.publisher(&station_msgs::heartbeat(service))?;
-        let mut beat = Heartbeat { pid: std::process::id(), state: ServiceState::Starting as u32, ..Default::default() };
+        let mut beat = Heartbeat {
+            pid: std::process::id(),
+            state: ServiceState::Starting as u32,
+            ..Default::default()
+        };
         beat.service.set(service);
         let now = monotonic_ns();
         let mut health = Self {
@@ -106,7 +110,11 @@ impl Health {
         let b = &mut self.beat;
         b.seq += 1;
         b.stamp_ns = now_ns;
-        b.loop_rate_hz = if window_ns > 0 { self.window_iterations as f64 * 1e9 / window_ns as f64 } else { 0.0 };
+        b.loop_rate_hz = if window_ns > 0 {
+            self.window_iterations as f64 * 1e9 / window_ns as f64
+        } else {
+            0.0
+        };
         b.latency_p50_ns = self.latency.quantile_ns(0.5);
         b.latency_p99_ns = self.latency.quantile_ns(0.99);
         b.latency_max_ns = self.latency.max_ns();

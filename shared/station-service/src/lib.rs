@@ -21,7 +21,9 @@ use std::path::PathBuf;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ServiceError {
-    #[error("usage: {program} --station <station.toml> --service <name> [service args...]: {problem}")]
+    #[error(
+        "usage: {program} --station <station.toml> --service <name> [service args...]: {problem}"
+    )]
     Usage { program: String, problem: String },
     #[error(transparent)]
     Config(#[from] station_config::ConfigError),
@@ -30,7 +32,10 @@ pub enum ServiceError {
     #[error("service {service}: {message}")]
     Setup { service: String, message: String },
     #[error("service {service}: {source}")]
-    Ipc { service: String, source: station_ipc::IpcError },
+    Ipc {
+        service: String,
+        source: station_ipc::IpcError,
+    },
 }
 
 /// The two arguments every service gets from the orchestrator, and whatever the station file
@@ -45,12 +50,25 @@ pub struct ServiceArgs {
 impl ServiceArgs {
     pub fn parse(mut args: impl Iterator<Item = String>) -> Result<Self, ServiceError> {
         let program = args.next().unwrap_or_else(|| "service".into());
-        let usage = |problem: &str| ServiceError::Usage { program: program.clone(), problem: problem.into() };
+        let usage = |problem: &str| ServiceError::Usage {
+            program: program.clone(),
+            problem: problem.into(),
+        };
         let (mut station_file, mut service, mut extra) = (None, None, Vec::new());
         while let Some(arg) = args.next() {
             match arg.as_str() {
-                "--station" => station_file = Some(PathBuf::from(args.next().ok_or_else(|| usage("--station needs a value"))?)),
-                "--service" => service = Some(args.next().ok_or_else(|| usage("--service needs a value"))?),
+                "--station" => {
+                    station_file = Some(PathBuf::from(
+                        args.next()
+                            .ok_or_else(|| usage("--station needs a value"))?,
+                    ))
+                }
+                "--service" => {
+                    service = Some(
+                        args.next()
+                            .ok_or_else(|| usage("--service needs a value"))?,
+                    )
+                }
                 _ => extra.push(arg),
             }
         }
@@ -74,7 +92,11 @@ pub fn ipc_settings(station: &Station) -> IpcSettings {
 /// The directories a bare `binary` name is looked up in: the one holding the running program,
 /// so a station runs from the build it was started from.
 pub fn own_binary_dirs() -> Vec<PathBuf> {
-    std::env::current_exe().ok().and_then(|exe| exe.parent().map(PathBuf::from)).into_iter().collect()
+    std::env::current_exe()
+        .ok()
+        .and_then(|exe| exe.parent().map(PathBuf::from))
+        .into_iter()
+        .collect()
 }
 
 /// A started service: its station, its own entry, its node and its heartbeat.
@@ -93,21 +115,44 @@ pub fn start() -> Result<ServiceContext, ServiceError> {
 }
 
 pub fn start_with(args: ServiceArgs) -> Result<ServiceContext, ServiceError> {
-    station_ipc::shutdown::install()
-        .map_err(|e| ServiceError::Setup { service: args.service.clone(), message: format!("cannot install signal handlers: {e}") })?;
+    station_ipc::shutdown::install().map_err(|e| ServiceError::Setup {
+        service: args.service.clone(),
+        message: format!("cannot install signal handlers: {e}"),
+    })?;
     let station = Station::load(&args.station_file, &own_binary_dirs())?;
-    let spec = station
-        .service(&args.service)
-        .cloned()
-        .ok_or_else(|| ServiceError::UnknownService { file: args.station_file.clone(), service: args.service.clone() })?;
+    let spec =
+        station
+            .service(&args.service)
+            .cloned()
+            .ok_or_else(|| ServiceError::UnknownService {
+                file: args.station_file.clone(),
+                service: args.service.clone(),
+            })?;
     // Memory is locked only for real-time services: locking every camera's pages buys nothing.
     station_rt::apply(
         &spec.name,
-        &RtSettings { cpu_affinity: spec.cpu_affinity.clone(), rt_priority: spec.rt_priority, lock_memory: spec.rt_priority > 0 },
+        &RtSettings {
+            cpu_affinity: spec.cpu_affinity.clone(),
+            rt_priority: spec.rt_priority,
+            lock_memory: spec.rt_priority > 0,
+        },
     );
-    let ipc = Ipc::new(&spec.name, &ipc_settings(&station)).map_err(|source| ServiceError::Ipc { service: spec.name.clone(), source })?;
-    let health = Health::new(&ipc, &spec.name).map_err(|source| ServiceError::Ipc { service: spec.name.clone(), source })?;
-    Ok(ServiceContext { args, station, spec, health, ipc })
+    let ipc =
+        Ipc::new(&spec.name, &ipc_settings(&station)).map_err(|source| ServiceError::Ipc {
+            service: spec.name.clone(),
+            source,
+        })?;
+    let health = Health::new(&ipc, &spec.name).map_err(|source| ServiceError::Ipc {
+        service: spec.name.clone(),
+        source,
+    })?;
+    Ok(ServiceContext {
+        args,
+        station,
+        spec,
+        health,
+        ipc,
+    })
 }
 
 #[cfg(test)]
@@ -120,7 +165,15 @@ mod tests {
 
     #[test]
     fn parses_station_service_and_extra_args() {
-        let a = args(&["camera", "--station", "s.toml", "--verbose", "--service", "cam"]).unwrap();
+        let a = args(&[
+            "camera",
+            "--station",
+            "s.toml",
+            "--verbose",
+            "--service",
+            "cam",
+        ])
+        .unwrap();
         assert_eq!(a.station_file, PathBuf::from("s.toml"));
         assert_eq!(a.service, "cam");
         assert_eq!(a.extra, vec!["--verbose".to_string()]);
@@ -128,7 +181,9 @@ mod tests {
 
     #[test]
     fn missing_arguments_are_named() {
-        let e = args(&["camera", "--station", "s.toml"]).unwrap_err().to_string();
+        let e = args(&["camera", "--station", "s.toml"])
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("--service is missing"), "{e}");
         let e = args(&["camera", "--service"]).unwrap_err().to_string();
         assert!(e.contains("--service needs a value"), "{e}");

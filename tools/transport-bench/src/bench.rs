@@ -57,7 +57,11 @@ impl Station {
         let root = PathBuf::from(format!("/tmp/iox2bench{pid}"));
         std::fs::create_dir_all(&root).with_context(|| format!("create {}", root.display()))?;
         let config = bench_config(&prefix, &root)?;
-        Ok(Self { prefix, root, config })
+        Ok(Self {
+            prefix,
+            root,
+            config,
+        })
     }
 
     /// Removes dead nodes, shared-memory files and the root; returns the shm files that were
@@ -109,13 +113,17 @@ pub fn run(args: &Args) -> Result<()> {
     let results = measure(&station, &settings);
     let leftover = station.cleanup();
     let results = results?;
-    eprintln!("ran {:.0} s; shared-memory files removed at the end: {leftover:?}", started.elapsed().as_secs_f64());
+    eprintln!(
+        "ran {:.0} s; shared-memory files removed at the end: {leftover:?}",
+        started.elapsed().as_secs_f64()
+    );
     report::write(&args.out, &settings, &results)
 }
 
 fn measure(station: &Station, settings: &Settings) -> Result<Vec<PointResult>> {
     let ctl_path = station.root.join("ctl.sock");
-    let listener = UnixListener::bind(&ctl_path).with_context(|| format!("bind {}", ctl_path.display()))?;
+    let listener =
+        UnixListener::bind(&ctl_path).with_context(|| format!("bind {}", ctl_path.display()))?;
     let exe = std::env::current_exe().context("own executable")?;
     let child = Command::new(exe)
         .arg("__receiver")
@@ -128,7 +136,9 @@ fn measure(station: &Station, settings: &Settings) -> Result<Vec<PointResult>> {
     let mut control = Control::new(accept(&listener, &mut child)?)?;
     let mut ack = accept(&listener, &mut child)?;
     ack.set_read_timeout(Some(ACK_TIMEOUT))?;
-    control.stream().set_read_timeout(Some(Duration::from_secs_f64(settings.seconds + 20.0)))?;
+    control
+        .stream()
+        .set_read_timeout(Some(Duration::from_secs_f64(settings.seconds + 20.0)))?;
     if let Err(e) = station_rt::set_cpu_affinity(&[SENDER_CPU]) {
         eprintln!("warning: sender not pinned: {e}");
     }
@@ -147,21 +157,36 @@ fn measure(station: &Station, settings: &Settings) -> Result<Vec<PointResult>> {
                             bail!("interrupted");
                         }
                         counter += 1;
-                        let name = format!("bench/{}/{}/{}/{payload}/{counter}", kind.name(), mode.name(), rate.name());
-                        let job = Job { kind, mode, rate, payload, name, seconds: settings.seconds };
-                        let entry = results.entry((payload, mode, rate, kind)).or_insert_with(|| PointResult {
+                        let name = format!(
+                            "bench/{}/{}/{}/{payload}/{counter}",
+                            kind.name(),
+                            mode.name(),
+                            rate.name()
+                        );
+                        let job = Job {
                             kind,
                             mode,
                             rate,
                             payload,
-                            sent: 0,
-                            received: 0,
-                            ack_timeouts: 0,
-                            clamped: 0,
-                            round_p50_ns: Vec::new(),
-                            merged: Pcts::default(),
-                            send_call: LatencyHistogram::new(HIGHEST_NS),
-                        });
+                            name,
+                            seconds: settings.seconds,
+                        };
+                        let entry =
+                            results
+                                .entry((payload, mode, rate, kind))
+                                .or_insert_with(|| PointResult {
+                                    kind,
+                                    mode,
+                                    rate,
+                                    payload,
+                                    sent: 0,
+                                    received: 0,
+                                    ack_timeouts: 0,
+                                    clamped: 0,
+                                    round_p50_ns: Vec::new(),
+                                    merged: Pcts::default(),
+                                    send_call: LatencyHistogram::new(HIGHEST_NS),
+                                });
                         run_one(&nodes, station, &job, &mut control, &mut ack, entry)
                             .with_context(|| format!("round {round}, {}", job.key()))?;
                         eprintln!(
@@ -218,7 +243,14 @@ fn open_sender(nodes: &Nodes, station: &Station, job: &Job) -> Result<Box<dyn Se
     })
 }
 
-fn run_one(nodes: &Nodes, station: &Station, job: &Job, control: &mut Control, ack: &mut UnixStream, into: &mut PointResult) -> Result<()> {
+fn run_one(
+    nodes: &Nodes,
+    station: &Station,
+    job: &Job,
+    control: &mut Control,
+    ack: &mut UnixStream,
+    into: &mut PointResult,
+) -> Result<()> {
     control.send(&Request::Run(job.clone()))?;
     match control.recv::<Reply>()? {
         Reply::Ready => {}
@@ -246,7 +278,12 @@ fn run_one(nodes: &Nodes, station: &Station, job: &Job, control: &mut Control, a
 }
 
 /// Sends for `job.seconds`, paced or flat out, then the END message. Returns (sent, ack timeouts).
-fn drive(tx: &mut dyn Sender, job: &Job, ack: &mut UnixStream, send_call: &mut LatencyHistogram) -> Result<(u64, u64)> {
+fn drive(
+    tx: &mut dyn Sender,
+    job: &Job,
+    ack: &mut UnixStream,
+    send_call: &mut LatencyHistogram,
+) -> Result<(u64, u64)> {
     let mut timer = PeriodicTimer::new(Duration::from_millis(1));
     let end = monotonic_ns() + (job.seconds * 1e9) as u64;
     let (mut seq, mut ack_timeouts) = (0u64, 0u64);
@@ -266,7 +303,9 @@ fn drive(tx: &mut dyn Sender, job: &Job, ack: &mut UnixStream, send_call: &mut L
             match ack.read(&mut byte) {
                 Ok(1) => {}
                 Ok(_) => bail!("ack channel closed"),
-                Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => ack_timeouts += 1,
+                Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {
+                    ack_timeouts += 1
+                }
                 Err(e) if e.kind() == ErrorKind::Interrupted => {}
                 Err(e) => return Err(e).context("ack read"),
             }

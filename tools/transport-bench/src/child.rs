@@ -32,7 +32,9 @@ pub fn run(prefix: &str, root: &Path, cpu: usize) -> Result<()> {
         match control.recv::<Request>()? {
             Request::Quit => return Ok(()),
             Request::Run(job) => {
-                let hist = merged.entry(job.key()).or_insert_with(|| LatencyHistogram::new(HIGHEST_NS));
+                let hist = merged
+                    .entry(job.key())
+                    .or_insert_with(|| LatencyHistogram::new(HIGHEST_NS));
                 let reply = match run_job(&nodes, root, &job, &mut control, &mut ack, hist) {
                     Ok(r) => Reply::Done(r),
                     Err(e) => Reply::Failed(format!("{e:#}")),
@@ -51,7 +53,14 @@ fn open(nodes: &Nodes, root: &Path, job: &Job) -> Result<Box<dyn Receiver>> {
     })
 }
 
-fn run_job(nodes: &Nodes, root: &Path, job: &Job, control: &mut Control, ack: &mut UnixStream, merged: &mut LatencyHistogram) -> Result<RunResult> {
+fn run_job(
+    nodes: &Nodes,
+    root: &Path,
+    job: &Job,
+    control: &mut Control,
+    ack: &mut UnixStream,
+    merged: &mut LatencyHistogram,
+) -> Result<RunResult> {
     let mut rx = open(nodes, root, job)?;
     crate::bench::reinstall_shutdown()?;
     control.send(&Reply::Ready)?;
@@ -81,5 +90,10 @@ fn run_job(nodes: &Nodes, root: &Path, job: &Job, control: &mut Control, ack: &m
         }
     }
     merged.add(&hist);
-    Ok(RunResult { received, round: Pcts::of(&hist), merged: Pcts::of(merged), clamped: hist.clamped() })
+    Ok(RunResult {
+        received,
+        round: Pcts::of(&hist),
+        merged: Pcts::of(merged),
+        clamped: hist.clamped(),
+    })
 }

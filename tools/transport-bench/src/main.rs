@@ -18,7 +18,9 @@ use std::path::{Path as StdPath, PathBuf};
 use std::process::ExitCode;
 
 #[derive(Parser, Debug)]
-#[command(about = "One-way latency: typed station_ipc layer vs raw iceoryx2 vs a copying Unix socket")]
+#[command(
+    about = "One-way latency: typed station_ipc layer vs raw iceoryx2 vs a copying Unix socket"
+)]
 pub struct Args {
     /// Where transport.json, transport.md and transport.svg go.
     #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/out"))]
@@ -57,12 +59,18 @@ const CONFIG_FILE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/ic
 pub fn bench_config(prefix: &str, root: &StdPath) -> Result<Config> {
     let file = PathBuf::from(CONFIG_FILE);
     if std::fs::metadata(&file).is_ok_and(|m| m.len() > 0) {
-        return Ok(station_ipc::load_config(&IpcSettings { config_file: file, prefix: prefix.into(), root: root.into() })?);
+        return Ok(station_ipc::load_config(&IpcSettings {
+            config_file: file,
+            prefix: prefix.into(),
+            root: root.into(),
+        })?);
     }
     let mut config = Config::default();
     config.global.prefix = FileName::new(prefix.as_bytes()).map_err(transport::iox("prefix"))?;
     let root = root.to_str().context("root is not UTF-8")?;
-    config.global.set_root_path(&Path::new(root.as_bytes()).map_err(transport::iox("root"))?);
+    config
+        .global
+        .set_root_path(&Path::new(root.as_bytes()).map_err(transport::iox("root"))?);
     Ok(config)
 }
 
@@ -77,7 +85,10 @@ impl Nodes {
         let config = bench_config(prefix, root)?;
         let ipc = Ipc::with_config(&format!("bench-{role}-typed"), &config)?;
         let raw = NodeBuilder::new()
-            .name(&NodeName::new(&format!("bench-{role}-raw")).map_err(transport::iox("node name"))?)
+            .name(
+                &NodeName::new(&format!("bench-{role}-raw"))
+                    .map_err(transport::iox("node name"))?,
+            )
             .config(&config)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<Service>()

@@ -65,20 +65,30 @@ pub struct Control {
 
 impl Control {
     pub fn new(stream: UnixStream) -> Result<Self> {
-        Ok(Self { reader: BufReader::new(stream.try_clone()?), writer: stream, line: String::new() })
+        Ok(Self {
+            reader: BufReader::new(stream.try_clone()?),
+            writer: stream,
+            line: String::new(),
+        })
     }
 
     pub fn send<T: Serialize>(&mut self, msg: &T) -> Result<()> {
         let mut text = serde_json::to_string(msg)?;
         text.push('\n');
-        self.writer.write_all(text.as_bytes()).context("control write")
+        self.writer
+            .write_all(text.as_bytes())
+            .context("control write")
     }
 
     pub fn recv<T: DeserializeOwned>(&mut self) -> Result<T> {
         self.line.clear();
-        let n = self.reader.read_line(&mut self.line).context("control read")?;
+        let n = self
+            .reader
+            .read_line(&mut self.line)
+            .context("control read")?;
         anyhow::ensure!(n > 0, "control channel closed by the other process");
-        serde_json::from_str(&self.line).with_context(|| format!("bad control message {:?}", self.line))
+        serde_json::from_str(&self.line)
+            .with_context(|| format!("bad control message {:?}", self.line))
     }
 
     pub fn stream(&self) -> &UnixStream {

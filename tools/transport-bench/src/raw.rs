@@ -17,7 +17,10 @@ use std::sync::atomic::{Ordering, compiler_fence};
 type RawPublisher = iceoryx2::port::publisher::Publisher<Service, [u8], StampHeader>;
 type RawSubscriber = iceoryx2::port::subscriber::Subscriber<Service, [u8], StampHeader>;
 
-fn open_service(node: &Node<Service>, job: &Job) -> Result<PortFactory<Service, [u8], StampHeader>> {
+fn open_service(
+    node: &Node<Service>,
+    job: &Job,
+) -> Result<PortFactory<Service, [u8], StampHeader>> {
     node.service_builder(&ServiceName::new(&job.name).map_err(iox("service name"))?)
         .publish_subscribe::<[u8]>()
         .user_header::<StampHeader>()
@@ -31,13 +34,18 @@ fn open_service(node: &Node<Service>, job: &Job) -> Result<PortFactory<Service, 
         .map_err(iox("open service"))
 }
 
-fn open_event(node: &Node<Service>, job: &Job) -> Result<iceoryx2::service::port_factory::event::PortFactory<Service>> {
-    node.service_builder(&ServiceName::new(&format!("{}/event", job.name)).map_err(iox("event name"))?)
-        .event()
-        .max_notifiers(QOS.max_publishers)
-        .max_listeners(QOS.max_subscribers)
-        .open_or_create()
-        .map_err(iox("open event service"))
+fn open_event(
+    node: &Node<Service>,
+    job: &Job,
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<Service>> {
+    node.service_builder(
+        &ServiceName::new(&format!("{}/event", job.name)).map_err(iox("event name"))?,
+    )
+    .event()
+    .max_notifiers(QOS.max_publishers)
+    .max_listeners(QOS.max_subscribers)
+    .open_or_create()
+    .map_err(iox("open event service"))
 }
 
 pub struct RawSender {
@@ -57,16 +65,28 @@ impl RawSender {
             .create()
             .map_err(iox("create publisher"))?;
         let notifier = match job.mode {
-            Mode::Blocking => Some(open_event(node, job)?.notifier_builder().create().map_err(iox("create notifier"))?),
+            Mode::Blocking => Some(
+                open_event(node, job)?
+                    .notifier_builder()
+                    .create()
+                    .map_err(iox("create notifier"))?,
+            ),
             Mode::Busy => None,
         };
-        Ok(Self { publisher, notifier, len: job.payload })
+        Ok(Self {
+            publisher,
+            notifier,
+            len: job.payload,
+        })
     }
 }
 
 impl Sender for RawSender {
     fn send(&mut self, seq: u64, flags: u64) -> Result<u64> {
-        let mut sample = self.publisher.loan_slice_uninit(self.len).map_err(iox("loan"))?;
+        let mut sample = self
+            .publisher
+            .loan_slice_uninit(self.len)
+            .map_err(iox("loan"))?;
         sample.payload_mut().fill(MaybeUninit::new(seq as u8));
         let header = sample.user_header_mut();
         header.seq = seq;
@@ -91,19 +111,37 @@ pub struct RawReceiver {
 
 impl RawReceiver {
     pub fn open(node: &Node<Service>, job: &Job) -> Result<Self> {
-        let subscriber = open_service(node, job)?.subscriber_builder().create().map_err(iox("create subscriber"))?;
+        let subscriber = open_service(node, job)?
+            .subscriber_builder()
+            .create()
+            .map_err(iox("create subscriber"))?;
         let listener = match job.mode {
-            Mode::Blocking => Some(open_event(node, job)?.listener_builder().create().map_err(iox("create listener"))?),
+            Mode::Blocking => Some(
+                open_event(node, job)?
+                    .listener_builder()
+                    .create()
+                    .map_err(iox("create listener"))?,
+            ),
             Mode::Busy => None,
         };
-        Ok(Self { subscriber, listener })
+        Ok(Self {
+            subscriber,
+            listener,
+        })
     }
 
     fn take(&self) -> Result<Option<Arrival>> {
-        Ok(self.subscriber.receive().map_err(iox("receive"))?.map(|sample| {
-            let recv_ns = monotonic_ns();
-            Arrival { header: *sample.user_header(), recv_ns }
-        }))
+        Ok(self
+            .subscriber
+            .receive()
+            .map_err(iox("receive"))?
+            .map(|sample| {
+                let recv_ns = monotonic_ns();
+                Arrival {
+                    header: *sample.user_header(),
+                    recv_ns,
+                }
+            }))
     }
 }
 

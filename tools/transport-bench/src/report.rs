@@ -106,7 +106,9 @@ fn size_name(bytes: usize) -> String {
 }
 
 fn find(rows: &[Row], kind: Kind, mode: Mode, rate: Rate, payload: usize) -> Option<&Row> {
-    rows.iter().find(|r| r.transport == kind && r.mode == mode && r.rate == rate && r.payload_bytes == payload)
+    rows.iter().find(|r| {
+        r.transport == kind && r.mode == mode && r.rate == rate && r.payload_bytes == payload
+    })
 }
 
 fn ratios(rows: &[Row]) -> Vec<Ratio> {
@@ -115,8 +117,16 @@ fn ratios(rows: &[Row]) -> Vec<Ratio> {
         for mode in [Mode::Busy, Mode::Blocking] {
             for rate in [Rate::Khz1, Rate::Flat] {
                 let p50 = |k| find(rows, k, mode, rate, payload).map(|r| r.p50_us);
-                if let (Some(t), Some(r), Some(u)) = (p50(Kind::Typed), p50(Kind::Raw), p50(Kind::Uds)) {
-                    out.push(Ratio { payload_bytes: payload, mode, rate, typed_over_raw_p50: t / r, uds_over_typed_p50: u / t });
+                if let (Some(t), Some(r), Some(u)) =
+                    (p50(Kind::Typed), p50(Kind::Raw), p50(Kind::Uds))
+                {
+                    out.push(Ratio {
+                        payload_bytes: payload,
+                        mode,
+                        rate,
+                        typed_over_raw_p50: t / r,
+                        uds_over_typed_p50: u / t,
+                    });
                 }
             }
         }
@@ -125,13 +135,24 @@ fn ratios(rows: &[Row]) -> Vec<Ratio> {
 }
 
 fn acceptance(ratios: &[Ratio]) -> Acceptance {
-    let worst = |mode| ratios.iter().filter(|r| r.mode == mode).map(|r| r.typed_over_raw_p50).fold(0.0, f64::max);
-    let at_900k: Vec<f64> = ratios.iter().filter(|r| r.mode == Mode::Busy && r.payload_bytes == 921_600).map(|r| r.uds_over_typed_p50).collect();
+    let worst = |mode| {
+        ratios
+            .iter()
+            .filter(|r| r.mode == mode)
+            .map(|r| r.typed_over_raw_p50)
+            .fold(0.0, f64::max)
+    };
+    let at_900k: Vec<f64> = ratios
+        .iter()
+        .filter(|r| r.mode == Mode::Busy && r.payload_bytes == 921_600)
+        .map(|r| r.uds_over_typed_p50)
+        .collect();
     Acceptance {
         typed_within_1_1x_of_raw_busy: worst(Mode::Busy) <= 1.1,
         worst_typed_over_raw_busy: worst(Mode::Busy),
         worst_typed_over_raw_blocking: worst(Mode::Blocking),
-        uds_at_least_100x_typed_at_900k_busy: !at_900k.is_empty() && at_900k.iter().all(|&r| r >= 100.0),
+        uds_at_least_100x_typed_at_900k_busy: !at_900k.is_empty()
+            && at_900k.iter().all(|&r| r >= 100.0),
         uds_over_typed_900k_busy: at_900k,
     }
 }
@@ -139,8 +160,14 @@ fn acceptance(ratios: &[Ratio]) -> Acceptance {
 /// Rows as a Markdown table (also printed: it reads fine as plain text).
 fn markdown(report: &Report) -> String {
     let mut s = String::new();
-    let _ = writeln!(s, "| payload | mode | rate | transport | p50 us | p90 us | p99 us | p99.9 us | max us | round p50s us | samples | lost | send() p50 us |");
-    let _ = writeln!(s, "|---|---|---|---|---:|---:|---:|---:|---:|---|---:|---:|---:|");
+    let _ = writeln!(
+        s,
+        "| payload | mode | rate | transport | p50 us | p90 us | p99 us | p99.9 us | max us | round p50s us | samples | lost | send() p50 us |"
+    );
+    let _ = writeln!(
+        s,
+        "|---|---|---|---|---:|---:|---:|---:|---:|---|---:|---:|---:|"
+    );
     for r in &report.results {
         let rounds: Vec<String> = r.round_p50_us.iter().map(|v| format!("{v:.1}")).collect();
         let _ = writeln!(
@@ -161,21 +188,44 @@ fn markdown(report: &Report) -> String {
             r.send_call_p50_us
         );
     }
-    let _ = writeln!(s, "\n| payload | mode | rate | typed/raw p50 | uds/typed p50 |");
+    let _ = writeln!(
+        s,
+        "\n| payload | mode | rate | typed/raw p50 | uds/typed p50 |"
+    );
     let _ = writeln!(s, "|---|---|---|---:|---:|");
     for r in &report.ratios {
-        let _ = writeln!(s, "| {} | {} | {} | {:.2} | {:.0} |", size_name(r.payload_bytes), r.mode.name(), r.rate.name(), r.typed_over_raw_p50, r.uds_over_typed_p50);
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {:.2} | {:.0} |",
+            size_name(r.payload_bytes),
+            r.mode.name(),
+            r.rate.name(),
+            r.typed_over_raw_p50,
+            r.uds_over_typed_p50
+        );
     }
     let a = &report.acceptance;
     let _ = writeln!(
         s,
         "\nAcceptance: typed within 1.1x of raw (busy-poll, every payload): {} (worst {:.2}; blocking worst {:.2}). \
          Socket >= 100x typed at 900 KiB busy-poll: {} ({}).",
-        if a.typed_within_1_1x_of_raw_busy { "PASS" } else { "FAIL" },
+        if a.typed_within_1_1x_of_raw_busy {
+            "PASS"
+        } else {
+            "FAIL"
+        },
         a.worst_typed_over_raw_busy,
         a.worst_typed_over_raw_blocking,
-        if a.uds_at_least_100x_typed_at_900k_busy { "PASS" } else { "FAIL" },
-        a.uds_over_typed_900k_busy.iter().map(|r| format!("{r:.0}x")).collect::<Vec<_>>().join(", ")
+        if a.uds_at_least_100x_typed_at_900k_busy {
+            "PASS"
+        } else {
+            "FAIL"
+        },
+        a.uds_over_typed_900k_busy
+            .iter()
+            .map(|r| format!("{r:.0}x"))
+            .collect::<Vec<_>>()
+            .join(", ")
     );
     let _ = writeln!(
         s,
@@ -188,12 +238,23 @@ fn markdown(report: &Report) -> String {
 
 fn svg(path: &Path, rows: &[Row]) -> Result<()> {
     let points: Vec<&Row> = rows.iter().filter(|r| r.rate == Rate::Khz1).collect();
-    let lo = points.iter().map(|r| r.p50_us).fold(f64::MAX, f64::min).max(0.01);
-    let hi = points.iter().map(|r| r.p50_us).fold(0.0, f64::max).max(lo * 10.0);
+    let lo = points
+        .iter()
+        .map(|r| r.p50_us)
+        .fold(f64::MAX, f64::min)
+        .max(0.01);
+    let hi = points
+        .iter()
+        .map(|r| r.p50_us)
+        .fold(0.0, f64::max)
+        .max(lo * 10.0);
     let root = SVGBackend::new(path, (900, 600)).into_drawing_area();
     root.fill(&WHITE)?;
     let mut chart = ChartBuilder::on(&root)
-        .caption("one-way p50 latency at 1 kHz (two processes, two cores)", ("sans-serif", 22))
+        .caption(
+            "one-way p50 latency at 1 kHz (two processes, two cores)",
+            ("sans-serif", 22),
+        )
         .margin(15)
         .x_label_area_size(45)
         .y_label_area_size(65)
@@ -216,15 +277,24 @@ fn svg(path: &Path, rows: &[Row]) -> Result<()> {
     for (kind, mode, color) in styles {
         let line: Vec<(f64, f64)> = PAYLOADS
             .iter()
-            .filter_map(|&p| find(rows, kind, mode, Rate::Khz1, p).map(|r| (p as f64, r.p50_us.max(lo / 2.0))))
+            .filter_map(|&p| {
+                find(rows, kind, mode, Rate::Khz1, p).map(|r| (p as f64, r.p50_us.max(lo / 2.0)))
+            })
             .collect();
         chart
             .draw_series(LineSeries::new(line.clone(), color.stroke_width(2)))?
             .label(format!("{} {}", kind.name(), mode.name()))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+            });
         chart.draw_series(line.into_iter().map(|p| Circle::new(p, 3, color.filled())))?;
     }
-    chart.configure_series_labels().position(SeriesLabelPosition::UpperLeft).background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()?;
     root.present()?;
     Ok(())
 }
@@ -246,9 +316,18 @@ pub fn write(out: &Path, settings: &Settings, results: &[PointResult]) -> Result
     let md = markdown(&report);
     println!("{md}");
     std::fs::create_dir_all(out).with_context(|| format!("create {}", out.display()))?;
-    std::fs::write(out.join("transport.json"), serde_json::to_string_pretty(&report)?)?;
-    std::fs::write(out.join("transport.md"), format!("# transport-bench\n\n{md}"))?;
+    std::fs::write(
+        out.join("transport.json"),
+        serde_json::to_string_pretty(&report)?,
+    )?;
+    std::fs::write(
+        out.join("transport.md"),
+        format!("# transport-bench\n\n{md}"),
+    )?;
     svg(&out.join("transport.svg"), &report.results).context("transport.svg")?;
-    eprintln!("wrote {0}/transport.json, {0}/transport.md, {0}/transport.svg", out.display());
+    eprintln!(
+        "wrote {0}/transport.json, {0}/transport.md, {0}/transport.svg",
+        out.display()
+    );
     Ok(())
 }

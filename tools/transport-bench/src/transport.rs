@@ -17,7 +17,12 @@ pub const WAIT: Duration = Duration::from_millis(20);
 
 /// Sizing of both iceoryx2 services, the same as a camera frame topic: one late-joiner sample,
 /// two queued per reader, safe overflow.
-pub const QOS: Qos = Qos { history: 1, buffer: 2, max_subscribers: 2, max_publishers: 2 };
+pub const QOS: Qos = Qos {
+    history: 1,
+    buffer: 2,
+    max_subscribers: 2,
+    max_publishers: 2,
+};
 
 /// The user header in front of every payload (for the socket: the first bytes after the length).
 #[repr(C)]
@@ -103,7 +108,13 @@ pub struct Job {
 impl Job {
     /// Identifies the point and transport across rounds.
     pub fn key(&self) -> String {
-        format!("{}/{}/{}/{}", self.kind.name(), self.mode.name(), self.rate.name(), self.payload)
+        format!(
+            "{}/{}/{}/{}",
+            self.kind.name(),
+            self.mode.name(),
+            self.rate.name(),
+            self.payload
+        )
     }
 }
 

@@ -18,7 +18,10 @@ pub struct TypedSender {
 
 impl TypedSender {
     pub fn open(ipc: &Ipc, job: &Job) -> Result<Self> {
-        Ok(Self { publisher: ipc.slice_publisher(&topic(job), job.payload)?, len: job.payload })
+        Ok(Self {
+            publisher: ipc.slice_publisher(&topic(job), job.payload)?,
+            len: job.payload,
+        })
     }
 }
 
@@ -47,15 +50,25 @@ impl TypedReceiver {
     pub fn open(ipc: &Ipc, job: &Job) -> Result<Self> {
         let blocking = job.mode == Mode::Blocking;
         let topic = topic(job);
-        let subscriber = if blocking { ipc.waiting_slice_subscriber(&topic)? } else { ipc.slice_subscriber(&topic)? };
-        Ok(Self { subscriber, blocking })
+        let subscriber = if blocking {
+            ipc.waiting_slice_subscriber(&topic)?
+        } else {
+            ipc.slice_subscriber(&topic)?
+        };
+        Ok(Self {
+            subscriber,
+            blocking,
+        })
     }
 
     fn take(&self) -> Result<Option<Arrival>> {
         Ok(self.subscriber.receive()?.map(|sample| {
             let recv_ns = monotonic_ns();
             // Read in place: only the header is touched, the payload stays in shared memory.
-            Arrival { header: *sample.user_header(), recv_ns }
+            Arrival {
+                header: *sample.user_header(),
+                recv_ns,
+            }
         }))
     }
 }

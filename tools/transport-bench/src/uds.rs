@@ -35,7 +35,8 @@ pub struct UdsSender {
 impl UdsSender {
     pub fn open(root: &Path, job: &Job) -> Result<Self> {
         let path = socket_path(root, job);
-        let stream = UnixStream::connect(&path).with_context(|| format!("connect {}", path.display()))?;
+        let stream =
+            UnixStream::connect(&path).with_context(|| format!("connect {}", path.display()))?;
         let mut frame = vec![0xA5u8; LEN + HEADER + job.payload];
         put(&mut frame, 0, (HEADER + job.payload) as u64);
         Ok(Self { stream, frame })
@@ -67,9 +68,16 @@ impl UdsReceiver {
     pub fn open(root: &Path, job: &Job) -> Result<Self> {
         let path = socket_path(root, job);
         let _ = std::fs::remove_file(&path);
-        let listener = UnixListener::bind(&path).with_context(|| format!("bind {}", path.display()))?;
+        let listener =
+            UnixListener::bind(&path).with_context(|| format!("bind {}", path.display()))?;
         let blocking = job.mode == Mode::Blocking;
-        Ok(Self { listener, stream: None, blocking, buf: vec![0; LEN + HEADER + job.payload], filled: 0 })
+        Ok(Self {
+            listener,
+            stream: None,
+            blocking,
+            buf: vec![0; LEN + HEADER + job.payload],
+            filled: 0,
+        })
     }
 }
 
@@ -81,7 +89,9 @@ impl Receiver for UdsReceiver {
         let stream = loop {
             match self.listener.accept() {
                 Ok((s, _)) => break s,
-                Err(e) if e.kind() == ErrorKind::WouldBlock && Instant::now() < until => std::thread::sleep(Duration::from_micros(200)),
+                Err(e) if e.kind() == ErrorKind::WouldBlock && Instant::now() < until => {
+                    std::thread::sleep(Duration::from_micros(200))
+                }
                 Err(e) => return Err(e).context("accept"),
             }
         };
@@ -99,8 +109,15 @@ impl Receiver for UdsReceiver {
         let stream = self.stream.as_mut().context("recv before start")?;
         loop {
             // The length first, then the frame it announces.
-            let wanted = if self.filled < LEN { LEN } else { LEN + get(&self.buf, 0) as usize };
-            anyhow::ensure!(wanted <= self.buf.len(), "frame of {wanted} bytes exceeds the buffer");
+            let wanted = if self.filled < LEN {
+                LEN
+            } else {
+                LEN + get(&self.buf, 0) as usize
+            };
+            anyhow::ensure!(
+                wanted <= self.buf.len(),
+                "frame of {wanted} bytes exceeds the buffer"
+            );
             // Never read past the current frame, so no bytes of the next one need carrying over.
             match stream.read(&mut self.buf[self.filled..wanted]) {
                 Ok(0) => anyhow::bail!("sender closed the socket"),
@@ -109,12 +126,21 @@ impl Receiver for UdsReceiver {
                     if self.filled == wanted && wanted > LEN {
                         let recv_ns = monotonic_ns();
                         self.filled = 0;
-                        let header = StampHeader { seq: get(&self.buf, LEN), flags: get(&self.buf, LEN + 8), send_ns: get(&self.buf, LEN + 16) };
+                        let header = StampHeader {
+                            seq: get(&self.buf, LEN),
+                            flags: get(&self.buf, LEN + 8),
+                            send_ns: get(&self.buf, LEN + 16),
+                        };
                         return Ok(Some(Arrival { header, recv_ns }));
                     }
                 }
                 // Nothing yet: busy mode returns to spin; a frame already begun is finished first.
-                Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut | ErrorKind::Interrupted) => {
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        ErrorKind::WouldBlock | ErrorKind::TimedOut | ErrorKind::Interrupted
+                    ) =>
+                {
                     if self.filled == 0 {
                         return Ok(None);
                     }
