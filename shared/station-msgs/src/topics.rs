@@ -153,6 +153,26 @@ pub fn episode_event() -> Topic<EpisodeEvent> {
     )
 }
 
+/// The simulated (or real) arm's hardware side: state out, torques in, at 1 kHz. A deep buffer
+/// lets a lock-step reader never miss a tick.
+const HARDWARE_QOS: Qos = Qos { history: 1, buffer: 32, max_subscribers: 4, max_publishers: 2 };
+
+pub fn sim_arm_state() -> Topic<ArmHardwareState> {
+    Topic::new("sim/arm/state/v1".into(), HARDWARE_QOS)
+}
+
+pub fn sim_arm_command() -> Topic<ArmTorqueCommand> {
+    Topic::new("sim/arm/command/v1".into(), HARDWARE_QOS)
+}
+
+pub fn sim_hand_state() -> Topic<HandHardwareState> {
+    Topic::new("sim/hand/state/v1".into(), HARDWARE_QOS)
+}
+
+pub fn sim_hand_command() -> Topic<HandActuatorCommand> {
+    Topic::new("sim/hand/command/v1".into(), HARDWARE_QOS)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -171,6 +191,10 @@ mod tests {
             policy_request().name().to_string(),
             policy_chunk().name().to_string(),
             episode_event().name().to_string(),
+            sim_arm_state().name().to_string(),
+            sim_arm_command().name().to_string(),
+            sim_hand_state().name().to_string(),
+            sim_hand_command().name().to_string(),
         ];
         for n in names {
             assert!(
