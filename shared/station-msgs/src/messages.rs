@@ -341,6 +341,66 @@ pub struct Heartbeat {
     pub last_error: FixedStr<128>,
 }
 
+/// What the arm hardware (the Franka through FCI, or the simulated robot) reports every
+/// millisecond: the controller's only view of the robot, as libfranka's `RobotState` is.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("station.ArmHardwareState.v1")]
+pub struct ArmHardwareState {
+    pub seq: u64,
+    pub stamp_ns: u64,
+    pub q_rad: [f64; ARM_JOINTS],
+    pub dq_rad_s: [f64; ARM_JOINTS],
+    /// Measured joint torques (without the gravity the robot compensates itself).
+    pub tau_measured_nm: [f64; ARM_JOINTS],
+    /// The `seq` of the last torque command the hardware applied.
+    pub applied_command_seq: u64,
+    /// A [`ControlMode`] code: `Tracking` while commands arrive, `Braked` after the reflex.
+    pub mode: u32,
+    pub _pad: u32,
+}
+
+/// Joint torques for the arm hardware, on top of its own gravity compensation.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("station.ArmTorqueCommand.v1")]
+pub struct ArmTorqueCommand {
+    pub seq: u64,
+    pub stamp_ns: u64,
+    /// The hardware state this command was computed from.
+    pub state_seq: u64,
+    pub tau_nm: [f64; ARM_JOINTS],
+}
+
+/// What the hand hardware reports: all 20 joints, the 16 actuated ones, and fingertip touch.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("station.HandHardwareState.v1")]
+pub struct HandHardwareState {
+    pub seq: u64,
+    pub stamp_ns: u64,
+    pub joints_rad: [f64; HAND_JOINTS],
+    pub actuated_rad: [f64; HAND_ACTUATED],
+    pub actuated_vel_rad_s: [f64; HAND_ACTUATED],
+    /// Normal force on each fingertip pad (thumb, index, middle, ring, little), newtons.
+    pub fingertip_force_n: [f64; 5],
+    pub mode: u32,
+    pub _pad: u32,
+}
+
+/// Actuator commands for the hand: one value per actuated joint.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("station.HandActuatorCommand.v1")]
+pub struct HandActuatorCommand {
+    pub seq: u64,
+    pub stamp_ns: u64,
+    pub state_seq: u64,
+    pub tau_nm: [f64; HAND_ACTUATED],
+}
+
+stamped!(ArmHardwareState, ArmTorqueCommand, HandHardwareState, HandActuatorCommand);
+
 stamped!(
     ArmState,
     ArmTarget,
