@@ -1,0 +1,107 @@
+//! One call per tick that chains the pieces in the only safe order; the controller service can
+//! use this or wire the parts itself.
+
+use nalgebra::Isometry3;
+
+use crate::error::{ConfigError, TargetRejected};
+use crate::impedance::{ArmKinematicState, ImpedanceConfig, ImpedanceController};
+use crate::interpolation::{ControlMode, SetpointSource, SetpointSourceConfig, StampedTarget};
+use crate::kinematics::PandaKinematics;
+use crate::safety::{TargetGuard, TargetGuardConfig, TargetGuardCounters};
+use crate::types::Vector7;
+use crate::{CartesianTarget, ImpedanceGains};
+
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct PipelineConfig {
+    pub kinematics: PandaKinematics,
+    pub setpoints: SetpointSourceConfig,
+    pub guard: TargetGuardConfig,
+    pub impedance: ImpedanceConfig,
+    pub gains: ImpedanceGains,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TickOutput {
+    /// Joint torques to command, gravity excluded.
+    pub torque_nm: [f64; 7],
+    pub mode: ControlMode,
+    /// Measured TCP pose (for `arm/state`).
+    pub ee_in_base: Isometry3<f64>,
+    /// The target after the guard (what the law was asked to track).
+    pub commanded: CartesianTarget,
+}
+
+#[derive(Debug, Clone)]
+pub struct ArmControlPipeline {
+    kinematics: PandaKinematics,
+    setpoints: SetpointSource,
+    guard: TargetGuard,
+    controller: ImpedanceController,
+}
+
+impl ArmControlPipeline {
+    /// Starts in Hold at the pose of `q`; see [`ImpedanceController::reset_to`] for
+    /// `last_commanded_torque`.
+    pub fn new(
+        config: PipelineConfig,
+        q: &Vector7,
+        last_commanded_torque: &Vector7,
+    ) -> Result<Self, ConfigError> {
+        let ee_in_base = config.kinematics.tcp_in_base(q);
+        let start = CartesianTarget::new(ee_in_base, config.gains);
+        let guard = TargetGuard::new(config.guard, &start)?;
+        let mut controller =
+            ImpedanceController::new(config.impedance, q, &ee_in_base, config.gains)?;
+        controller.reset_to(q, &ee_in_base, last_commanded_torque);
+        Ok(Self {
+            kinematics: config.kinematics,
+            setpoints: SetpointSource::new(config.setpoints, config.gains),
+            guard,
+            controller,
+        })
+    }
+
+    /// Takes over from whatever drove the arm: hold here, no jump.
+    pub fn reset_to(&mut self, q: &Vector7, last_commanded_torque: &Vector7) {
+        let ee_in_base = self.kinematics.tcp_in_base(q);
+        self.setpoints.reset();
+        self.guard.reset_to(&ee_in_base);
+        self.controller
+            .reset_to(q, &ee_in_base, last_commanded_torque);
+    }
+
+    pub fn push_target(&mut self, stamped: StampedTarget) -> Result<(), TargetRejected> {
+        self.setpoints.push(stamped)
+    }
+
+    pub fn tick(
+        &mut self,
+        now_ns: u64,
+        q: &Vector7,
+        dq: &Vector7,
+        coriolis: Option<Vector7>,
+    ) -> TickOutput {
+        let state = ArmKinematicState::from_joints(&self.kinematics, q, dq).with_coriolis(coriolis);
+        let setpoint = self.setpoints.setpoint(now_ns, &state.ee_in_base);
+        let commanded = self.guard.guard(&setpoint.target);
+        let torque_nm = self.controller.step(&state, &commanded);
+        TickOutput {
+            torque_nm,
+            mode: setpoint.mode,
+            ee_in_base: state.ee_in_base,
+            commanded,
+        }
+    }
+
+    pub fn guard_counters(&self) -> TargetGuardCounters {
+        self.guard.counters()
+    }
+
+    pub fn rejected_target_count(&self) -> u64 {
+        self.setpoints.rejected_count()
+    }
+
+    pub fn controller(&self) -> &ImpedanceController {
+        &self.controller
+    }
+}
