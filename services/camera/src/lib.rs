@@ -2,11 +2,13 @@
 //! by the source, straight into a loaned shared-memory sample and read in place by every reader.
 
 pub mod font;
+pub mod mjpeg;
 pub mod synthetic;
+pub mod v4l2;
 
 use station_config::{CameraSource, CameraSpec};
 use station_ipc::{Ipc, IpcError, SlicePublisher};
-use station_msgs::{CameraFrameHeader, PixelFormat, monotonic_ns};
+use station_msgs::{CameraFrameHeader, PixelFormat, ServiceState, monotonic_ns};
 use station_rt::Tick;
 use station_service::Health;
 
@@ -48,6 +50,12 @@ pub trait FrameSource {
     /// overwritten) and returns its exposure time in CLOCK_MONOTONIC ns. `due_ns` is when the
     /// grabber's timer asked for it. Must not allocate: it runs inside the frame loop.
     fn fill(&mut self, out: &mut [u8], seq: u64, due_ns: u64) -> Result<u64, SourceError>;
+
+    /// True when `fill` itself waits for the device's next frame (a real camera sets the pace);
+    /// false when the grabber's timer must pace it (generated frames).
+    fn paced_by_device(&self) -> bool {
+        false
+    }
 }
 
 pub fn pixel_format(spec: &CameraSpec) -> PixelFormat {
@@ -63,6 +71,7 @@ pub fn open_source(spec: &CameraSpec) -> Result<Box<dyn FrameSource>, SourceErro
     let format = FrameFormat::packed(spec.width, spec.height, pixel_format(spec));
     match spec.source {
         CameraSource::Synthetic => Ok(Box::new(synthetic::TestPattern::new(format))),
+        CameraSource::V4l2 => Ok(Box::new(v4l2::V4l2Source::open(spec, format)?)),
     }
 }
 
@@ -73,6 +82,8 @@ pub struct Grabber {
     format: FrameFormat,
     seq: u64,
     source_start_ns: u64,
+    /// The source failed on the last tick (a camera that stopped): reported as `Degraded`.
+    degraded: bool,
 }
 
 impl Grabber {
@@ -92,11 +103,16 @@ impl Grabber {
             format,
             seq: 0,
             source_start_ns: monotonic_ns(),
+            degraded: false,
         })
     }
 
     pub fn format(&self) -> FrameFormat {
         self.format
+    }
+
+    pub fn paced_by_device(&self) -> bool {
+        self.source.paced_by_device()
     }
 
     /// Frames published so far.
@@ -129,8 +145,18 @@ impl Grabber {
                         health.error_fmt(format_args!("{}: {e}", self.publisher.topic()));
                     }
                     self.seq += 1;
+                    if self.degraded {
+                        self.degraded = false;
+                        health.set_state(ServiceState::Ready);
+                    }
                 }
-                Err(e) => health.error_fmt(format_args!("{e}")),
+                Err(e) => {
+                    health.error_fmt(format_args!("{e}"));
+                    if !self.degraded {
+                        self.degraded = true;
+                        health.set_state(ServiceState::Degraded);
+                    }
+                }
             },
             Err(e) => health.error_fmt(format_args!("{}: {e}", self.publisher.topic())),
         }

@@ -52,6 +52,7 @@ fn grabbing_and_heartbeats_allocate_nothing_after_start() {
         rate_hz: 30.0,
         pixel_format: PixelFormat::Rgb8,
         max_readers: 2,
+        device: None,
     };
     {
         let ipc = Ipc::new("camera_alloc_test", &settings).unwrap();

@@ -92,6 +92,8 @@ pub struct CameraSpec {
     pub pixel_format: PixelFormat,
     /// Subscribers the frame topic admits; sizes shared memory.
     pub max_readers: usize,
+    /// The V4L2 device node (`/dev/video0`) of a `v4l2` camera; `None` for other sources.
+    pub device: Option<PathBuf>,
 }
 
 impl CameraSpec {
@@ -109,7 +111,10 @@ impl CameraSpec {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum CameraSource {
+    /// A generated moving test pattern.
     Synthetic,
+    /// A V4L2 (UVC) camera streaming MJPEG, decoded to `pixel_format`.
+    V4l2,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Deserialize)]
@@ -570,9 +575,23 @@ impl Cx<'_> {
             Some(m) => self.int(m, &f("max_readers"), 1, 16)? as usize,
             None => 4,
         };
+        let device = match (c.source, &c.device) {
+            (CameraSource::V4l2, Some(d)) if d.get_ref().starts_with("/dev/") => Some(PathBuf::from(d.get_ref())),
+            (CameraSource::V4l2, Some(d)) => {
+                return Err(self.err(d.span(), f("device"), format!("must be a device node under /dev, got {:?}", d.get_ref())));
+            }
+            (CameraSource::V4l2, None) => {
+                return Err(self.err(c.name.span(), f("device"), "source \"v4l2\" needs `device = \"/dev/videoN\"`"));
+            }
+            (_, Some(d)) => {
+                return Err(self.err(d.span(), f("device"), "only a \"v4l2\" camera has a device"));
+            }
+            (_, None) => None,
+        };
         Ok(CameraSpec {
             name,
             source: c.source,
+            device,
             width,
             height,
             rate_hz,

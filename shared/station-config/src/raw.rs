@@ -67,4 +67,6 @@ pub(crate) struct RawCamera {
     pub rate_hz: Spanned<f64>,
     pub pixel_format: PixelFormat,
     pub max_readers: Option<Spanned<i64>>,
+    /// The V4L2 device node, for `source = "v4l2"` only.
+    pub device: Option<Spanned<String>>,
 }

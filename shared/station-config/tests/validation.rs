@@ -94,7 +94,21 @@ fn svc(name: &str, extra: &str) -> String {
 
 #[test]
 fn malformed_files_name_line_and_field() {
+    let v4l2 = CAM_A.replace("\"synthetic\"", "\"v4l2\"");
     let cases: Vec<(&str, String, usize, &str)> = vec![
+        ("v4l2 camera without a device", station(&v4l2), 9, "service[0].camera.device"),
+        (
+            "device on a synthetic camera",
+            station(&format!("{CAM_A}device = \"/dev/video0\"\n")),
+            15,
+            "service[0].camera.device",
+        ),
+        (
+            "device outside /dev",
+            station(&format!("{v4l2}device = \"video0\"\n")),
+            15,
+            "service[0].camera.device",
+        ),
         (
             "syntax: unterminated string",
             "[station]\nname = \"t\n".into(),
@@ -617,4 +631,14 @@ fn missing_station_table_is_a_top_level_field() {
     let fx = Fixture::new();
     let e = fx.load(&svc("a", "")).unwrap_err();
     assert_eq!((e.line, e.field.as_str()), (1, "station"), "{e}");
+}
+
+#[test]
+fn a_v4l2_camera_names_its_device() {
+    let fixture = Fixture::new();
+    let text = station(&format!("{}device = \"/dev/video2\"\n", CAM_A.replace("\"synthetic\"", "\"v4l2\"")));
+    let station = fixture.load(&text).unwrap();
+    let (_, cam) = station.cameras().next().unwrap();
+    assert_eq!(cam.source, CameraSource::V4l2);
+    assert_eq!(cam.device.as_deref(), Some(Path::new("/dev/video2")));
 }
