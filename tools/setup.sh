@@ -6,6 +6,8 @@ set -euo pipefail
 need_apt=()
 # cc for crates that build C (iceoryx2's platform layer).
 command -v cc >/dev/null 2>&1 || need_apt+=(build-essential)
+# libclang for bindgen, which the v4l crate runs on the kernel's V4L2 headers.
+compgen -G "/usr/lib/llvm-*/lib/libclang.so*" >/dev/null || compgen -G "/usr/lib/x86_64-linux-gnu/libclang-*.so*" >/dev/null || need_apt+=(libclang-dev)
 if [ ${#need_apt[@]} -gt 0 ]; then
     sudo_cmd=""
     [ "$(id -u)" -eq 0 ] || sudo_cmd="sudo"
@@ -21,5 +23,29 @@ fi
 if ! cargo nextest --version >/dev/null 2>&1; then
     echo "setup: installing cargo-nextest"
     cargo install --locked cargo-nextest
+fi
+# libmujoco 3.17.0 (what mujoco-rs =7.0.0 binds) from the PyPI wheel mujoco==3.17.0 (Apache-2.0),
+# into the ignored .mujoco/lib; .cargo/config.toml points MUJOCO_DYNAMIC_LINK_DIR there and
+# services/sim/build.rs bakes an rpath to it, so no LD_LIBRARY_PATH is needed.
+repo_root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+mujoco_dir="$repo_root/.mujoco/lib"
+mujoco_version="3.17.0"
+if [ ! -f "$mujoco_dir/libmujoco.so.$mujoco_version" ] || [ ! -L "$mujoco_dir/libmujoco.so" ]; then
+    echo "setup: fetching libmujoco $mujoco_version (PyPI wheel)"
+    wheel_dir="$(mktemp -d)"
+    trap 'rm -rf "$wheel_dir"' EXIT
+    python3 -m pip download -q --no-deps --only-binary=:all: --platform manylinux_2_28_x86_64 \
+        --python-version 3.11 -d "$wheel_dir" "mujoco==$mujoco_version"
+    mkdir -p "$mujoco_dir"
+    python3 - "$wheel_dir" "$mujoco_dir" "$mujoco_version" <<'PY'
+import glob, shutil, sys, zipfile
+wheel_dir, out_dir, version = sys.argv[1:]
+(wheel,) = glob.glob(f"{wheel_dir}/mujoco-{version}-*.whl")
+with zipfile.ZipFile(wheel) as z, z.open(f"mujoco/libmujoco.so.{version}") as src, \
+        open(f"{out_dir}/libmujoco.so.{version}.part", "wb") as dst:
+    shutil.copyfileobj(src, dst)
+PY
+    mv "$mujoco_dir/libmujoco.so.$mujoco_version.part" "$mujoco_dir/libmujoco.so.$mujoco_version"
+    ln -sfn "libmujoco.so.$mujoco_version" "$mujoco_dir/libmujoco.so"
 fi
 echo "setup: ready"

@@ -1,1 +1,26 @@
-fn main() {}
+//! `sim --station <file> --service <name> [--scene S] [--seed N] [--lockstep]`: the simulated
+//! robot world (see the crate docs of `sim`).
+
+use sim::{SimArgs, World};
+use station_msgs::ServiceState;
+use std::process::ExitCode;
+
+fn main() -> ExitCode {
+    match run() {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("sim: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run() -> anyhow::Result<()> {
+    let mut ctx = station_service::start()?;
+    let args = SimArgs::parse(&ctx.args.extra)?;
+    let mut world = World::new(args.world_config())?;
+    let result = sim::run_loop(&ctx.ipc, &mut ctx.health, &mut world, &args);
+    ctx.health.set_state(ServiceState::Stopping);
+    result?;
+    Ok(())
+}

@@ -101,6 +101,10 @@ impl ArmControlPipeline {
         self.setpoints.rejected_count()
     }
 
+    pub fn kinematics(&self) -> &PandaKinematics {
+        &self.kinematics
+    }
+
     pub fn controller(&self) -> &ImpedanceController {
         &self.controller
     }

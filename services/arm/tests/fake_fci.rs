@@ -1,0 +1,56 @@
+//! The controller on the Franka backend against the fake FCI server: well-formed traffic, and
+//! the fake robot moves to the Cartesian target.
+
+use arm::backend::FrankaBackend;
+use arm::{ArmController, StepOutcome, isometry_to_pose};
+use arm_control::{PandaKinematics, PipelineConfig, Vector7};
+use franka_fci::ClientConfig;
+use franka_fci::fake_server::{FakeFciServer, FakeRobotConfig};
+use station_ipc::Ipc;
+use station_ipc::resources::ScratchDomain;
+use station_msgs::{ArmTarget, monotonic_ns};
+use station_service::Health;
+use std::time::{Duration, Instant};
+
+#[test]
+fn the_controller_tracks_a_cartesian_target_on_the_fake_robot_with_well_formed_packets() {
+    let server = FakeFciServer::start(FakeRobotConfig::default()).unwrap();
+    let domain = ScratchDomain::new("armfci");
+    let ipc = Ipc::new("arm_fci_test", &domain.settings).unwrap();
+    let mut health = Health::new(&ipc, "arm_fci_test").unwrap();
+    let config = ClientConfig { tcp_port: server.tcp_port(), ..ClientConfig::default() };
+    let backend = FrankaBackend::connect_with(server.address().ip(), config).unwrap();
+    let mut controller = ArmController::start(&ipc, backend, PipelineConfig::default(), Duration::from_secs(2)).unwrap();
+    let targets = ipc.publisher(&station_msgs::arm_target()).unwrap();
+
+    let kinematics = PandaKinematics::default();
+    let q0 = Vector7::from_column_slice(&FakeRobotConfig::default().initial_q);
+    let start = kinematics.tcp_in_base(&q0);
+    let mut goal = start;
+    goal.translation.x += 0.03;
+
+    let begin = Instant::now();
+    let mut next_target = begin;
+    let mut commanded = 0;
+    while begin.elapsed() < Duration::from_secs(4) {
+        if Instant::now() >= next_target {
+            let msg = ArmTarget { seq: 1, stamp_ns: monotonic_ns(), ee_target_in_base: isometry_to_pose(&goal), ..Default::default() };
+            targets.send(&msg).unwrap();
+            next_target += Duration::from_millis(66);
+        }
+        if let StepOutcome::Commanded { .. } = controller.step(&mut health, Duration::from_millis(20)).unwrap() {
+            commanded += 1;
+        }
+    }
+    drop(controller);
+    let log = server.shutdown();
+    assert!(log.violations.is_empty(), "malformed traffic: {:?}", log.violations);
+    assert!(commanded > 2000, "only {commanded} ticks commanded in 4 s");
+    let rate = log.command_success_rate();
+    assert!(rate > 0.9, "command success rate {rate}");
+    let end = kinematics.tcp_in_base(&Vector7::from_column_slice(&log.q));
+    let error = (end.translation.vector - goal.translation.vector).norm();
+    let moved = (end.translation.vector - start.translation.vector).norm();
+    assert!(moved > 0.02, "the fake robot moved only {moved} m toward a 3 cm target");
+    assert!(error < 0.01, "still {error} m from the target after 4 s");
+}

@@ -1,0 +1,4 @@
+<!-- Stands in for hand.xml in the arm-only model (MuJoCo refuses an empty include). -->
+<mujoco>
+  <site name="no_hand" size="0.001" group="4"/>
+</mujoco>

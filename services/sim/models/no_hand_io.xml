@@ -1,0 +1,4 @@
+<!-- Stands in for hand_io.xml in the arm-only model. -->
+<mujoco>
+  <contact/>
+</mujoco>

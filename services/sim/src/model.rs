@@ -1,0 +1,232 @@
+//! The MJCF files of the sim (embedded at build time, so the binary needs no model folder), the
+//! scenes they compose into, and the joint and actuator names the world is indexed by.
+
+use crate::SimError;
+use mujoco_rs::prelude::*;
+use mujoco_rs::wrappers::MjVfs;
+use std::sync::Once;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+const COMMON: &str = include_str!("../models/common.xml");
+const TABLE: &str = include_str!("../models/table.xml");
+const PANDA: &str = include_str!("../models/panda.xml");
+const HAND: &str = include_str!("../models/hand.xml");
+const HAND_IO: &str = include_str!("../models/hand_io.xml");
+const NO_HAND: &str = include_str!("../models/no_hand.xml");
+const NO_HAND_IO: &str = include_str!("../models/no_hand_io.xml");
+
+/// A world the sim can load.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Scene {
+    /// The arm alone on the table (benchmarks, arm-only tests); publishes no hand state.
+    Arm,
+    /// Arm and hand on an empty table.
+    Table,
+    /// Bread pick-and-place: a soft loaf and a basket.
+    Bread,
+    /// Bottle sorting: three bottles, two bins.
+    Bottles,
+    /// Battery insertion: a cell and a holder.
+    Battery,
+}
+
+impl Scene {
+    pub const ALL: [Scene; 5] = [
+        Scene::Arm,
+        Scene::Table,
+        Scene::Bread,
+        Scene::Bottles,
+        Scene::Battery,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Scene::Arm => "arm",
+            Scene::Table => "table",
+            Scene::Bread => "bread",
+            Scene::Bottles => "bottles",
+            Scene::Battery => "battery",
+        }
+    }
+
+    pub fn parse(name: &str) -> Option<Scene> {
+        Scene::ALL.into_iter().find(|s| s.name() == name)
+    }
+
+    pub fn has_hand(self) -> bool {
+        self != Scene::Arm
+    }
+
+    fn xml(self) -> &'static str {
+        match self {
+            Scene::Arm => include_str!("../models/scene_arm.xml"),
+            Scene::Table => include_str!("../models/scene_table.xml"),
+            Scene::Bread => include_str!("../models/scene_bread.xml"),
+            Scene::Bottles => include_str!("../models/scene_bottles.xml"),
+            Scene::Battery => include_str!("../models/scene_battery.xml"),
+        }
+    }
+
+    /// The free joints of the scene's movable objects, and the mocap bodies of its fixtures
+    /// (both randomised at reset).
+    pub(crate) fn objects(self) -> &'static [&'static str] {
+        match self {
+            Scene::Arm | Scene::Table => &[],
+            Scene::Bread => &["bread_free"],
+            Scene::Bottles => &["bottle_a_free", "bottle_b_free", "bottle_c_free"],
+            Scene::Battery => &["battery_free"],
+        }
+    }
+
+    pub(crate) fn fixtures(self) -> &'static [&'static str] {
+        match self {
+            Scene::Arm | Scene::Table => &[],
+            Scene::Bread => &["basket"],
+            Scene::Bottles => &["bin_green", "bin_clear"],
+            Scene::Battery => &["holder"],
+        }
+    }
+}
+
+/// Arm joint names, J1..J7.
+pub const ARM_JOINT_NAMES: [&str; 7] = [
+    "joint1", "joint2", "joint3", "joint4", "joint5", "joint6", "joint7",
+];
+pub const ARM_ACTUATOR_NAMES: [&str; 7] = [
+    "motor1", "motor2", "motor3", "motor4", "motor5", "motor6", "motor7",
+];
+
+/// The 20 hand joints in `HandHardwareState::joints_rad` order.
+pub const HAND_JOINT_NAMES: [&str; 20] = [
+    "thumb_cmc_rot",
+    "thumb_cmc_flex",
+    "thumb_mcp",
+    "thumb_ip",
+    "index_abd",
+    "index_mcp",
+    "index_pip",
+    "index_dip",
+    "middle_abd",
+    "middle_mcp",
+    "middle_pip",
+    "middle_dip",
+    "ring_abd",
+    "ring_mcp",
+    "ring_pip",
+    "ring_dip",
+    "little_abd",
+    "little_mcp",
+    "little_pip",
+    "little_dip",
+];
+
+/// The 16 actuated hand joints in `actuated_rad` / `HandActuatorCommand::tau_nm` order (the DIPs
+/// follow the PIPs and are not actuated).
+pub const HAND_ACTUATED_NAMES: [&str; 16] = [
+    "thumb_cmc_rot",
+    "thumb_cmc_flex",
+    "thumb_mcp",
+    "thumb_ip",
+    "index_abd",
+    "index_mcp",
+    "index_pip",
+    "middle_abd",
+    "middle_mcp",
+    "middle_pip",
+    "ring_abd",
+    "ring_mcp",
+    "ring_pip",
+    "little_abd",
+    "little_mcp",
+    "little_pip",
+];
+
+/// Touch sensors in `fingertip_force_n` order.
+pub const FINGERTIP_SENSOR_NAMES: [&str; 5] = [
+    "thumb_touch",
+    "index_touch",
+    "middle_touch",
+    "ring_touch",
+    "little_touch",
+];
+
+/// (DIP, PIP) pairs coupled by an equality constraint.
+pub const DIP_PIP: [(&str, &str); 4] = [
+    ("index_dip", "index_pip"),
+    ("middle_dip", "middle_pip"),
+    ("ring_dip", "ring_pip"),
+    ("little_dip", "little_pip"),
+];
+
+static MUJOCO_WARNINGS: AtomicU64 = AtomicU64::new(0);
+static LOG_HANDLER: Once = Once::new();
+
+/// MuJoCo messages go to stderr with a `sim: mujoco` prefix. Model-compile errors come back from
+/// the loader as [`SimError::Model`]; a warning is counted ([`mujoco_warnings`]) and the world
+/// also turns the step warnings it cares about into errors (see `World::step`). MuJoCo's fatal
+/// `mju_error` (a broken invariant, never a model error) cannot unwind into Rust: the handler
+/// prints it and mujoco-rs ends the process with status 1, which the orchestrator sees.
+fn mujoco_log(message: &MjLogMessage) {
+    match message.level() {
+        MjtLogLevel::mjLOG_ERROR => {
+            eprintln!("sim: mujoco error: {}", message.subject());
+        }
+        MjtLogLevel::mjLOG_WARNING => {
+            MUJOCO_WARNINGS.fetch_add(1, Ordering::Relaxed);
+            eprintln!("sim: mujoco warning: {}", message.subject());
+        }
+        _ => {}
+    }
+}
+
+/// Installs the MuJoCo log handler once per process (before the first model is loaded).
+pub fn install_mujoco_log_handler() {
+    LOG_HANDLER.call_once(|| {
+        // SAFETY: the `Once` makes this the first MuJoCo call of the process that goes through
+        // here, and every load goes through `load`, which calls this first; the handler only
+        // touches an atomic and stderr, so it is thread-safe.
+        unsafe { set_log_handler(mujoco_log) };
+    });
+}
+
+/// Warnings MuJoCo reported through the handler since the process started.
+pub fn mujoco_warnings() -> u64 {
+    MUJOCO_WARNINGS.load(Ordering::Relaxed)
+}
+
+/// Compiles a scene from the embedded MJCF files.
+pub fn load(scene: Scene) -> Result<MjModel, SimError> {
+    install_mujoco_log_handler();
+    let err = |message: String| SimError::Model {
+        scene: scene.name(),
+        message,
+    };
+    let mut vfs = MjVfs::new();
+    let (hand, hand_io) = if scene.has_hand() {
+        (HAND, HAND_IO)
+    } else {
+        (NO_HAND, NO_HAND_IO)
+    };
+    let scene_file = format!("scene_{}.xml", scene.name());
+    for (name, text) in [
+        ("common.xml", COMMON),
+        ("table.xml", TABLE),
+        ("panda.xml", PANDA),
+        ("hand.xml", hand),
+        ("hand_io.xml", hand_io),
+        (scene_file.as_str(), scene.xml()),
+    ] {
+        vfs.add_from_buffer(name, text.as_bytes())
+            .map_err(|e| err(format!("{name}: {e}")))?;
+    }
+    MjModel::from_xml_vfs(&scene_file, &vfs).map_err(|e| err(e.to_string()))
+}
+
+/// Compiles MJCF text (used by tests to check that a broken model is an error, not an abort).
+pub fn load_xml(xml: &str) -> Result<MjModel, SimError> {
+    install_mujoco_log_handler();
+    MjModel::from_xml_string(xml).map_err(|e| SimError::Model {
+        scene: "(xml)",
+        message: e.to_string(),
+    })
+}

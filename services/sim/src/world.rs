@@ -1,0 +1,425 @@
+//! The simulated world: one MuJoCo model and data, stepped at 1 ms, behaving like the arm and
+//! hand hardware (torques in, measured state out, a brake reflex when commands stop).
+//!
+//! Nothing here allocates after [`World::new`]: commands are copied into fixed arrays, states are
+//! written into caller-owned messages, and MuJoCo's `mj_step` works inside its preallocated arena.
+
+use crate::SimError;
+use crate::model::{self, Scene};
+use crate::rng::Rng;
+use mujoco_rs::prelude::*;
+use station_msgs::{
+    ARM_JOINTS, ArmHardwareState, ArmTorqueCommand, ControlMode, HAND_ACTUATED, HAND_JOINTS,
+    HandActuatorCommand, HandHardwareState,
+};
+use std::sync::Arc;
+
+/// Physics step (the model's `timestep`): one hardware tick.
+pub const STEP_S: f64 = 0.001;
+
+/// Steps without a fresh command after which a device brakes: 20 ms.
+pub const BRAKE_AFTER_STEPS: u64 = 20;
+
+/// The arm's start pose before randomisation (the Franka "ready" pose).
+pub const ARM_READY_Q: [f64; ARM_JOINTS] = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
+/// Half-width of the uniform noise added to each arm joint at reset.
+pub const ARM_START_NOISE_RAD: f64 = 0.1;
+
+/// The brake: a stiff joint-space PD to the pose where the device stopped, the robot's own.
+const ARM_BRAKE_KP: [f64; ARM_JOINTS] = [600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0];
+const ARM_BRAKE_KD: [f64; ARM_JOINTS] = [50.0, 50.0, 50.0, 50.0, 20.0, 15.0, 5.0];
+const HAND_BRAKE_KP: f64 = 3.0;
+const HAND_BRAKE_KD: f64 = 0.03;
+
+/// Panda limits (DESIGN section 5).
+pub const ARM_Q_MIN: [f64; ARM_JOINTS] = [
+    -2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973,
+];
+pub const ARM_Q_MAX: [f64; ARM_JOINTS] = [2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973];
+pub const ARM_TAU_MAX: [f64; ARM_JOINTS] = [87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0];
+
+/// Why a step failed. `Copy` and allocation-free, so the loop can report it without the heap.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum StepFault {
+    /// MuJoCo found a non-finite acceleration (and reset the data): the simulation blew up.
+    #[error("simulation unstable at step {step}: bad acceleration (MuJoCo reset the state)")]
+    Unstable { step: u64 },
+}
+
+/// What the world is built from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WorldConfig {
+    pub scene: Scene,
+    pub seed: u64,
+}
+
+/// One device's command intake, watchdog and brake (the arm's and the hand's work alike).
+#[derive(Debug, Clone)]
+struct Device<const N: usize> {
+    /// The newest command received and not yet looked at: (seq, state_seq, tau).
+    pending: Option<(u64, u64, [f64; N])>,
+    tau: [f64; N],
+    applied_seq: u64,
+    last_command_step: u64,
+    braked: bool,
+    /// The first state seq that reports the brake; a command computed from an older state does
+    /// not release it.
+    brake_seq: u64,
+    hold: [f64; N],
+    rejected: u64,
+}
+
+impl<const N: usize> Device<N> {
+    fn new(hold: [f64; N]) -> Self {
+        // The hardware starts braked at its start pose; the first command releases it.
+        Self {
+            pending: None,
+            tau: [0.0; N],
+            applied_seq: 0,
+            last_command_step: 0,
+            braked: true,
+            brake_seq: 0,
+            hold,
+            rejected: 0,
+        }
+    }
+
+    fn receive(&mut self, seq: u64, state_seq: u64, tau: &[f64; N]) {
+        if tau.iter().all(|t| t.is_finite()) {
+            self.pending = Some((seq, state_seq, *tau));
+        } else {
+            self.rejected += 1;
+        }
+    }
+
+    /// Takes the pending command and runs the watchdog, before the step that turns state
+    /// `step` into `step + 1`.
+    fn update(&mut self, step: u64, q: &[f64; N]) {
+        if let Some((seq, state_seq, tau)) = self.pending.take()
+            && (!self.braked || state_seq >= self.brake_seq)
+        {
+            self.braked = false;
+            self.tau = tau;
+            self.applied_seq = seq;
+            self.last_command_step = step;
+        }
+        if !self.braked && step - self.last_command_step >= BRAKE_AFTER_STEPS {
+            self.braked = true;
+            self.hold = *q;
+            self.brake_seq = step + 1;
+        }
+    }
+
+    fn mode(&self) -> ControlMode {
+        if self.braked {
+            ControlMode::Braked
+        } else {
+            ControlMode::Tracking
+        }
+    }
+}
+
+struct HandIndex {
+    joint_qadr: [usize; HAND_JOINTS],
+    act_qadr: [usize; HAND_ACTUATED],
+    act_dadr: [usize; HAND_ACTUATED],
+    /// Actuator ids in `HAND_ACTUATED_NAMES` order.
+    act: [usize; HAND_ACTUATED],
+    touch_adr: [usize; 5],
+}
+
+/// The simulated world.
+pub struct World {
+    config: WorldConfig,
+    data: MjData<Arc<MjModel>>,
+    model: Arc<MjModel>,
+    arm_qadr: [usize; ARM_JOINTS],
+    arm_dadr: [usize; ARM_JOINTS],
+    arm_act: [usize; ARM_JOINTS],
+    hand: Option<HandIndex>,
+    arm: Device<ARM_JOINTS>,
+    hand_dev: Device<HAND_ACTUATED>,
+    step: u64,
+    bad_qacc_seen: i32,
+}
+
+fn id(model: &MjModel, scene: Scene, kind: MjtObjBase, name: &str) -> Result<usize, SimError> {
+    model.name_to_id(kind, name).ok_or_else(|| SimError::Model {
+        scene: scene.name(),
+        message: format!("no {kind:?} named {name:?}"),
+    })
+}
+
+impl World {
+    pub fn new(config: WorldConfig) -> Result<Self, SimError> {
+        let model = Arc::new(model::load(config.scene)?);
+        let scene = config.scene;
+        let joint = |name: &str| id(&model, scene, MjtObjBase::mjOBJ_JOINT, name);
+        let actuator = |name: &str| id(&model, scene, MjtObjBase::mjOBJ_ACTUATOR, name);
+        let qadr = |j: usize| model.jnt_qposadr()[j] as usize;
+        let dadr = |j: usize| model.jnt_dofadr()[j] as usize;
+
+        let mut arm_qadr = [0; ARM_JOINTS];
+        let mut arm_dadr = [0; ARM_JOINTS];
+        let mut arm_act = [0; ARM_JOINTS];
+        for i in 0..ARM_JOINTS {
+            let j = joint(model::ARM_JOINT_NAMES[i])?;
+            arm_qadr[i] = qadr(j);
+            arm_dadr[i] = dadr(j);
+            arm_act[i] = actuator(model::ARM_ACTUATOR_NAMES[i])?;
+        }
+        let hand = if scene.has_hand() {
+            let mut h = HandIndex {
+                joint_qadr: [0; HAND_JOINTS],
+                act_qadr: [0; HAND_ACTUATED],
+                act_dadr: [0; HAND_ACTUATED],
+                act: [0; HAND_ACTUATED],
+                touch_adr: [0; 5],
+            };
+            for (i, name) in model::HAND_JOINT_NAMES.iter().enumerate() {
+                h.joint_qadr[i] = qadr(joint(name)?);
+            }
+            for (i, name) in model::HAND_ACTUATED_NAMES.iter().enumerate() {
+                let j = joint(name)?;
+                h.act_qadr[i] = qadr(j);
+                h.act_dadr[i] = dadr(j);
+                h.act[i] = actuator(&format!("{name}_motor"))?;
+            }
+            for (i, name) in model::FINGERTIP_SENSOR_NAMES.iter().enumerate() {
+                let s = id(&model, scene, MjtObjBase::mjOBJ_SENSOR, name)?;
+                h.touch_adr[i] = model.sensor_adr()[s] as usize;
+            }
+            Some(h)
+        } else {
+            None
+        };
+        let data = MjData::new(model.clone());
+        let mut world = World {
+            config,
+            data,
+            model,
+            arm_qadr,
+            arm_dadr,
+            arm_act,
+            hand,
+            arm: Device::new([0.0; ARM_JOINTS]),
+            hand_dev: Device::new([0.0; HAND_ACTUATED]),
+            step: 0,
+            bad_qacc_seen: 0,
+        };
+        world.reset(config.seed)?;
+        Ok(world)
+    }
+
+    /// Puts the world back to its start: robot start pose and object poses drawn from `seed`.
+    pub fn reset(&mut self, seed: u64) -> Result<(), SimError> {
+        self.config.seed = seed;
+        self.data.reset();
+        let mut rng = Rng::new(seed);
+        let mut q0 = [0.0; ARM_JOINTS];
+        for i in 0..ARM_JOINTS {
+            q0[i] = (ARM_READY_Q[i] + rng.symmetric(ARM_START_NOISE_RAD))
+                .clamp(ARM_Q_MIN[i] + 0.05, ARM_Q_MAX[i] - 0.05);
+            self.data.qpos_mut()[self.arm_qadr[i]] = q0[i];
+        }
+        let scene = self.config.scene;
+        for name in scene.objects() {
+            let j = id(&self.model, scene, MjtObjBase::mjOBJ_JOINT, name)?;
+            let a = self.model.jnt_qposadr()[j] as usize;
+            let (dx, dy, dyaw) = match scene {
+                Scene::Bread => (0.06, 0.08, 0.6),
+                Scene::Bottles => (0.02, 0.02, std::f64::consts::PI),
+                _ => (0.04, 0.04, std::f64::consts::PI),
+            };
+            let yaw = rng.symmetric(dyaw);
+            let qpos = self.data.qpos_mut();
+            qpos[a] += rng.symmetric(dx);
+            qpos[a + 1] += rng.symmetric(dy);
+            // Yaw about the world z, composed on the model's own orientation.
+            let (c, s) = ((yaw / 2.0).cos(), (yaw / 2.0).sin());
+            let [w, x, y, z] = [qpos[a + 3], qpos[a + 4], qpos[a + 5], qpos[a + 6]];
+            qpos[a + 3] = c * w - s * z;
+            qpos[a + 4] = c * x - s * y;
+            qpos[a + 5] = c * y + s * x;
+            qpos[a + 6] = c * z + s * w;
+        }
+        for name in scene.fixtures() {
+            let b = id(&self.model, scene, MjtObjBase::mjOBJ_BODY, name)?;
+            let m = self.model.body_mocapid()[b];
+            if m >= 0 {
+                let p = &mut self.data.mocap_pos_mut()[m as usize];
+                p[0] += rng.symmetric(0.04);
+                p[1] += rng.symmetric(0.03);
+            }
+        }
+        self.data.forward();
+        self.step = 0;
+        self.bad_qacc_seen = self.data.ffi().warning[5].number;
+        self.arm = Device::new(q0);
+        let hand_q = self.hand_actuated_q();
+        self.hand_dev = Device::new(hand_q);
+        Ok(())
+    }
+
+    fn hand_actuated_q(&self) -> [f64; HAND_ACTUATED] {
+        let mut q = [0.0; HAND_ACTUATED];
+        if let Some(h) = &self.hand {
+            for i in 0..HAND_ACTUATED {
+                q[i] = self.data.qpos()[h.act_qadr[i]];
+            }
+        }
+        q
+    }
+
+    pub fn config(&self) -> WorldConfig {
+        self.config
+    }
+
+    pub fn model(&self) -> &MjModel {
+        &self.model
+    }
+
+    pub fn data(&self) -> &MjData<Arc<MjModel>> {
+        &self.data
+    }
+
+    pub fn data_mut(&mut self) -> &mut MjData<Arc<MjModel>> {
+        &mut self.data
+    }
+
+    pub fn has_hand(&self) -> bool {
+        self.hand.is_some()
+    }
+
+    /// Steps taken since reset; also the `seq` of the current state.
+    pub fn seq(&self) -> u64 {
+        self.step
+    }
+
+    pub fn time_s(&self) -> f64 {
+        self.data.ffi().time
+    }
+
+    /// Hands the newest arm command to the hardware; applied at the next step.
+    pub fn command_arm(&mut self, cmd: &ArmTorqueCommand) {
+        self.arm.receive(cmd.seq, cmd.state_seq, &cmd.tau_nm);
+    }
+
+    pub fn command_hand(&mut self, cmd: &HandActuatorCommand) {
+        self.hand_dev.receive(cmd.seq, cmd.state_seq, &cmd.tau_nm);
+    }
+
+    /// Commands refused because they held a non-finite torque.
+    pub fn rejected_commands(&self) -> u64 {
+        self.arm.rejected + self.hand_dev.rejected
+    }
+
+    pub fn arm_q(&self) -> [f64; ARM_JOINTS] {
+        let mut q = [0.0; ARM_JOINTS];
+        for i in 0..ARM_JOINTS {
+            q[i] = self.data.qpos()[self.arm_qadr[i]];
+        }
+        q
+    }
+
+    pub fn arm_dq(&self) -> [f64; ARM_JOINTS] {
+        let mut dq = [0.0; ARM_JOINTS];
+        for i in 0..ARM_JOINTS {
+            dq[i] = self.data.qvel()[self.arm_dadr[i]];
+        }
+        dq
+    }
+
+    pub fn arm_mode(&self) -> ControlMode {
+        self.arm.mode()
+    }
+
+    pub fn hand_mode(&self) -> ControlMode {
+        self.hand_dev.mode()
+    }
+
+    /// Position of a site in the world (base) frame, metres.
+    pub fn site_pos(&self, name: &str) -> Option<[f64; 3]> {
+        let s = self.model.name_to_id(MjtObjBase::mjOBJ_SITE, name)?;
+        Some(self.data.site_xpos()[s])
+    }
+
+    /// Position of a body in the world frame.
+    pub fn body_pos(&self, name: &str) -> Option<[f64; 3]> {
+        let b = self.model.name_to_id(MjtObjBase::mjOBJ_BODY, name)?;
+        Some(self.data.xpos()[b])
+    }
+
+    /// One 1 ms hardware tick: take the newest commands, run the watchdogs, set the actuators
+    /// (command torques, or the brake), step the physics.
+    pub fn step(&mut self) -> Result<(), StepFault> {
+        let q = self.arm_q();
+        let dq = self.arm_dq();
+        self.arm.update(self.step, &q);
+        for i in 0..ARM_JOINTS {
+            let tau = if self.arm.braked {
+                ARM_BRAKE_KP[i] * (self.arm.hold[i] - q[i]) - ARM_BRAKE_KD[i] * dq[i]
+            } else {
+                self.arm.tau[i]
+            };
+            // MuJoCo clamps to ctrlrange (+-87 / +-12 Nm) itself.
+            self.data.ctrl_mut()[self.arm_act[i]] = tau;
+        }
+        if let Some(h) = &self.hand {
+            let mut hq = [0.0; HAND_ACTUATED];
+            for i in 0..HAND_ACTUATED {
+                hq[i] = self.data.qpos()[h.act_qadr[i]];
+            }
+            self.hand_dev.update(self.step, &hq);
+            for i in 0..HAND_ACTUATED {
+                let tau = if self.hand_dev.braked {
+                    HAND_BRAKE_KP * (self.hand_dev.hold[i] - hq[i])
+                        - HAND_BRAKE_KD * self.data.qvel()[h.act_dadr[i]]
+                } else {
+                    self.hand_dev.tau[i]
+                };
+                self.data.ctrl_mut()[h.act[i]] = tau;
+            }
+        }
+        self.data.step();
+        self.step += 1;
+        let bad = self.data.ffi().warning[5].number;
+        if bad != self.bad_qacc_seen {
+            self.bad_qacc_seen = bad;
+            return Err(StepFault::Unstable { step: self.step });
+        }
+        Ok(())
+    }
+
+    /// Writes the arm's hardware state (`stamp_ns` is the caller's).
+    pub fn arm_state(&self, out: &mut ArmHardwareState) {
+        out.seq = self.step;
+        out.q_rad = self.arm_q();
+        out.dq_rad_s = self.arm_dq();
+        let qfrc = self.data.qfrc_actuator();
+        for i in 0..ARM_JOINTS {
+            out.tau_measured_nm[i] = qfrc[self.arm_dadr[i]];
+        }
+        out.applied_command_seq = self.arm.applied_seq;
+        out.mode = self.arm.mode() as u32;
+    }
+
+    /// Writes the hand's hardware state; false (and `out` untouched) when the scene has no hand.
+    pub fn hand_state(&self, out: &mut HandHardwareState) -> bool {
+        let Some(h) = &self.hand else { return false };
+        let (qpos, qvel, sensors) = (self.data.qpos(), self.data.qvel(), self.data.sensordata());
+        out.seq = self.step;
+        for i in 0..HAND_JOINTS {
+            out.joints_rad[i] = qpos[h.joint_qadr[i]];
+        }
+        for i in 0..HAND_ACTUATED {
+            out.actuated_rad[i] = qpos[h.act_qadr[i]];
+            out.actuated_vel_rad_s[i] = qvel[h.act_dadr[i]];
+        }
+        for i in 0..5 {
+            out.fingertip_force_n[i] = sensors[h.touch_adr[i]];
+        }
+        out.mode = self.hand_dev.mode() as u32;
+        true
+    }
+}

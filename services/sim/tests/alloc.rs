@@ -1,0 +1,143 @@
+//! The per-step path allocates nothing of its own:
+//! - the world (commands in, the brake, `mj_step`, states out) makes no allocation in 1000 steps;
+//! - the whole service loop run for 100 and for 1100 steps differs by exactly one allocation per
+//!   sample it published. That one is iceoryx2 0.10's: `Publisher::loan_uninit` boxes a 48-byte
+//!   `Rc` (`ChunkMutSharedState`, `SingleThreaded` arc policy) per sample, freed on send; nothing
+//!   else in the loop allocates. (A probe also saw `Notifier::notify` allocate about once per call
+//!   while a listener is attached, as in lock-step, and `receive` not at all.)
+
+#![allow(clippy::needless_range_loop)]
+
+use sim::{SimArgs, World, WorldConfig};
+use station_ipc::Ipc;
+use station_ipc::resources::ScratchDomain;
+use station_msgs::{ArmTorqueCommand, HandActuatorCommand, sim_arm_command, sim_hand_command};
+use station_service::Health;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+struct Counting;
+
+// Per thread: the tests of this file run in parallel threads.
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
+}
+
+// SAFETY: forwards to the system allocator; only counts.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if COUNTING.with(|c| c.get()) {
+            ALLOCATIONS.with(|n| n.set(n.get() + 1));
+        }
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if COUNTING.with(|c| c.get()) {
+            ALLOCATIONS.with(|n| n.set(n.get() + 1));
+        }
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn counted(f: impl FnOnce()) -> u64 {
+    ALLOCATIONS.with(|n| n.set(0));
+    COUNTING.with(|c| c.set(true));
+    f();
+    COUNTING.with(|c| c.set(false));
+    ALLOCATIONS.with(|n| n.get())
+}
+
+#[test]
+fn the_world_step_allocates_nothing() {
+    use station_msgs::{ArmHardwareState, HandHardwareState};
+    let mut world = World::new(WorldConfig {
+        scene: sim::Scene::Bread,
+        seed: 1,
+    })
+    .unwrap();
+    let (mut a, mut h) = (ArmHardwareState::default(), HandHardwareState::default());
+    let n = counted(|| {
+        for k in 0..1000u64 {
+            world.arm_state(&mut a);
+            world.hand_state(&mut h);
+            let mut tau = [0.0; 7];
+            for i in 0..7 {
+                tau[i] = -5.0 * a.dq_rad_s[i];
+            }
+            // Commands stop for a while in the middle: the brake engages and releases.
+            if !(300..400).contains(&k) {
+                world.command_arm(&ArmTorqueCommand {
+                    seq: k + 1,
+                    stamp_ns: 0,
+                    state_seq: a.seq,
+                    tau_nm: tau,
+                });
+                world.command_hand(&HandActuatorCommand {
+                    seq: k + 1,
+                    stamp_ns: 0,
+                    state_seq: h.seq,
+                    tau_nm: [0.01; 16],
+                });
+            }
+            world.step().unwrap();
+        }
+    });
+    assert_eq!(n, 0, "the world allocated {n} times in 1000 steps");
+}
+
+/// (allocations, samples published) of one run of the service loop.
+fn allocations_of_a_run(ipc: &Ipc, health: &mut Health, steps: u64) -> (u64, u64) {
+    let mut world = World::new(WorldConfig {
+        scene: sim::Scene::Bread,
+        seed: 1,
+    })
+    .unwrap();
+    // Commands are queued so every step drains and applies some.
+    let arm = ipc.publisher(&sim_arm_command()).unwrap();
+    let hand = ipc.publisher(&sim_hand_command()).unwrap();
+    arm.send(&ArmTorqueCommand {
+        seq: 1,
+        ..Default::default()
+    })
+    .unwrap();
+    hand.send(&HandActuatorCommand {
+        seq: 1,
+        ..Default::default()
+    })
+    .unwrap();
+    let args = SimArgs {
+        max_steps: Some(steps),
+        ..SimArgs::default()
+    };
+    let beats = health.heartbeats_sent();
+    let mut stats = None;
+    let n = counted(|| stats = Some(sim::run_loop(ipc, health, &mut world, &args).unwrap()));
+    assert_eq!(stats.unwrap().steps, steps);
+    // Arm and hand state per step, plus the initial pair, plus heartbeats.
+    let samples = 2 * (steps + 1) + (health.heartbeats_sent() - beats);
+    (n, samples)
+}
+
+#[test]
+fn the_service_loop_allocates_only_what_iceoryx2_loans_cost() {
+    let domain = ScratchDomain::new("simalloc");
+    let ipc = Ipc::new("sim_alloc", &domain.settings).unwrap();
+    let mut health = Health::new(&ipc, "sim_alloc").unwrap();
+    allocations_of_a_run(&ipc, &mut health, 50); // warm-up: first-time service creation
+    let (short, short_samples) = allocations_of_a_run(&ipc, &mut health, 100);
+    let (long, long_samples) = allocations_of_a_run(&ipc, &mut health, 1100);
+    assert_eq!(
+        long - short,
+        long_samples - short_samples,
+        "1000 more steps: {} more allocations for {} more published samples",
+        long as i64 - short as i64,
+        long_samples - short_samples
+    );
+}
