@@ -8,6 +8,11 @@ need_apt=()
 command -v cc >/dev/null 2>&1 || need_apt+=(build-essential)
 # libclang for bindgen, which the v4l crate runs on the kernel's V4L2 headers.
 compgen -G "/usr/lib/llvm-*/lib/libclang.so*" >/dev/null || compgen -G "/usr/lib/x86_64-linux-gnu/libclang-*.so*" >/dev/null || need_apt+=(libclang-dev)
+# EGL and Mesa's software OpenGL (llvmpipe) for the sim cameras (camera source "sim": MuJoCo's
+# offscreen renderer on an EGL device, no GPU or display needed).
+for pkg in libegl1 libegl-mesa0 libgl1-mesa-dri; do
+    dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || need_apt+=("$pkg")
+done
 if [ ${#need_apt[@]} -gt 0 ]; then
     sudo_cmd=""
     [ "$(id -u)" -eq 0 ] || sudo_cmd="sudo"

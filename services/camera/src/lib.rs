@@ -3,6 +3,7 @@
 
 pub mod font;
 pub mod mjpeg;
+pub mod sim_source;
 pub mod synthetic;
 pub mod v4l2;
 
@@ -42,7 +43,8 @@ pub enum SourceError {
     Device { camera: String, message: String },
 }
 
-/// Where frames come from: synthetic now, MuJoCo-rendered and V4L2 devices behind the same trait.
+/// Where frames come from: synthetic test patterns, MuJoCo-rendered sim cameras and V4L2 devices
+/// behind the same trait.
 pub trait FrameSource {
     fn format(&self) -> FrameFormat;
 
@@ -66,12 +68,21 @@ pub fn pixel_format(spec: &CameraSpec) -> PixelFormat {
     }
 }
 
-/// Builds the source the station file asks for.
-pub fn open_source(spec: &CameraSpec) -> Result<Box<dyn FrameSource>, SourceError> {
+/// Builds the source the station file asks for. `args` are the service's own arguments (the
+/// station file's `args`); only source `"sim"` takes any (`--scene`), and it reads the sim's
+/// world state through `ipc`.
+pub fn open_source(
+    spec: &CameraSpec,
+    ipc: &Ipc,
+    args: &[String],
+) -> Result<Box<dyn FrameSource>, SourceError> {
     let format = FrameFormat::packed(spec.width, spec.height, pixel_format(spec));
     match spec.source {
         CameraSource::Synthetic => Ok(Box::new(synthetic::TestPattern::new(format))),
         CameraSource::V4l2 => Ok(Box::new(v4l2::V4l2Source::open(spec, format)?)),
+        CameraSource::Sim => Ok(Box::new(sim_source::SimCameraSource::open(
+            spec, format, ipc, args,
+        )?)),
     }
 }
 

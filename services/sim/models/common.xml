@@ -7,7 +7,10 @@
   <option timestep="0.001" integrator="implicitfast" cone="elliptic" impratio="10"/>
   <size memory="8M"/>
   <visual>
+    <!-- Offscreen rendering (sim cameras, Mesa llvmpipe on the CPU): no multisampling, no shadow
+         map (the defaults cost ~10x); the offscreen buffer bounds a sim camera's width x height. -->
     <quality offsamples="0" shadowsize="0"/>
+    <global offwidth="1280" offheight="960"/>
   </visual>
   <default>
     <default class="panda">

@@ -8,6 +8,7 @@
      spherical pads and a touch site per fingertip. Every body has gravcomp="1": the arm's own
      gravity compensation carries the hand as its configured load. -->
 <mujoco>
+  <include file="wrist_cameras.xml"/>
   <body name="palm" childclass="hand" gravcomp="1">
     <inertial mass="0.45" pos="0 0 0.05" diaginertia="0.0006 0.0005 0.0003"/>
     <geom name="palm_c" type="box" size="0.045 0.015 0.05" pos="0 0 0.05"/>

@@ -17,7 +17,7 @@ pub mod world;
 
 pub use model::Scene;
 pub use service::{SimArgs, run_loop};
-pub use world::{StepFault, World, WorldConfig};
+pub use world::{PoseMismatch, StepFault, World, WorldConfig};
 
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {

@@ -14,6 +14,7 @@ const HAND: &str = include_str!("../models/hand.xml");
 const HAND_IO: &str = include_str!("../models/hand_io.xml");
 const NO_HAND: &str = include_str!("../models/no_hand.xml");
 const NO_HAND_IO: &str = include_str!("../models/no_hand_io.xml");
+const WRIST_CAMERAS: &str = include_str!("../models/wrist_cameras.xml");
 
 /// A world the sim can load.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -87,6 +88,9 @@ impl Scene {
         }
     }
 }
+
+/// The MuJoCo cameras of every scene, named like the station's cameras (`[service.camera] name`).
+pub const CAMERA_NAMES: [&str; 3] = ["wrist_top", "wrist_bottom", "overhead"];
 
 /// Arm joint names, J1..J7.
 pub const ARM_JOINT_NAMES: [&str; 7] = [
@@ -214,6 +218,7 @@ pub fn load(scene: Scene) -> Result<MjModel, SimError> {
         ("panda.xml", PANDA),
         ("hand.xml", hand),
         ("hand_io.xml", hand_io),
+        ("wrist_cameras.xml", WRIST_CAMERAS),
         (scene_file.as_str(), scene.xml()),
     ] {
         vfs.add_from_buffer(name, text.as_bytes())

@@ -11,8 +11,9 @@ use crate::world::{World, WorldConfig};
 use crate::{Scene, SimError};
 use station_ipc::{Ipc, Publisher, Subscriber, WaitOutcome, shutdown};
 use station_msgs::{
-    ArmHardwareState, ArmTorqueCommand, HandActuatorCommand, HandHardwareState, monotonic_ns,
-    sim_arm_command, sim_arm_state, sim_hand_command, sim_hand_state,
+    ArmHardwareState, ArmTorqueCommand, HandActuatorCommand, HandHardwareState, SimWorldState,
+    monotonic_ns, sim_arm_command, sim_arm_state, sim_hand_command, sim_hand_state,
+    sim_world_state,
 };
 use station_rt::PeriodicTimer;
 use station_service::Health;
@@ -103,6 +104,10 @@ impl SimArgs {
     }
 }
 
+/// `sim/world/state/v1` (for renderers) goes out every this many steps: 100 Hz, and with the
+/// state before the first step.
+pub const WORLD_STATE_EVERY_STEPS: u64 = 10;
+
 /// Counters of one run of the loop.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct LoopStats {
@@ -114,10 +119,12 @@ pub struct LoopStats {
 struct Ports {
     arm_state: Publisher<ArmHardwareState>,
     hand_state: Option<Publisher<HandHardwareState>>,
+    world_state: Publisher<SimWorldState>,
     arm_cmd: Subscriber<ArmTorqueCommand>,
     hand_cmd: Subscriber<HandActuatorCommand>,
     arm_msg: ArmHardwareState,
     hand_msg: HandHardwareState,
+    world_msg: SimWorldState,
 }
 
 impl Ports {
@@ -140,10 +147,12 @@ impl Ports {
             } else {
                 None
             },
+            world_state: ipc.publisher(&sim_world_state())?,
             arm_cmd,
             hand_cmd,
             arm_msg: ArmHardwareState::default(),
             hand_msg: HandHardwareState::default(),
+            world_msg: SimWorldState::default(),
         })
     }
 
@@ -159,10 +168,17 @@ impl Ports {
             self.hand_msg.stamp_ns = now;
             let _ = p.send(&self.hand_msg);
         }
+        if world.seq().is_multiple_of(WORLD_STATE_EVERY_STEPS) {
+            world.world_state(&mut self.world_msg);
+            self.world_msg.stamp_ns = now;
+            let _ = self.world_state.send(&self.world_msg);
+        }
     }
 
     fn failures(&self) -> u64 {
-        self.arm_state.failures() + self.hand_state.as_ref().map_or(0, |p| p.failures())
+        self.arm_state.failures()
+            + self.hand_state.as_ref().map_or(0, |p| p.failures())
+            + self.world_state.failures()
     }
 }
 

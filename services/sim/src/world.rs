@@ -10,7 +10,7 @@ use crate::rng::Rng;
 use mujoco_rs::prelude::*;
 use station_msgs::{
     ARM_JOINTS, ArmHardwareState, ArmTorqueCommand, ControlMode, HAND_ACTUATED, HAND_JOINTS,
-    HandActuatorCommand, HandHardwareState,
+    HandActuatorCommand, HandHardwareState, MAX_QPOS, SimWorldState,
 };
 use std::sync::Arc;
 
@@ -44,6 +44,26 @@ pub enum StepFault {
     /// MuJoCo found a non-finite acceleration (and reset the data): the simulation blew up.
     #[error("simulation unstable at step {step}: bad acceleration (MuJoCo reset the state)")]
     Unstable { step: u64 },
+}
+
+/// Why a [`SimWorldState`] cannot pose this world. `Copy` and allocation-free, like [`StepFault`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum PoseMismatch {
+    #[error("the sim runs scene {theirs:?}, this model is scene {ours:?}")]
+    Scene {
+        ours: &'static str,
+        theirs: station_msgs::FixedStr<32>,
+    },
+    #[error(
+        "scene {scene:?}: the sim's state has nq = {theirs}, this model {ours} (another model version?)"
+    )]
+    Nq {
+        scene: &'static str,
+        ours: usize,
+        theirs: u32,
+    },
+    #[error("scene {scene:?}: resetting to the sim's seed failed")]
+    Reset { scene: &'static str },
 }
 
 /// What the world is built from.
@@ -154,6 +174,16 @@ impl World {
     pub fn new(config: WorldConfig) -> Result<Self, SimError> {
         let model = Arc::new(model::load(config.scene)?);
         let scene = config.scene;
+        let nq = model.ffi().nq as usize;
+        if nq > MAX_QPOS {
+            return Err(SimError::Model {
+                scene: scene.name(),
+                message: format!(
+                    "nq = {nq} does not fit SimWorldState (station_msgs::MAX_QPOS = {MAX_QPOS}): \
+                     raise MAX_QPOS and bump the message's version"
+                ),
+            });
+        }
         let joint = |name: &str| id(&model, scene, MjtObjBase::mjOBJ_JOINT, name);
         let actuator = |name: &str| id(&model, scene, MjtObjBase::mjOBJ_ACTUATOR, name);
         let qadr = |j: usize| model.jnt_qposadr()[j] as usize;
@@ -404,6 +434,49 @@ impl World {
         out.mode = self.arm.mode() as u32;
     }
 
+    /// Writes the world's kinematic state for renderers (`stamp_ns` is the caller's).
+    pub fn world_state(&self, out: &mut SimWorldState) {
+        let qpos = self.data.qpos();
+        let nq = qpos.len().min(MAX_QPOS);
+        out.seq = self.step;
+        out.scene.set(self.config.scene.name());
+        out.seed = self.config.seed;
+        out.nq = nq as u32;
+        out.qpos[..nq].copy_from_slice(&qpos[..nq]);
+        out.qpos[nq..].fill(0.0);
+    }
+
+    /// Poses this world as `state` says (a renderer's copy of the sim's world): copies `qpos`,
+    /// re-places the fixtures if the seed changed, and computes the body, geom, camera and light
+    /// poses (`mj_kinematics` + `mj_camlight`; no dynamics). Errors name what does not match.
+    pub fn pose_from(&mut self, state: &SimWorldState) -> Result<(), PoseMismatch> {
+        let scene = self.config.scene;
+        if state.scene.as_str() != scene.name() {
+            return Err(PoseMismatch::Scene {
+                ours: scene.name(),
+                theirs: state.scene,
+            });
+        }
+        let nq = self.data.qpos().len();
+        if state.nq as usize != nq {
+            return Err(PoseMismatch::Nq {
+                scene: scene.name(),
+                ours: nq,
+                theirs: state.nq,
+            });
+        }
+        if state.seed != self.config.seed {
+            // Fixture poses come from the seed (rare: once per new episode seed).
+            self.reset(state.seed).map_err(|_| PoseMismatch::Reset {
+                scene: scene.name(),
+            })?;
+        }
+        self.data.qpos_mut().copy_from_slice(state.qpos());
+        self.data.kinematics();
+        self.data.camlight();
+        Ok(())
+    }
+
     /// Writes the hand's hardware state; false (and `out` untouched) when the scene has no hand.
     pub fn hand_state(&self, out: &mut HandHardwareState) -> bool {
         let Some(h) = &self.hand else { return false };
@@ -421,5 +494,51 @@ impl World {
         }
         out.mode = self.hand_dev.mode() as u32;
         true
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_world_state_poses_another_copy_of_the_world() {
+        let cfg = WorldConfig {
+            scene: Scene::Bottles,
+            seed: 5,
+        };
+        let mut sim = World::new(cfg).unwrap();
+        for _ in 0..50 {
+            sim.step().unwrap();
+        }
+        let mut s = SimWorldState::default();
+        sim.world_state(&mut s);
+        assert_eq!((s.seq, s.scene.as_str(), s.seed), (50, "bottles", 5));
+        assert_eq!(s.nq as usize, sim.data().qpos().len());
+        assert!(s.nq as usize <= MAX_QPOS);
+        // A renderer's copy, loaded with another seed: takes the sim's seed (fixture poses) and pose.
+        let mut copy = World::new(WorldConfig {
+            scene: Scene::Bottles,
+            seed: 0,
+        })
+        .unwrap();
+        copy.pose_from(&s).unwrap();
+        assert_eq!(copy.config().seed, 5);
+        // After mj_step the sim's own xpos are those of the step's start; bring them to qpos.
+        sim.data_mut().kinematics();
+        for body in ["hand_mount", "bin_green", "bottle_a"] {
+            let (a, b) = (sim.body_pos(body).unwrap(), copy.body_pos(body).unwrap());
+            assert!(
+                (0..3).all(|i| (a[i] - b[i]).abs() < 1e-12),
+                "{body}: {a:?} vs {b:?}"
+            );
+        }
+        let mut other = World::new(WorldConfig {
+            scene: Scene::Table,
+            seed: 5,
+        })
+        .unwrap();
+        let e = other.pose_from(&s).unwrap_err().to_string();
+        assert!(e.contains("\"bottles\"") && e.contains("\"table\""), "{e}");
     }
 }

@@ -120,8 +120,10 @@ fn allocations_of_a_run(ipc: &Ipc, health: &mut Health, steps: u64) -> (u64, u64
     let mut stats = None;
     let n = counted(|| stats = Some(sim::run_loop(ipc, health, &mut world, &args).unwrap()));
     assert_eq!(stats.unwrap().steps, steps);
-    // Arm and hand state per step, plus the initial pair, plus heartbeats.
-    let samples = 2 * (steps + 1) + (health.heartbeats_sent() - beats);
+    // Arm and hand state per step, plus the initial pair, plus the world state for renderers
+    // every WORLD_STATE_EVERY_STEPS steps (and the initial one), plus heartbeats.
+    let world_states = steps / sim::service::WORLD_STATE_EVERY_STEPS + 1;
+    let samples = 2 * (steps + 1) + world_states + (health.heartbeats_sent() - beats);
     (n, samples)
 }
 

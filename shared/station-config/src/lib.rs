@@ -115,6 +115,8 @@ pub enum CameraSource {
     Synthetic,
     /// A V4L2 (UVC) camera streaming MJPEG, decoded to `pixel_format`.
     V4l2,
+    /// Rendered from the simulated world (MuJoCo, offscreen) at the camera's pose in the model.
+    Sim,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Deserialize)]

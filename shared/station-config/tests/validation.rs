@@ -593,10 +593,16 @@ fn max_restarts_zero_allowed_with_never() {
 #[test]
 fn default_station_file_parses() {
     let fx = Fixture::new();
+    for service_binary in ["bin/sim", "bin/arm", "bin/hand"] {
+        fx.executable(service_binary);
+    }
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/station.toml");
     let st = Station::load(&path, &fx.bin_dirs()).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(st.name, "sim-station");
     assert!(st.iceoryx2_config.ends_with("configs/iceoryx2.toml"));
+    // The robot comes up before its controllers.
+    let position = |name: &str| st.start_order.iter().position(|&i| st.services[i].name == name);
+    assert!(position("sim").unwrap() < position("arm").unwrap());
     let cams: Vec<_> = st
         .cameras()
         .map(|(s, c)| (s.name.as_str(), c.name.as_str()))

@@ -399,7 +399,60 @@ pub struct HandActuatorCommand {
     pub tau_nm: [f64; HAND_ACTUATED],
 }
 
-stamped!(ArmHardwareState, ArmTorqueCommand, HandHardwareState, HandActuatorCommand);
+/// Most `qpos` entries a sim scene may have for [`SimWorldState`]: the largest scene (bottles:
+/// arm 7 + hand 20 + three free joints of 7) has 48; the sim refuses a model with more.
+pub const MAX_QPOS: usize = 64;
+
+/// The simulated world's kinematic state, for renderers (`sim/world/state/v1`): enough for a
+/// process that loaded the same scene with the same seed (which places the fixtures) to pose its
+/// own copy of the model. Published by the sim every few steps; `stamp_ns` is when the pose was
+/// true, so it is the exposure time of a frame rendered from it.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("station.SimWorldState.v1")]
+pub struct SimWorldState {
+    /// Steps since reset (the `seq` of the arm state of the same step).
+    pub seq: u64,
+    pub stamp_ns: u64,
+    /// The scene's name (`sim --scene`).
+    pub scene: FixedStr<32>,
+    /// The seed the world was reset with (object start poses, fixture poses).
+    pub seed: u64,
+    /// Valid entries of `qpos` (MuJoCo's `nq`).
+    pub nq: u32,
+    pub _pad: u32,
+    /// MuJoCo's `qpos`, the first `nq` entries.
+    pub qpos: [f64; MAX_QPOS],
+}
+
+impl Default for SimWorldState {
+    fn default() -> Self {
+        Self {
+            seq: 0,
+            stamp_ns: 0,
+            scene: FixedStr::empty(),
+            seed: 0,
+            nq: 0,
+            _pad: 0,
+            qpos: [0.0; MAX_QPOS],
+        }
+    }
+}
+
+impl SimWorldState {
+    /// The valid part of `qpos` (empty when `nq` is out of range).
+    pub fn qpos(&self) -> &[f64] {
+        self.qpos.get(..self.nq as usize).unwrap_or(&[])
+    }
+}
+
+stamped!(
+    ArmHardwareState,
+    ArmTorqueCommand,
+    HandHardwareState,
+    HandActuatorCommand,
+    SimWorldState
+);
 
 stamped!(
     ArmState,

@@ -155,7 +155,12 @@ pub fn episode_event() -> Topic<EpisodeEvent> {
 
 /// The simulated (or real) arm's hardware side: state out, torques in, at 1 kHz. A deep buffer
 /// lets a lock-step reader never miss a tick.
-const HARDWARE_QOS: Qos = Qos { history: 1, buffer: 32, max_subscribers: 4, max_publishers: 2 };
+const HARDWARE_QOS: Qos = Qos {
+    history: 1,
+    buffer: 32,
+    max_subscribers: 4,
+    max_publishers: 2,
+};
 
 pub fn sim_arm_state() -> Topic<ArmHardwareState> {
     Topic::new("sim/arm/state/v1".into(), HARDWARE_QOS)
@@ -171,6 +176,19 @@ pub fn sim_hand_state() -> Topic<HandHardwareState> {
 
 pub fn sim_hand_command() -> Topic<HandActuatorCommand> {
     Topic::new("sim/hand/command/v1".into(), HARDWARE_QOS)
+}
+
+/// The simulated world's pose for renderers (sim cameras): about 100 Hz, newest wins.
+pub fn sim_world_state() -> Topic<SimWorldState> {
+    Topic::new(
+        "sim/world/state/v1".into(),
+        Qos {
+            history: 1,
+            buffer: 2,
+            max_subscribers: 8,
+            max_publishers: 2,
+        },
+    )
 }
 
 #[cfg(test)]
@@ -195,6 +213,7 @@ mod tests {
             sim_arm_command().name().to_string(),
             sim_hand_state().name().to_string(),
             sim_hand_command().name().to_string(),
+            sim_world_state().name().to_string(),
         ];
         for n in names {
             assert!(

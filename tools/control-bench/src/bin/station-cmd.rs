@@ -1,0 +1,296 @@
+//! `station-cmd`: command the running station's arm and hand by hand, and watch the arm.
+//!
+//! It opens an iceoryx2 node of its own with the station's settings, publishes targets as the
+//! executor would (15 Hz, stamped CLOCK_MONOTONIC) and reads `arm/state`; on exit it removes its
+//! own node (and the station's last file only when no station runs), nothing else.
+
+use anyhow::{Context, bail};
+use clap::{Parser, Subcommand};
+use control_bench::{format_pose, load_station, rpy_to_quat, wait_latest, with_node};
+use station_ipc::{Ipc, shutdown};
+use station_msgs::{
+    ArmState, ArmTarget, ControlMode, HAND_ACTUATED, HandTarget, Pose, monotonic_ns,
+};
+use station_rt::PeriodicTimer;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+/// The rate targets are sent at (the policy / teleop rate the arm interpolates from).
+const TARGET_RATE_HZ: f64 = 15.0;
+/// The arm controller's workspace box (arm-control `WorkspaceBox::default`): targets outside are
+/// clamped to it by the controller.
+const WORKSPACE_MIN: [f64; 3] = [0.2, -0.5, 0.05];
+const WORKSPACE_MAX: [f64; 3] = [0.8, 0.5, 0.8];
+
+#[derive(Parser)]
+#[command(
+    name = "station-cmd",
+    about = "Command the running station's arm and hand by hand, or watch the arm"
+)]
+struct Cli {
+    /// The station file of the running station.
+    #[arg(long, default_value = "configs/station.toml", global = true)]
+    station: PathBuf,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Move the end effector to X Y Z (metres, base frame); orientation as now unless --rpy.
+    #[command(allow_negative_numbers = true)]
+    ArmPose {
+        x: f64,
+        y: f64,
+        z: f64,
+        /// Roll pitch yaw in radians (extrinsic x, y, z).
+        #[arg(long, num_args = 3, value_names = ["R", "P", "Y"], allow_negative_numbers = true)]
+        rpy: Option<Vec<f64>>,
+        /// How long to keep sending the target (the arm holds it afterwards).
+        #[arg(long, default_value_t = 3.0)]
+        seconds: f64,
+    },
+    /// Move the end effector by DX DY DZ (metres, base frame) from where it is now.
+    #[command(allow_negative_numbers = true)]
+    ArmNudge {
+        dx: f64,
+        dy: f64,
+        dz: f64,
+        #[arg(long, default_value_t = 3.0)]
+        seconds: f64,
+    },
+    /// Send the hand `open`, `close`, or 16 actuated joint angles in radians (thumb cmc_rot
+    /// cmc_flex mcp ip, then index, middle, ring, little: abd mcp pip each).
+    #[command(allow_negative_numbers = true)]
+    HandPose {
+        #[arg(required = true, num_args = 1..=16)]
+        pose: Vec<String>,
+        #[arg(long, default_value_t = 3.0)]
+        seconds: f64,
+    },
+    /// Print the arm's end-effector pose, mode and state rate at 2 Hz (Ctrl-C stops).
+    Watch {
+        /// Stop after this many seconds (default: until Ctrl-C).
+        #[arg(long)]
+        seconds: Option<f64>,
+    },
+}
+
+fn main() -> ExitCode {
+    match run() {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("station-cmd: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    shutdown::install().context("cannot install the Ctrl-C handler")?;
+    let station = load_station(&cli.station)?;
+    with_node(&station, "station_cmd", |ipc| match cli.command {
+        Command::ArmPose { x, y, z, rpy, seconds } => {
+            let now = current_arm(ipc)?;
+            let orientation = match rpy {
+                Some(v) => rpy_to_quat(v[0], v[1], v[2]),
+                None => now.ee_in_base.orientation_xyzw,
+            };
+            let target = Pose { position_m: [x, y, z], orientation_xyzw: orientation };
+            drive_arm(ipc, &now, target, seconds)
+        }
+        Command::ArmNudge { dx, dy, dz, seconds } => {
+            let now = current_arm(ipc)?;
+            let p = now.ee_in_base.position_m;
+            let target = Pose {
+                position_m: [p[0] + dx, p[1] + dy, p[2] + dz],
+                orientation_xyzw: now.ee_in_base.orientation_xyzw,
+            };
+            drive_arm(ipc, &now, target, seconds)
+        }
+        Command::HandPose { pose, seconds } => drive_hand(ipc, hand_pose(&pose)?, seconds),
+        Command::Watch { seconds } => watch(ipc, seconds.map(Duration::from_secs_f64)),
+    })
+}
+
+fn mode_name(code: u32) -> &'static str {
+    match ControlMode::from_code(code) {
+        Some(ControlMode::Idle) => "idle",
+        Some(ControlMode::Tracking) => "tracking",
+        Some(ControlMode::Hold) => "hold",
+        Some(ControlMode::Braked) => "braked",
+        Some(ControlMode::Fault) => "fault",
+        None => "?",
+    }
+}
+
+fn current_arm(ipc: &Ipc) -> anyhow::Result<ArmState> {
+    let sub = ipc.subscriber(&station_msgs::arm_state())?;
+    wait_latest(&sub, Duration::from_secs(2))?.context(
+        "no arm/state/v1 within 2 s: is the station up (`orchestrator up configs/station.toml`) \
+         and its arm controller ready?",
+    )
+}
+
+fn drive_arm(ipc: &Ipc, now: &ArmState, target: Pose, seconds: f64) -> anyhow::Result<()> {
+    if !target.position_m.iter().all(|v| v.is_finite())
+        || !target.orientation_xyzw.iter().all(|v| v.is_finite())
+    {
+        bail!("the target is not finite");
+    }
+    for (i, axis) in ["x", "y", "z"].iter().enumerate() {
+        let v = target.position_m[i];
+        if !(WORKSPACE_MIN[i]..=WORKSPACE_MAX[i]).contains(&v) {
+            eprintln!(
+                "station-cmd: warning: {axis} = {v:.3} m is outside the controller's workspace box \
+                 [{}, {}]: it will be clamped",
+                WORKSPACE_MIN[i], WORKSPACE_MAX[i]
+            );
+        }
+    }
+    let publisher = ipc.publisher(&station_msgs::arm_target())?;
+    let states = ipc.subscriber(&station_msgs::arm_state())?;
+    println!("from    {}  ({})", format_pose(&now.ee_in_base), mode_name(now.mode));
+    println!("target  {}", format_pose(&target));
+    let mut msg = ArmTarget { ee_target_in_base: target, ..Default::default() };
+    let mut timer = PeriodicTimer::new(Duration::from_secs_f64(1.0 / TARGET_RATE_HZ));
+    let start = Instant::now();
+    let mut last_print = Instant::now();
+    let mut latest = *now;
+    while start.elapsed().as_secs_f64() < seconds.max(0.0) && !shutdown::requested() {
+        msg.seq += 1;
+        msg.stamp_ns = monotonic_ns();
+        if let Err(e) = publisher.send(&msg) {
+            eprintln!("station-cmd: target not sent: {e}");
+        }
+        if let Some(s) = states.latest()? {
+            latest = *s;
+        }
+        if last_print.elapsed() >= Duration::from_millis(500) {
+            last_print = Instant::now();
+            println!("{:5.1} s  {}  ({})", start.elapsed().as_secs_f64(), format_pose(&latest.ee_in_base), mode_name(latest.mode));
+        }
+        timer.wait();
+    }
+    // Give the interpolation (one 15 Hz period behind) and the impedance law a moment to settle.
+    std::thread::sleep(Duration::from_millis(300));
+    if let Some(s) = states.latest()? {
+        latest = *s;
+    }
+    let e: f64 = latest
+        .ee_in_base
+        .position_m
+        .iter()
+        .zip(target.position_m)
+        .map(|(a, b)| (a - b).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    println!(
+        "now     {}  ({}), {:.1} mm from the target; sent {} targets, the arm holds the last",
+        format_pose(&latest.ee_in_base),
+        mode_name(latest.mode),
+        e * 1000.0,
+        msg.seq
+    );
+    Ok(())
+}
+
+/// `open`, `close`, or 16 numbers.
+fn hand_pose(words: &[String]) -> anyhow::Result<[f64; HAND_ACTUATED]> {
+    match words {
+        [w] if w == "open" => Ok([0.0; HAND_ACTUATED]),
+        // A power grasp inside every joint's range: thumb rotated and flexed, fingers curled.
+        [w] if w == "close" => Ok([
+            1.0, 0.6, 0.6, 0.8, // thumb: cmc_rot, cmc_flex, mcp, ip
+            0.0, 1.3, 1.3, // index: abd, mcp, pip
+            0.0, 1.3, 1.3, // middle
+            0.0, 1.3, 1.3, // ring
+            0.0, 1.3, 1.3, // little
+        ]),
+        _ if words.len() == HAND_ACTUATED => {
+            let mut out = [0.0; HAND_ACTUATED];
+            for (o, w) in out.iter_mut().zip(words) {
+                *o = w.parse::<f64>().with_context(|| format!("{w:?} is not a number"))?;
+                if !o.is_finite() {
+                    bail!("{w:?} is not finite");
+                }
+            }
+            Ok(out)
+        }
+        _ => bail!("hand-pose wants `open`, `close` or {HAND_ACTUATED} numbers, got {} word(s)", words.len()),
+    }
+}
+
+fn drive_hand(ipc: &Ipc, actuated: [f64; HAND_ACTUATED], seconds: f64) -> anyhow::Result<()> {
+    let publisher = ipc.publisher(&station_msgs::hand_target())?;
+    let states = ipc.subscriber(&station_msgs::hand_state())?;
+    if wait_latest(&states, Duration::from_millis(500))?.is_none() {
+        eprintln!(
+            "station-cmd: warning: no hand/state/v1 yet: is a hand controller running? Sending anyway."
+        );
+    }
+    println!("hand target {actuated:.2?}");
+    let mut msg = HandTarget { actuated_rad: actuated, ..Default::default() };
+    let mut timer = PeriodicTimer::new(Duration::from_secs_f64(1.0 / TARGET_RATE_HZ));
+    let start = Instant::now();
+    while start.elapsed().as_secs_f64() < seconds.max(0.0) && !shutdown::requested() {
+        msg.seq += 1;
+        msg.stamp_ns = monotonic_ns();
+        if let Err(e) = publisher.send(&msg) {
+            eprintln!("station-cmd: target not sent: {e}");
+        }
+        timer.wait();
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    match states.latest()? {
+        Some(s) => {
+            let worst = s
+                .actuated_rad
+                .iter()
+                .zip(actuated)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
+            println!("hand now {:.2?}, worst joint {worst:.3} rad from the target; sent {} targets", s.actuated_rad, msg.seq);
+        }
+        None => println!("sent {} targets; no hand/state/v1 seen", msg.seq),
+    }
+    Ok(())
+}
+
+fn watch(ipc: &Ipc, limit: Option<Duration>) -> anyhow::Result<()> {
+    let states = ipc.subscriber(&station_msgs::arm_state())?;
+    let start = Instant::now();
+    let mut timer = PeriodicTimer::new(Duration::from_millis(10));
+    let (mut window_start, mut count, mut gaps) = (Instant::now(), 0u64, 0u64);
+    let (mut last_seq, mut latest): (Option<u64>, Option<ArmState>) = (None, None);
+    while !shutdown::requested() && limit.is_none_or(|l| start.elapsed() < l) {
+        while let Some(s) = states.receive()? {
+            if let Some(prev) = last_seq
+                && s.seq > prev + 1
+            {
+                gaps += s.seq - prev - 1;
+            }
+            last_seq = Some(s.seq);
+            count += 1;
+            latest = Some(*s);
+        }
+        if window_start.elapsed() >= Duration::from_millis(500) {
+            let rate = count as f64 / window_start.elapsed().as_secs_f64();
+            match &latest {
+                Some(s) => println!(
+                    "{}  {:<8}  {rate:7.1} Hz  age {:6.2} ms  seq {}  gaps {gaps}",
+                    format_pose(&s.ee_in_base),
+                    mode_name(s.mode),
+                    monotonic_ns().saturating_sub(s.stamp_ns) as f64 / 1e6,
+                    s.seq
+                ),
+                None => println!("no arm/state/v1 (is the station up?)"),
+            }
+            (window_start, count, gaps) = (Instant::now(), 0, 0);
+        }
+        timer.wait();
+    }
+    Ok(())
+}

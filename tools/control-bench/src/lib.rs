@@ -1,0 +1,120 @@
+//! What `control-bench` and `station-cmd` share: loading a station file, a short-lived iceoryx2
+//! node of their own with the station's settings, and small pose helpers.
+
+use anyhow::Context;
+use station_config::Station;
+use station_ipc::Ipc;
+use station_msgs::Pose;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+/// Service binaries (and the orchestrator) are looked up beside this tool's own executable
+/// first, as the orchestrator does: the tool drives the build it belongs to.
+pub fn binary_dirs() -> Vec<PathBuf> {
+    station_service::own_binary_dirs()
+}
+
+pub fn load_station(path: &Path) -> anyhow::Result<Station> {
+    Ok(Station::load(path, &binary_dirs())?)
+}
+
+/// Runs `f` on a node of this tool's own (`<what>_<pid>`) with the station's iceoryx2 settings.
+/// Afterwards, like `orchestrator status`, it removes the station's last iceoryx2 file only if
+/// no node is left (no station running) and the empty directories under the root; nothing else.
+pub fn with_node<T>(
+    station: &Station,
+    what: &str,
+    f: impl FnOnce(&Ipc) -> anyhow::Result<T>,
+) -> anyhow::Result<T> {
+    let ipc = Ipc::new(
+        &format!("{what}_{}", std::process::id()),
+        &station_service::ipc_settings(station),
+    )
+    .with_context(|| format!("station {}", station.path.display()))?;
+    let result = f(&ipc);
+    let config = ipc.config().clone();
+    drop(ipc);
+    let _ = station_ipc::resources::remove_domain_if_unused(&config);
+    station_ipc::resources::remove_empty_dirs(&station.ipc_root);
+    result
+}
+
+/// Polls `sub` for its newest sample until `timeout`.
+pub fn wait_latest<T: Copy + core::fmt::Debug + station_ipc::iceoryx2::prelude::ZeroCopySend>(
+    sub: &station_ipc::Subscriber<T>,
+    timeout: Duration,
+) -> anyhow::Result<Option<T>> {
+    let deadline = Instant::now() + timeout;
+    loop {
+        if let Some(s) = sub.latest()? {
+            return Ok(Some(*s));
+        }
+        if Instant::now() >= deadline || station_ipc::shutdown::requested() {
+            return Ok(None);
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+/// Roll (about x), pitch (about y), yaw (about z), applied in that order (extrinsic x-y-z,
+/// i.e. `q = qz(yaw) * qy(pitch) * qx(roll)`), to a unit quaternion (x, y, z, w).
+pub fn rpy_to_quat(roll: f64, pitch: f64, yaw: f64) -> [f64; 4] {
+    let (sr, cr) = (roll / 2.0).sin_cos();
+    let (sp, cp) = (pitch / 2.0).sin_cos();
+    let (sy, cy) = (yaw / 2.0).sin_cos();
+    [
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+        cr * cp * cy + sr * sp * sy,
+    ]
+}
+
+/// The inverse of [`rpy_to_quat`] (pitch in [-pi/2, pi/2]).
+pub fn quat_to_rpy(q: [f64; 4]) -> [f64; 3] {
+    let [x, y, z, w] = q;
+    let roll = (2.0 * (w * x + y * z)).atan2(1.0 - 2.0 * (x * x + y * y));
+    let pitch = (2.0 * (w * y - z * x)).clamp(-1.0, 1.0).asin();
+    let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
+    [roll, pitch, yaw]
+}
+
+pub fn format_pose(p: &Pose) -> String {
+    let [r, pi, y] = quat_to_rpy(p.orientation_xyzw);
+    format!(
+        "xyz [{:+.4} {:+.4} {:+.4}] m  rpy [{:+.3} {:+.3} {:+.3}] rad",
+        p.position_m[0], p.position_m[1], p.position_m[2], r, pi, y
+    )
+}
+
+/// "850 ns", "12.3 us", "4.56 ms", "1.20 s" (as `orchestrator status` prints them).
+pub fn human_ns(ns: u64) -> String {
+    match ns {
+        0 => "0".into(),
+        n if n < 1_000 => format!("{n} ns"),
+        n if n < 1_000_000 => format!("{:.1} us", n as f64 / 1e3),
+        n if n < 1_000_000_000 => format!("{:.2} ms", n as f64 / 1e6),
+        n => format!("{:.2} s", n as f64 / 1e9),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rpy_round_trips() {
+        for rpy in [[0.0, 0.0, 0.0], [3.0, 0.2, -1.0], [-0.5, 1.2, 2.5]] {
+            let q = rpy_to_quat(rpy[0], rpy[1], rpy[2]);
+            let n: f64 = q.iter().map(|v| v * v).sum();
+            assert!((n - 1.0).abs() < 1e-12);
+            let back = quat_to_rpy(q);
+            for (a, b) in rpy.iter().zip(back) {
+                assert!((a - b).abs() < 1e-9, "{rpy:?} -> {back:?}");
+            }
+        }
+        // Pointing down (the Panda's usual grasp): roll pi.
+        let q = rpy_to_quat(std::f64::consts::PI, 0.0, 0.0);
+        assert!((q[0].abs() - 1.0).abs() < 1e-12);
+    }
+}

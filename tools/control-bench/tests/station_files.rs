@@ -1,0 +1,93 @@
+//! The shipped station files load and validate (`Station::load`) with dummy service binaries,
+//! so this runs on a machine without the hardware and without a build of the services.
+
+use station_config::{CameraSource, PixelFormat, RestartPolicy, Station};
+use std::path::{Path, PathBuf};
+
+fn configs() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs")
+}
+
+/// A temporary directory holding executable dummies of every service binary.
+struct Bins(PathBuf);
+
+impl Bins {
+    fn new(tag: &str) -> Bins {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = std::env::temp_dir().join(format!("control-bench-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        for name in ["sim", "arm", "hand", "camera"] {
+            let p = dir.join(name);
+            std::fs::write(&p, "#!/bin/sh\n").unwrap();
+            std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o755)).unwrap();
+        }
+        Bins(dir)
+    }
+
+    fn load(&self, file: &str) -> Station {
+        Station::load(&configs().join(file), std::slice::from_ref(&self.0)).unwrap_or_else(|e| panic!("{e}"))
+    }
+}
+
+impl Drop for Bins {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+#[test]
+fn simulated_station_validates() {
+    let bins = Bins::new("sim");
+    let st = bins.load("station.toml");
+    assert_eq!(st.name, "sim-station");
+    let sim = st.service("sim").expect("sim");
+    assert_eq!(sim.binary, bins.0.join("sim"));
+    assert_eq!(sim.args, ["--scene", "bread", "--seed", "0"]);
+    assert!(sim.critical);
+    assert_eq!(sim.restart.policy, RestartPolicy::Never);
+    let arm = st.service("arm").expect("arm");
+    assert_eq!(arm.args, ["--backend", "sim"]);
+    assert_eq!(arm.depends_on, ["sim"]);
+    assert!(!arm.critical);
+    assert_eq!(arm.restart.policy, RestartPolicy::Always);
+    if let Some(hand) = st.service("hand") {
+        assert_eq!(hand.args, ["--backend", "sim"]);
+        assert_eq!(hand.depends_on, ["sim"]);
+    }
+    // The sim starts before the arm.
+    let pos = |n: &str| st.start_order.iter().position(|&i| st.services[i].name == n).unwrap();
+    assert!(pos("sim") < pos("arm"));
+    let cams: Vec<_> = st.cameras().map(|(_, c)| (c.name.as_str(), c.source)).collect();
+    assert_eq!(
+        cams,
+        [("wrist_top", CameraSource::Synthetic), ("wrist_bottom", CameraSource::Synthetic), ("overhead", CameraSource::Synthetic)]
+    );
+}
+
+#[test]
+fn franka_station_validates() {
+    let bins = Bins::new("franka");
+    let st = bins.load("station.franka.toml");
+    assert_eq!(st.name, "franka-station");
+    assert!(st.service("sim").is_none(), "the robot PC runs no sim");
+    let arm = st.service("arm").expect("arm");
+    assert_eq!(arm.args, ["--backend", "franka", "--robot-ip", "172.16.0.2"]);
+    assert_eq!(arm.rt_priority, 80);
+    assert!(!arm.cpu_affinity.is_empty());
+    assert!(arm.depends_on.is_empty());
+    let hand = st.service("hand").expect("hand");
+    assert_eq!(hand.args[0], "--backend");
+    assert_ne!(hand.args[1], "sim");
+    let cams: Vec<_> = st.cameras().collect();
+    assert_eq!(cams.len(), 3);
+    let mut devices = Vec::new();
+    for (s, c) in cams {
+        assert_eq!(c.source, CameraSource::V4l2, "{}", s.name);
+        assert_eq!((c.width, c.height, c.rate_hz, c.pixel_format), (640, 480, 30.0, PixelFormat::Rgb8));
+        devices.push(c.device.clone().expect("a v4l2 camera has a device"));
+    }
+    devices.sort();
+    devices.dedup();
+    assert_eq!(devices.len(), 3, "each camera its own device");
+}
