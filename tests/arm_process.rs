@@ -7,9 +7,9 @@ use arm_control::{PandaKinematics, Vector7};
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use station_msgs::{ArmHardwareState, ArmTarget, ControlMode, Pose, monotonic_ns};
+use station_tests::*;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use station_tests::*;
 use std::time::{Duration, Instant};
 
 const START: Duration = Duration::from_secs(30);
@@ -26,7 +26,10 @@ fn arm_station() -> TestStation {
 }
 
 fn flange(s: &ArmHardwareState) -> Vector3<f64> {
-    PandaKinematics::default().flange_in_base(&Vector7::from(s.q_rad)).translation.vector
+    PandaKinematics::default()
+        .flange_in_base(&Vector7::from(s.q_rad))
+        .translation
+        .vector
 }
 
 #[test]
@@ -41,7 +44,8 @@ fn a_killed_arm_controller_is_braked_by_the_sim_restarted_and_takes_over_without
     let status = wait_status(&ipc, START, all_ready).unwrap_or_else(|| panic!("{}", orch.log()));
     let pid = service_pid(&status, "arm").unwrap();
 
-    let drain = |newest: &mut Option<ArmHardwareState>, mut each: Box<dyn FnMut(&ArmHardwareState) + '_>| {
+    let drain = |newest: &mut Option<ArmHardwareState>,
+                 mut each: Box<dyn FnMut(&ArmHardwareState) + '_>| {
         while let Some(s) = states.receive().unwrap() {
             each(s.payload());
             *newest = Some(*s.payload());
@@ -58,7 +62,10 @@ fn a_killed_arm_controller_is_braked_by_the_sim_restarted_and_takes_over_without
     let start = PandaKinematics::default().flange_in_base(&Vector7::from(first.unwrap().q_rad));
     let goal = start.translation.vector + Vector3::new(0.0, 0.03, 0.0);
     let rot = start.rotation.quaternion();
-    let target_pose = Pose { position_m: [goal.x, goal.y, goal.z], orientation_xyzw: [rot.i, rot.j, rot.k, rot.w] };
+    let target_pose = Pose {
+        position_m: [goal.x, goal.y, goal.z],
+        orientation_xyzw: [rot.i, rot.j, rot.k, rot.w],
+    };
     let stop = Arc::new(AtomicBool::new(false));
     let publisher = {
         let (stop, settings) = (stop.clone(), station.ipc_settings());
@@ -68,7 +75,12 @@ fn a_killed_arm_controller_is_braked_by_the_sim_restarted_and_takes_over_without
             let mut seq = 0;
             while !stop.load(Ordering::Relaxed) {
                 seq += 1;
-                let _ = targets.send(&ArmTarget { seq, stamp_ns: monotonic_ns(), ee_target_in_base: target_pose, ..Default::default() });
+                let _ = targets.send(&ArmTarget {
+                    seq,
+                    stamp_ns: monotonic_ns(),
+                    ee_target_in_base: target_pose,
+                    ..Default::default()
+                });
                 std::thread::sleep(Duration::from_micros(66_667));
             }
         })
@@ -82,9 +94,17 @@ fn a_killed_arm_controller_is_braked_by_the_sim_restarted_and_takes_over_without
         std::thread::sleep(Duration::from_millis(2));
     }
     let before = newest.expect("sim states");
-    assert_eq!(before.mode, ControlMode::Tracking as u32, "the controller drives the arm:\n{}", orch.log());
+    assert_eq!(
+        before.mode,
+        ControlMode::Tracking as u32,
+        "the controller drives the arm:\n{}",
+        orch.log()
+    );
     let p_before = flange(&before);
-    assert!((p_before - goal).norm() < 0.002, "the arm reached the target: {p_before} vs {goal}");
+    assert!(
+        (p_before - goal).norm() < 0.002,
+        "the arm reached the target: {p_before} vs {goal}"
+    );
     while commands.receive().unwrap().is_some() {}
 
     kill(Pid::from_raw(pid as i32), Signal::SIGKILL).unwrap();
@@ -94,7 +114,11 @@ fn a_killed_arm_controller_is_braked_by_the_sim_restarted_and_takes_over_without
     let (mut braked_states, mut braked_drift) = (0u64, 0.0f64);
     let mut takeover: Option<ArmHardwareState> = None;
     while takeover.is_none() {
-        assert!(killed.elapsed() < Duration::from_secs(20), "no take-over:\n{}", orch.log());
+        assert!(
+            killed.elapsed() < Duration::from_secs(20),
+            "no take-over:\n{}",
+            orch.log()
+        );
         let mut states_seen = Vec::new();
         drain(&mut newest, Box::new(|s| states_seen.push(*s)));
         for s in states_seen {
@@ -118,7 +142,11 @@ fn a_killed_arm_controller_is_braked_by_the_sim_restarted_and_takes_over_without
     let mut braked_again = false;
     let t = Instant::now();
     while last_seq < takeover.seq + 500 {
-        assert!(t.elapsed() < Duration::from_secs(10), "states stopped:\n{}", orch.log());
+        assert!(
+            t.elapsed() < Duration::from_secs(10),
+            "states stopped:\n{}",
+            orch.log()
+        );
         let mut seen = Vec::new();
         drain(&mut newest, Box::new(|s| seen.push(*s)));
         for s in seen {
@@ -136,7 +164,11 @@ fn a_killed_arm_controller_is_braked_by_the_sim_restarted_and_takes_over_without
     stop.store(true, Ordering::Relaxed);
     publisher.join().unwrap();
     let first_max = |n: usize| {
-        first_commands.iter().take(n).flatten().fold(0.0f64, |m, t| m.max(t.abs()))
+        first_commands
+            .iter()
+            .take(n)
+            .flatten()
+            .fold(0.0f64, |m, t| m.max(t.abs()))
     };
     eprintln!(
         "kill -9: {braked_states} braked states, EE drift while braked {:.3} mm; take-over {:.0} ms after the kill; \
@@ -150,20 +182,44 @@ fn a_killed_arm_controller_is_braked_by_the_sim_restarted_and_takes_over_without
         first_commands.len(),
         moved * 1e3
     );
-    assert!(braked_states >= 20, "the sim braked ({braked_states} braked states)");
-    assert!(braked_drift < 0.005, "EE drift while braked {braked_drift} m");
+    assert!(
+        braked_states >= 20,
+        "the sim braked ({braked_states} braked states)"
+    );
+    assert!(
+        braked_drift < 0.005,
+        "EE drift while braked {braked_drift} m"
+    );
     assert!(!braked_again, "the new controller kept the arm released");
-    assert!(!first_commands.is_empty(), "commands from the new controller");
+    assert!(
+        !first_commands.is_empty(),
+        "commands from the new controller"
+    );
     // The restarted controller ramps from zero at the 1 Nm/tick rate limit.
-    assert!(first_max(1) <= 1.0 + 1e-9, "first command {:?}", first_commands[0]);
+    assert!(
+        first_max(1) <= 1.0 + 1e-9,
+        "first command {:?}",
+        first_commands[0]
+    );
     assert!(first_max(10) <= 10.0 + 1e-9);
-    assert!(first_max(usize::MAX) < 5.0, "torques in the first 500 ms up to {} Nm", first_max(usize::MAX));
-    assert!(moved < 0.005, "EE moved {moved} m in the first 500 ms after take-over");
+    assert!(
+        first_max(usize::MAX) < 5.0,
+        "torques in the first 500 ms up to {} Nm",
+        first_max(usize::MAX)
+    );
+    assert!(
+        moved < 0.005,
+        "EE moved {moved} m in the first 500 ms after take-over"
+    );
 
     let after = wait_status(&ipc, Duration::from_secs(10), |s| {
         all_ready(s) && service_pid(s, "arm").is_some_and(|p| p != pid)
     })
     .unwrap_or_else(|| panic!("arm not restarted:\n{}", orch.log()));
-    let arm = after.services().iter().find(|s| s.name.as_str() == "arm").unwrap();
+    let arm = after
+        .services()
+        .iter()
+        .find(|s| s.name.as_str() == "arm")
+        .unwrap();
     assert_eq!(arm.restarts, 1);
 }

@@ -39,7 +39,8 @@ pub trait ArmBackend {
     /// Waits up to `timeout` for the next state; `None` on timeout.
     fn next_state(&mut self, timeout: Duration) -> Result<Option<HardwareState>, BackendError>;
     /// Answers `state` with joint torques (gravity excluded: the robot compensates it).
-    fn send_torque(&mut self, state: &HardwareState, tau_nm: &[f64; 7]) -> Result<(), BackendError>;
+    fn send_torque(&mut self, state: &HardwareState, tau_nm: &[f64; 7])
+    -> Result<(), BackendError>;
 }
 
 /// The simulated robot of `services/sim`, over its shared-memory hardware topics.
@@ -86,12 +87,21 @@ impl ArmBackend for SimBackend {
         Ok(self.state.latest()?.map(|s| from_sim(&s)))
     }
 
-    fn send_torque(&mut self, state: &HardwareState, tau_nm: &[f64; 7]) -> Result<(), BackendError> {
+    fn send_torque(
+        &mut self,
+        state: &HardwareState,
+        tau_nm: &[f64; 7],
+    ) -> Result<(), BackendError> {
         if tau_nm.iter().any(|t| !t.is_finite()) {
             return Err(BackendError::NonFinite { backend: "sim" });
         }
         self.command_seq += 1;
-        let command = ArmTorqueCommand { seq: self.command_seq, stamp_ns: monotonic_ns(), state_seq: state.seq, tau_nm: *tau_nm };
+        let command = ArmTorqueCommand {
+            seq: self.command_seq,
+            stamp_ns: monotonic_ns(),
+            state_seq: state.seq,
+            tau_nm: *tau_nm,
+        };
         self.command.send(&command)?;
         Ok(())
     }
@@ -138,7 +148,11 @@ impl ArmBackend for FrankaBackend {
         }
     }
 
-    fn send_torque(&mut self, state: &HardwareState, tau_nm: &[f64; 7]) -> Result<(), BackendError> {
+    fn send_torque(
+        &mut self,
+        state: &HardwareState,
+        tau_nm: &[f64; 7],
+    ) -> Result<(), BackendError> {
         if tau_nm.iter().any(|t| !t.is_finite()) {
             return Err(BackendError::NonFinite { backend: "franka" });
         }

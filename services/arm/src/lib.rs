@@ -4,8 +4,12 @@
 
 pub mod backend;
 
-use arm_control::nalgebra::{Isometry3, Matrix6, Quaternion, Translation3, UnitQuaternion, Vector6};
-use arm_control::{ArmControlPipeline, CartesianTarget, ImpedanceGains, PipelineConfig, StampedTarget, Vector7};
+use arm_control::nalgebra::{
+    Isometry3, Matrix6, Quaternion, Translation3, UnitQuaternion, Vector6,
+};
+use arm_control::{
+    ArmControlPipeline, CartesianTarget, ImpedanceGains, PipelineConfig, StampedTarget, Vector7,
+};
 use backend::{ArmBackend, BackendError, HardwareState};
 use station_ipc::{Ipc, IpcError, Publisher, Subscriber};
 use station_msgs::{ArmState, ArmTarget, ControlMode, Pose, monotonic_ns};
@@ -18,8 +22,13 @@ pub enum ControllerError {
     Backend(#[from] BackendError),
     #[error("arm: {0}")]
     Ipc(#[from] IpcError),
-    #[error("arm: no state from the {backend} backend within {waited_ms} ms (is the robot or the sim running?)")]
-    NoHardware { backend: &'static str, waited_ms: u128 },
+    #[error(
+        "arm: no state from the {backend} backend within {waited_ms} ms (is the robot or the sim running?)"
+    )]
+    NoHardware {
+        backend: &'static str,
+        waited_ms: u128,
+    },
     #[error("arm: controller configuration refused: {0}")]
     Config(#[from] arm_control::ConfigError),
 }
@@ -34,7 +43,10 @@ pub fn pose_to_isometry(p: &Pose) -> Isometry3<f64> {
 
 pub fn isometry_to_pose(iso: &Isometry3<f64>) -> Pose {
     let q = iso.rotation.quaternion();
-    Pose { position_m: [iso.translation.x, iso.translation.y, iso.translation.z], orientation_xyzw: [q.i, q.j, q.k, q.w] }
+    Pose {
+        position_m: [iso.translation.x, iso.translation.y, iso.translation.z],
+        orientation_xyzw: [q.i, q.j, q.k, q.w],
+    }
 }
 
 /// A target from the wire, with the controller's gains unless it asks for others.
@@ -48,13 +60,18 @@ fn to_stamped_target(msg: &ArmTarget, defaults: ImpedanceGains) -> StampedTarget
         gains.rotational_stiffness = msg.stiffness_rotation_nm_rad;
         gains.rotational_damping = 2.0 * msg.stiffness_rotation_nm_rad.sqrt();
     }
-    StampedTarget { stamp_ns: msg.stamp_ns, target: CartesianTarget::new(pose_to_isometry(&msg.ee_target_in_base), gains) }
+    StampedTarget {
+        stamp_ns: msg.stamp_ns,
+        target: CartesianTarget::new(pose_to_isometry(&msg.ee_target_in_base), gains),
+    }
 }
 
 /// What one call of [`ArmController::step`] did.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum StepOutcome {
-    Commanded { mode: ControlMode },
+    Commanded {
+        mode: ControlMode,
+    },
     /// No state arrived in time; nothing was commanded.
     NoState,
 }
@@ -74,10 +91,18 @@ impl<B: ArmBackend> ArmController<B> {
     /// Waits for the first hardware state and takes over from the pose found there: the target is
     /// the present pose and torques ramp from zero, so there is no jump (a restarted controller
     /// takes over from the sim's braked hold).
-    pub fn start(ipc: &Ipc, mut backend: B, config: PipelineConfig, first_state: Duration) -> Result<Self, ControllerError> {
+    pub fn start(
+        ipc: &Ipc,
+        mut backend: B,
+        config: PipelineConfig,
+        first_state: Duration,
+    ) -> Result<Self, ControllerError> {
         let state = backend
             .next_state(first_state)?
-            .ok_or(ControllerError::NoHardware { backend: backend.name(), waited_ms: first_state.as_millis() })?;
+            .ok_or(ControllerError::NoHardware {
+                backend: backend.name(),
+                waited_ms: first_state.as_millis(),
+            })?;
         let pipeline = ArmControlPipeline::new(config, &state.q, &Vector7::zeros())?;
         Ok(Self {
             backend,
@@ -93,17 +118,29 @@ impl<B: ArmBackend> ArmController<B> {
 
     /// One tick: wait for the hardware's state, take in new targets, command torques, publish
     /// the arm state. `timeout` bounds the wait (a few periods).
-    pub fn step(&mut self, health: &mut Health, timeout: Duration) -> Result<StepOutcome, ControllerError> {
+    pub fn step(
+        &mut self,
+        health: &mut Health,
+        timeout: Duration,
+    ) -> Result<StepOutcome, ControllerError> {
         let Some(state) = self.backend.next_state(timeout)? else {
-            health.error_fmt(format_args!("no state from the {} backend for {} ms", self.backend.name(), timeout.as_millis()));
+            health.error_fmt(format_args!(
+                "no state from the {} backend for {} ms",
+                self.backend.name(),
+                timeout.as_millis()
+            ));
             return Ok(StepOutcome::NoState);
         };
         let arrival_ns = monotonic_ns();
         while let Some(target) = self.targets.receive()? {
             // A refused target (NaN, out of order) is counted by the pipeline and dropped.
-            let _ = self.pipeline.push_target(to_stamped_target(&target, self.gains));
+            let _ = self
+                .pipeline
+                .push_target(to_stamped_target(&target, self.gains));
         }
-        let out = self.pipeline.tick(state.stamp_ns, &state.q, &state.dq, None);
+        let out = self
+            .pipeline
+            .tick(state.stamp_ns, &state.q, &state.dq, None);
         self.backend.send_torque(&state, &out.torque_nm)?;
         self.last_tau = out.torque_nm;
         let mode = if state.braked {
@@ -117,14 +154,23 @@ impl<B: ArmBackend> ArmController<B> {
         self.publish_state(&state, &out.ee_in_base, mode)?;
         let done_ns = monotonic_ns();
         // Period error: how far this state's arrival is from one period after the last one.
-        let period_error = if self.last_arrival_ns > 0 { (arrival_ns - self.last_arrival_ns).abs_diff(1_000_000) } else { 0 };
+        let period_error = if self.last_arrival_ns > 0 {
+            (arrival_ns - self.last_arrival_ns).abs_diff(1_000_000)
+        } else {
+            0
+        };
         self.last_arrival_ns = arrival_ns;
         health.record_iteration(done_ns - arrival_ns, period_error);
         health.tick(done_ns);
         Ok(StepOutcome::Commanded { mode })
     }
 
-    fn publish_state(&mut self, state: &HardwareState, ee_in_base: &Isometry3<f64>, mode: ControlMode) -> Result<(), ControllerError> {
+    fn publish_state(
+        &mut self,
+        state: &HardwareState,
+        ee_in_base: &Isometry3<f64>,
+        mode: ControlMode,
+    ) -> Result<(), ControllerError> {
         self.published += 1;
         let msg = ArmState {
             seq: self.published,
@@ -157,7 +203,11 @@ impl<B: ArmBackend> ArmController<B> {
 
 /// The external wrench at the TCP from the torque the joints feel beyond what was commanded:
 /// least squares `F = (J J^T)^-1 J tau_ext` (fixed-size, no allocation).
-fn external_wrench(pipeline: &ArmControlPipeline, state: &HardwareState, commanded: &[f64; 7]) -> [f64; 6] {
+fn external_wrench(
+    pipeline: &ArmControlPipeline,
+    state: &HardwareState,
+    commanded: &[f64; 7],
+) -> [f64; 6] {
     let tau_ext = state.tau_measured - Vector7::from_column_slice(commanded);
     let (_, jacobian) = pipeline.kinematics().tcp_pose_and_jacobian(&state.q);
     let jjt: Matrix6<f64> = jacobian * jacobian.transpose();
@@ -176,21 +226,35 @@ mod tests {
 
     #[test]
     fn poses_round_trip() {
-        let pose = Pose { position_m: [0.4, -0.1, 0.3], orientation_xyzw: [0.0, 1.0, 0.0, 0.0] };
+        let pose = Pose {
+            position_m: [0.4, -0.1, 0.3],
+            orientation_xyzw: [0.0, 1.0, 0.0, 0.0],
+        };
         let back = isometry_to_pose(&pose_to_isometry(&pose));
         for (a, b) in pose.position_m.iter().zip(back.position_m) {
             assert!((a - b).abs() < 1e-12);
         }
-        let dot: f64 = pose.orientation_xyzw.iter().zip(back.orientation_xyzw).map(|(a, b)| a * b).sum();
+        let dot: f64 = pose
+            .orientation_xyzw
+            .iter()
+            .zip(back.orientation_xyzw)
+            .map(|(a, b)| a * b)
+            .sum();
         assert!((dot.abs() - 1.0).abs() < 1e-12);
     }
 
     #[test]
     fn target_stiffness_overrides_only_when_given() {
         let defaults = ImpedanceGains::DEFAULT;
-        let msg = ArmTarget { stiffness_translation_n_m: 500.0, ..Default::default() };
+        let msg = ArmTarget {
+            stiffness_translation_n_m: 500.0,
+            ..Default::default()
+        };
         let t = to_stamped_target(&msg, defaults);
         assert_eq!(t.target.gains.translational_stiffness, 500.0);
-        assert_eq!(t.target.gains.rotational_stiffness, defaults.rotational_stiffness);
+        assert_eq!(
+            t.target.gains.rotational_stiffness,
+            defaults.rotational_stiffness
+        );
     }
 }

@@ -36,21 +36,36 @@ fn parse_args(extra: &[String]) -> anyhow::Result<BackendChoice> {
     let mut args = extra.iter();
     while let Some(arg) = args.next() {
         match arg.as_str() {
-            "--backend" => backend = args.next().context("--backend needs sim or franka")?.clone(),
-            "--robot-ip" => ip = Some(args.next().context("--robot-ip needs an address")?.parse::<IpAddr>().context("--robot-ip")?),
+            "--backend" => {
+                backend = args
+                    .next()
+                    .context("--backend needs sim or franka")?
+                    .clone()
+            }
+            "--robot-ip" => {
+                ip = Some(
+                    args.next()
+                        .context("--robot-ip needs an address")?
+                        .parse::<IpAddr>()
+                        .context("--robot-ip")?,
+                )
+            }
             other => bail!("unknown argument {other:?} (expected --backend, --robot-ip)"),
         }
     }
     match backend.as_str() {
         "sim" => Ok(BackendChoice::Sim),
-        "franka" => Ok(BackendChoice::Franka(ip.context("--backend franka needs --robot-ip")?)),
+        "franka" => Ok(BackendChoice::Franka(
+            ip.context("--backend franka needs --robot-ip")?,
+        )),
         other => bail!("unknown backend {other:?} (sim or franka)"),
     }
 }
 
 fn run() -> anyhow::Result<()> {
     let mut ctx = station_service::start()?;
-    let choice = parse_args(&ctx.args.extra).with_context(|| format!("service {} args", ctx.spec.name))?;
+    let choice =
+        parse_args(&ctx.args.extra).with_context(|| format!("service {} args", ctx.spec.name))?;
     match choice {
         BackendChoice::Sim => {
             let backend = SimBackend::open(&ctx.ipc)?;
@@ -63,8 +78,12 @@ fn run() -> anyhow::Result<()> {
     }
 }
 
-fn control<B: ArmBackend>(ctx: &mut station_service::ServiceContext, backend: B) -> anyhow::Result<()> {
-    let mut controller = ArmController::start(&ctx.ipc, backend, PipelineConfig::default(), FIRST_STATE)?;
+fn control<B: ArmBackend>(
+    ctx: &mut station_service::ServiceContext,
+    backend: B,
+) -> anyhow::Result<()> {
+    let mut controller =
+        ArmController::start(&ctx.ipc, backend, PipelineConfig::default(), FIRST_STATE)?;
     ctx.health.set_target_rate_hz(1000.0);
     ctx.health.ready();
     // The 1 kHz loop: paced by the hardware's states, no allocation, no other wait.

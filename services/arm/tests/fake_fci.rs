@@ -18,9 +18,18 @@ fn the_controller_tracks_a_cartesian_target_on_the_fake_robot_with_well_formed_p
     let domain = ScratchDomain::new("armfci");
     let ipc = Ipc::new("arm_fci_test", &domain.settings).unwrap();
     let mut health = Health::new(&ipc, "arm_fci_test").unwrap();
-    let config = ClientConfig { tcp_port: server.tcp_port(), ..ClientConfig::default() };
+    let config = ClientConfig {
+        tcp_port: server.tcp_port(),
+        ..ClientConfig::default()
+    };
     let backend = FrankaBackend::connect_with(server.address().ip(), config).unwrap();
-    let mut controller = ArmController::start(&ipc, backend, PipelineConfig::default(), Duration::from_secs(2)).unwrap();
+    let mut controller = ArmController::start(
+        &ipc,
+        backend,
+        PipelineConfig::default(),
+        Duration::from_secs(2),
+    )
+    .unwrap();
     let targets = ipc.publisher(&station_msgs::arm_target()).unwrap();
 
     let kinematics = PandaKinematics::default();
@@ -34,17 +43,29 @@ fn the_controller_tracks_a_cartesian_target_on_the_fake_robot_with_well_formed_p
     let mut commanded = 0;
     while begin.elapsed() < Duration::from_secs(4) {
         if Instant::now() >= next_target {
-            let msg = ArmTarget { seq: 1, stamp_ns: monotonic_ns(), ee_target_in_base: isometry_to_pose(&goal), ..Default::default() };
+            let msg = ArmTarget {
+                seq: 1,
+                stamp_ns: monotonic_ns(),
+                ee_target_in_base: isometry_to_pose(&goal),
+                ..Default::default()
+            };
             targets.send(&msg).unwrap();
             next_target += Duration::from_millis(66);
         }
-        if let StepOutcome::Commanded { .. } = controller.step(&mut health, Duration::from_millis(20)).unwrap() {
+        if let StepOutcome::Commanded { .. } = controller
+            .step(&mut health, Duration::from_millis(20))
+            .unwrap()
+        {
             commanded += 1;
         }
     }
     drop(controller);
     let log = server.shutdown();
-    assert!(log.violations.is_empty(), "malformed traffic: {:?}", log.violations);
+    assert!(
+        log.violations.is_empty(),
+        "malformed traffic: {:?}",
+        log.violations
+    );
     assert!(commanded > 2000, "only {commanded} ticks commanded in 4 s");
     let rate = log.command_success_rate();
     // Most states must be answered; how many exactly depends on the scheduler of a loaded
@@ -53,6 +74,9 @@ fn the_controller_tracks_a_cartesian_target_on_the_fake_robot_with_well_formed_p
     let end = kinematics.tcp_in_base(&Vector7::from_column_slice(&log.q));
     let error = (end.translation.vector - goal.translation.vector).norm();
     let moved = (end.translation.vector - start.translation.vector).norm();
-    assert!(moved > 0.02, "the fake robot moved only {moved} m toward a 3 cm target");
+    assert!(
+        moved > 0.02,
+        "the fake robot moved only {moved} m toward a 3 cm target"
+    );
     assert!(error < 0.01, "still {error} m from the target after 4 s");
 }

@@ -38,17 +38,25 @@ impl Rng {
 
 #[test]
 fn fk_and_jacobian_match_mujoco_site_jacobian_on_random_configurations() {
-    let mut world = World::new(WorldConfig { scene: Scene::Arm, seed: 0 }).expect("arm scene loads");
+    let mut world = World::new(WorldConfig {
+        scene: Scene::Arm,
+        seed: 0,
+    })
+    .expect("arm scene loads");
     let (qadr, dadr, site, nv) = {
         let m = world.model();
         let mut qadr = [0usize; 7];
         let mut dadr = [0usize; 7];
         for i in 0..7 {
-            let j = m.name_to_id(MjtObjBase::mjOBJ_JOINT, ARM_JOINT_NAMES[i]).expect("arm joint");
+            let j = m
+                .name_to_id(MjtObjBase::mjOBJ_JOINT, ARM_JOINT_NAMES[i])
+                .expect("arm joint");
             qadr[i] = m.jnt_qposadr()[j] as usize;
             dadr[i] = m.jnt_dofadr()[j] as usize;
         }
-        let site = m.name_to_id(MjtObjBase::mjOBJ_SITE, "flange").expect("site flange");
+        let site = m
+            .name_to_id(MjtObjBase::mjOBJ_SITE, "flange")
+            .expect("site flange");
         (qadr, dadr, site, m.ffi().nv as usize)
     };
     let kinematics = PandaKinematics::default();

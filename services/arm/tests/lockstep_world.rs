@@ -42,7 +42,11 @@ struct WorldBackend {
 impl WorldBackend {
     fn new(seed: u64) -> Self {
         Self {
-            world: World::new(WorldConfig { scene: Scene::Arm, seed }).expect("arm scene loads"),
+            world: World::new(WorldConfig {
+                scene: Scene::Arm,
+                seed,
+            })
+            .expect("arm scene loads"),
             msg: ArmHardwareState::default(),
             command_seq: 0,
             states: 0,
@@ -86,10 +90,20 @@ impl ArmBackend for WorldBackend {
         }))
     }
 
-    fn send_torque(&mut self, state: &HardwareState, tau_nm: &[f64; 7]) -> Result<(), BackendError> {
-        assert_eq!(state.seq, self.world.seq(), "the answer is for the world's present state");
+    fn send_torque(
+        &mut self,
+        state: &HardwareState,
+        tau_nm: &[f64; 7],
+    ) -> Result<(), BackendError> {
+        assert_eq!(
+            state.seq,
+            self.world.seq(),
+            "the answer is for the world's present state"
+        );
         for i in 0..7 {
-            self.max_torque_step_nm = self.max_torque_step_nm.max((tau_nm[i] - self.previous_tau[i]).abs());
+            self.max_torque_step_nm = self
+                .max_torque_step_nm
+                .max((tau_nm[i] - self.previous_tau[i]).abs());
         }
         self.previous_tau = *tau_nm;
         self.command_seq += 1;
@@ -101,7 +115,9 @@ impl ArmBackend for WorldBackend {
         });
         self.world.step().expect("the simulation stays stable");
         self.world.arm_state(&mut self.msg);
-        if self.msg.applied_command_seq != self.command_seq || self.msg.mode != ControlMode::Tracking as u32 {
+        if self.msg.applied_command_seq != self.command_seq
+            || self.msg.mode != ControlMode::Tracking as u32
+        {
             self.not_applied += 1;
         }
         self.waiting_answer = false;
@@ -126,13 +142,35 @@ impl Rig {
     fn new(tag: &str, seed: u64) -> Self {
         let domain = ScratchDomain::new(tag);
         let ipc = Ipc::new("arm_test", &domain.settings).expect("node");
-        let targets = ipc.publisher(&station_msgs::arm_target()).expect("target publisher");
-        let states = ipc.subscriber(&station_msgs::arm_state()).expect("state subscriber");
+        let targets = ipc
+            .publisher(&station_msgs::arm_target())
+            .expect("target publisher");
+        let states = ipc
+            .subscriber(&station_msgs::arm_state())
+            .expect("state subscriber");
         let health = Health::new(&ipc, "arm").expect("health");
-        let controller = ArmController::start(&ipc, WorldBackend::new(seed), PipelineConfig::default(), Duration::from_secs(1))
-            .expect("controller starts on the world's first state");
-        let start_pose = controller.pipeline().kinematics().tcp_in_base(&Vector7::from(controller.backend().world.arm_q()));
-        Self { controller, health, targets, states, target_seq: 0, ticks: 0, start_pose, _ipc: ipc, _domain: domain }
+        let controller = ArmController::start(
+            &ipc,
+            WorldBackend::new(seed),
+            PipelineConfig::default(),
+            Duration::from_secs(1),
+        )
+        .expect("controller starts on the world's first state");
+        let start_pose = controller
+            .pipeline()
+            .kinematics()
+            .tcp_in_base(&Vector7::from(controller.backend().world.arm_q()));
+        Self {
+            controller,
+            health,
+            targets,
+            states,
+            target_seq: 0,
+            ticks: 0,
+            start_pose,
+            _ipc: ipc,
+            _domain: domain,
+        }
     }
 
     fn backend(&self) -> &WorldBackend {
@@ -163,7 +201,10 @@ impl Rig {
 
     /// A pose at `position` with the start orientation.
     fn pose_at(&self, position: Vector3<f64>) -> Pose {
-        isometry_to_pose(&Isometry3::from_parts(Translation3::from(position), self.start_pose.rotation))
+        isometry_to_pose(&Isometry3::from_parts(
+            Translation3::from(position),
+            self.start_pose.rotation,
+        ))
     }
 
     /// Whether a 15 Hz publisher (in sim time) sends on the tick starting now.
@@ -174,11 +215,16 @@ impl Rig {
 
     /// One controller tick; returns the mode it reported.
     fn tick(&mut self) -> ControlMode {
-        let outcome = self.controller.step(&mut self.health, Duration::from_secs(1)).expect("controller step");
+        let outcome = self
+            .controller
+            .step(&mut self.health, Duration::from_secs(1))
+            .expect("controller step");
         self.ticks += 1;
         match outcome {
             StepOutcome::Commanded { mode } => mode,
-            StepOutcome::NoState => panic!("tick {}: no state from the lock-step backend", self.ticks),
+            StepOutcome::NoState => {
+                panic!("tick {}: no state from the lock-step backend", self.ticks)
+            }
         }
     }
 
@@ -199,17 +245,33 @@ impl Rig {
         // first tick gets the same state again); after it, one state and one answer per tick.
         assert_eq!(b.states, self.ticks + 1, "{what}: one state per tick");
         assert_eq!(b.command_seq, self.ticks, "{what}: every tick commanded");
-        assert_eq!(b.unanswered, 1, "{what}: states left unanswered after the take-over one");
-        assert_eq!(b.not_applied, 0, "{what}: ticks whose command the world did not apply (or braked)");
-        assert_eq!(b.world.seq(), self.ticks, "{what}: the world stepped once per tick, zero missed");
-        assert!(b.max_torque_step_nm <= 1.0 + 1e-9, "{what}: torque step {} Nm > 1 Nm per tick", b.max_torque_step_nm);
+        assert_eq!(
+            b.unanswered, 1,
+            "{what}: states left unanswered after the take-over one"
+        );
+        assert_eq!(
+            b.not_applied, 0,
+            "{what}: ticks whose command the world did not apply (or braked)"
+        );
+        assert_eq!(
+            b.world.seq(),
+            self.ticks,
+            "{what}: the world stepped once per tick, zero missed"
+        );
+        assert!(
+            b.max_torque_step_nm <= 1.0 + 1e-9,
+            "{what}: torque step {} Nm > 1 Nm per tick",
+            b.max_torque_step_nm
+        );
     }
 }
 
 /// How far `p` lies outside the box (0 inside).
 fn box_excursion(b: &WorkspaceBox, p: &Vector3<f64>) -> f64 {
     let (lo, hi) = (b.min_m(), b.max_m());
-    (0..3).map(|i| (lo[i] - p[i]).max(p[i] - hi[i]).max(0.0)).fold(0.0, f64::max)
+    (0..3)
+        .map(|i| (lo[i] - p[i]).max(p[i] - hi[i]).max(0.0))
+        .fold(0.0, f64::max)
 }
 
 // ------------------------------------------------------------------------------------------------
@@ -248,7 +310,11 @@ fn step_response(tag: &str, seed: u64, step: Vector3<f64>) -> StepFigures {
         }
         let mode = rig.tick();
         // The hardware starts braked: the first state says so, the first command releases it.
-        let expected = if k == 0 { ControlMode::Braked } else { ControlMode::Tracking };
+        let expected = if k == 0 {
+            ControlMode::Braked
+        } else {
+            ControlMode::Tracking
+        };
         assert_eq!(mode, expected, "tick {k}");
         if k >= hold_ticks {
             let p = rig.flange();
@@ -294,9 +360,13 @@ fn step_response(tag: &str, seed: u64, step: Vector3<f64>) -> StepFigures {
 /// final error 0.034 / 0.011 / 0.024 mm, cross-axis 1.0 / 0.36 / 0.78 mm.
 #[test]
 fn a_5cm_step_settles_within_2mm_with_bounded_overshoot_and_settling_time() {
-    for (n, step) in [Vector3::new(0.05, 0.0, 0.0), Vector3::new(0.0, 0.05, 0.0), Vector3::new(0.0, 0.0, -0.05)]
-        .into_iter()
-        .enumerate()
+    for (n, step) in [
+        Vector3::new(0.05, 0.0, 0.0),
+        Vector3::new(0.0, 0.05, 0.0),
+        Vector3::new(0.0, 0.0, -0.05),
+    ]
+    .into_iter()
+    .enumerate()
     {
         let f = step_response(&format!("armstep{n}"), 1 + n as u64, step);
         eprintln!(
@@ -307,10 +377,26 @@ fn a_5cm_step_settles_within_2mm_with_bounded_overshoot_and_settling_time() {
             f.final_error_m * 1e3,
             f.max_cross_axis_m * 1e3
         );
-        assert!(f.final_error_m < 0.0005, "step {step:?}: final error {} m", f.final_error_m);
-        assert!(f.overshoot_m < 0.001, "step {step:?}: overshoot {} m", f.overshoot_m);
-        assert!((0.55..=0.95).contains(&f.settling_s), "step {step:?}: settling time {} s", f.settling_s);
-        assert!(f.max_cross_axis_m < 0.002, "step {step:?}: cross-axis deviation {} m", f.max_cross_axis_m);
+        assert!(
+            f.final_error_m < 0.0005,
+            "step {step:?}: final error {} m",
+            f.final_error_m
+        );
+        assert!(
+            f.overshoot_m < 0.001,
+            "step {step:?}: overshoot {} m",
+            f.overshoot_m
+        );
+        assert!(
+            (0.55..=0.95).contains(&f.settling_s),
+            "step {step:?}: settling time {} s",
+            f.settling_s
+        );
+        assert!(
+            f.max_cross_axis_m < 0.002,
+            "step {step:?}: cross-axis deviation {} m",
+            f.max_cross_axis_m
+        );
     }
 }
 
@@ -334,7 +420,12 @@ struct Adversary {
 
 /// Runs `ticks` ticks; before each, `send` may publish targets. Asserts the loop invariants and
 /// the box at every tick.
-fn adversarial(tag: &str, seed: u64, ticks: u64, mut send: impl FnMut(&mut Rig, u64)) -> (Rig, Adversary) {
+fn adversarial(
+    tag: &str,
+    seed: u64,
+    ticks: u64,
+    mut send: impl FnMut(&mut Rig, u64),
+) -> (Rig, Adversary) {
     let mut rig = Rig::new(tag, seed);
     let workspace = PipelineConfig::default().guard.workspace;
     let mut max_excursion = 0.0f64;
@@ -344,11 +435,22 @@ fn adversarial(tag: &str, seed: u64, ticks: u64, mut send: impl FnMut(&mut Rig, 
         let p = rig.flange();
         let excursion = box_excursion(&workspace, &p);
         max_excursion = max_excursion.max(excursion);
-        assert!(excursion <= BOX_TOLERANCE_M, "{tag} tick {k}: flange {p} is {excursion} m outside the box");
-        assert!(rig.backend().max_torque_step_nm <= 1.0 + 1e-9, "{tag} tick {k}: torque step {}", rig.backend().max_torque_step_nm);
+        assert!(
+            excursion <= BOX_TOLERANCE_M,
+            "{tag} tick {k}: flange {p} is {excursion} m outside the box"
+        );
+        assert!(
+            rig.backend().max_torque_step_nm <= 1.0 + 1e-9,
+            "{tag} tick {k}: torque step {}",
+            rig.backend().max_torque_step_nm
+        );
     }
     rig.assert_loop_invariants(tag);
-    let figures = Adversary { max_excursion_m: max_excursion, max_torque_step_nm: rig.backend().max_torque_step_nm, ticks: rig.ticks };
+    let figures = Adversary {
+        max_excursion_m: max_excursion,
+        max_torque_step_nm: rig.backend().max_torque_step_nm,
+        ticks: rig.ticks,
+    };
     eprintln!(
         "{tag}: {} ticks, all commanded; max torque step {:.6} Nm; max box excursion {:.3} mm",
         figures.ticks,
@@ -362,7 +464,11 @@ fn adversarial(tag: &str, seed: u64, ticks: u64, mut send: impl FnMut(&mut Rig, 
 fn targets_far_outside_the_workspace_keep_the_arm_in_its_box() {
     // Three far-off targets, 2 s each at 15 Hz: the guard clamps them to faces and corners
     // (some out of the arm's reach).
-    let far = [Vector3::new(5.0, 0.0, 5.0), Vector3::new(0.4, -30.0, -2.0), Vector3::new(-5.0, 3.0, 0.4)];
+    let far = [
+        Vector3::new(5.0, 0.0, 5.0),
+        Vector3::new(0.4, -30.0, -2.0),
+        Vector3::new(-5.0, 3.0, 0.4),
+    ];
     let (rig, _) = adversarial("armadvfar", 11, 6000, |rig, k| {
         if rig.is_15hz_tick() {
             let pose = rig.pose_at(far[(k / 2000) as usize]);
@@ -391,8 +497,14 @@ fn nan_targets_are_refused_and_the_arm_holds() {
         }
     });
     let drift = (rig.flange() - Vector3::from(rig.start_pose.translation.vector)).norm();
-    assert!(rig.controller.pipeline().rejected_target_count() > 0, "NaN targets were refused");
-    assert!(drift < 0.002, "the arm held its pose through NaN targets: drift {drift} m");
+    assert!(
+        rig.controller.pipeline().rejected_target_count() > 0,
+        "NaN targets were refused"
+    );
+    assert!(
+        drift < 0.002,
+        "the arm held its pose through NaN targets: drift {drift} m"
+    );
 }
 
 #[test]
@@ -475,13 +587,27 @@ fn stale_targets_make_the_controller_hold_within_two_ticks_and_the_arm_holds_its
             break;
         }
         assert_eq!(mode, ControlMode::Tracking);
-        assert!(stamp <= last_stamp + timeout_ns + 2 * TICK_NS, "still tracking {} ms after the last target", (stamp - last_stamp) / TICK_NS);
+        assert!(
+            stamp <= last_stamp + timeout_ns + 2 * TICK_NS,
+            "still tracking {} ms after the last target",
+            (stamp - last_stamp) / TICK_NS
+        );
     }
     let hold_at = hold_at.expect("the controller went to Hold");
     let late_ticks = (hold_at - last_stamp - timeout_ns) / TICK_NS;
-    eprintln!("watchdog: Hold on the state {} ms after the last target ({} ticks after the timeout)", (hold_at - last_stamp) / TICK_NS, late_ticks);
-    assert!(hold_at > last_stamp + timeout_ns && late_ticks <= 2, "Hold {late_ticks} ticks after the timeout");
-    assert!((held_pose - goal).norm() < 0.002, "the arm had reached the last target: {held_pose} vs {goal}");
+    eprintln!(
+        "watchdog: Hold on the state {} ms after the last target ({} ticks after the timeout)",
+        (hold_at - last_stamp) / TICK_NS,
+        late_ticks
+    );
+    assert!(
+        hold_at > last_stamp + timeout_ns && late_ticks <= 2,
+        "Hold {late_ticks} ticks after the timeout"
+    );
+    assert!(
+        (held_pose - goal).norm() < 0.002,
+        "the arm had reached the last target: {held_pose} vs {goal}"
+    );
     let mut drift = 0.0f64;
     for _ in 0..2000 {
         assert_eq!(rig.tick(), ControlMode::Hold);

@@ -37,7 +37,12 @@ fn run() -> anyhow::Result<()> {
         // A real camera sets the pace: the source waits (with a timeout) for its next frame.
         while !shutdown::requested() {
             let now = monotonic_ns();
-            let tick = Tick { deadline_ns: now, lateness_ns: 0, skipped: 0, interrupted: false };
+            let tick = Tick {
+                deadline_ns: now,
+                lateness_ns: 0,
+                skipped: 0,
+                interrupted: false,
+            };
             grabber.grab(&tick, &mut ctx.health);
         }
     } else {

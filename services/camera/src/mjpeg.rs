@@ -49,7 +49,12 @@ pub enum MjpegError {
     #[error("truncated JPEG frame: {0}")]
     Truncated(&'static str),
     #[error("JPEG frame is {got_w}x{got_h}, the camera is configured for {want_w}x{want_h}")]
-    WrongSize { got_w: usize, got_h: usize, want_w: usize, want_h: usize },
+    WrongSize {
+        got_w: usize,
+        got_h: usize,
+        want_w: usize,
+        want_h: usize,
+    },
     #[error("output buffer holds {got} bytes, the frame needs {need}")]
     OutputSize { got: usize, need: usize },
     #[error("JPEG decode failed: {0}")]
@@ -94,14 +99,22 @@ pub struct MjpegDecoder {
 impl MjpegDecoder {
     /// `max_frame_bytes` sizes the buffer used when tables must be inserted.
     pub fn new(width: usize, height: usize, format: PixelFormat, max_frame_bytes: usize) -> Self {
-        Self { width, height, format, with_tables: Vec::with_capacity(max_frame_bytes + STANDARD_HUFFMAN_TABLES.len()) }
+        Self {
+            width,
+            height,
+            format,
+            with_tables: Vec::with_capacity(max_frame_bytes + STANDARD_HUFFMAN_TABLES.len()),
+        }
     }
 
     /// Decodes `jpeg` into `out` (`width * height * bytes_per_pixel` bytes, packed rows).
     pub fn decode_into(&mut self, jpeg: &[u8], out: &mut [u8]) -> Result<(), MjpegError> {
         let need = self.width * self.height * self.format.bytes_per_pixel();
         if out.len() != need {
-            return Err(MjpegError::OutputSize { got: out.len(), need });
+            return Err(MjpegError::OutputSize {
+                got: out.len(),
+                need,
+            });
         }
         let data: &[u8] = if has_huffman_tables(jpeg)? {
             jpeg
@@ -120,12 +133,23 @@ impl MjpegDecoder {
         };
         let options = DecoderOptions::default().jpeg_set_out_colorspace(colorspace);
         let mut decoder = JpegDecoder::new_with_options(ZCursor::new(data), options);
-        decoder.decode_headers().map_err(|e| MjpegError::Decode(format!("{e:?}")))?;
-        let info = decoder.info().ok_or(MjpegError::Truncated("no frame header"))?;
+        decoder
+            .decode_headers()
+            .map_err(|e| MjpegError::Decode(format!("{e:?}")))?;
+        let info = decoder
+            .info()
+            .ok_or(MjpegError::Truncated("no frame header"))?;
         let (got_w, got_h) = (info.width as usize, info.height as usize);
         if (got_w, got_h) != (self.width, self.height) {
-            return Err(MjpegError::WrongSize { got_w, got_h, want_w: self.width, want_h: self.height });
+            return Err(MjpegError::WrongSize {
+                got_w,
+                got_h,
+                want_w: self.width,
+                want_h: self.height,
+            });
         }
-        decoder.decode_into(out).map_err(|e| MjpegError::Decode(format!("{e:?}")))
+        decoder
+            .decode_into(out)
+            .map_err(|e| MjpegError::Decode(format!("{e:?}")))
     }
 }

@@ -31,28 +31,52 @@ pub struct V4l2Source {
 
 impl V4l2Source {
     pub fn open(spec: &CameraSpec, format: FrameFormat) -> Result<Self, SourceError> {
-        let path = spec.device.clone().unwrap_or_else(|| PathBuf::from("/dev/video0"));
-        let err = |message: String| SourceError::Device { camera: spec.name.clone(), message: format!("{}: {message}", path.display()) };
+        let path = spec
+            .device
+            .clone()
+            .unwrap_or_else(|| PathBuf::from("/dev/video0"));
+        let err = |message: String| SourceError::Device {
+            camera: spec.name.clone(),
+            message: format!("{}: {message}", path.display()),
+        };
         let device = Device::with_path(&path).map_err(|e| err(format!("cannot open: {e}")))?;
-        let caps = device.query_caps().map_err(|e| err(format!("not a V4L2 device: {e}")))?;
+        let caps = device
+            .query_caps()
+            .map_err(|e| err(format!("not a V4L2 device: {e}")))?;
         let wanted = v4l::Format::new(spec.width, spec.height, FourCC::new(b"MJPG"));
-        let got = Capture::set_format(&device, &wanted).map_err(|e| err(format!("cannot set the format: {e}")))?;
+        let got = Capture::set_format(&device, &wanted)
+            .map_err(|e| err(format!("cannot set the format: {e}")))?;
         if got.width != spec.width || got.height != spec.height || got.fourcc != wanted.fourcc {
             return Err(err(format!(
                 "{} ({}) offers {}x{} {} for the requested {}x{} MJPG",
                 caps.card, caps.driver, got.width, got.height, got.fourcc, spec.width, spec.height
             )));
         }
-        let params = v4l::video::capture::Parameters::with_fps(spec.rate_hz.round().max(1.0) as u32);
-        Capture::set_params(&device, &params).map_err(|e| err(format!("cannot set {} fps: {e}", spec.rate_hz)))?;
+        let params =
+            v4l::video::capture::Parameters::with_fps(spec.rate_hz.round().max(1.0) as u32);
+        Capture::set_params(&device, &params)
+            .map_err(|e| err(format!("cannot set {} fps: {e}", spec.rate_hz)))?;
         let mut stream = Stream::with_buffers(&device, Type::VideoCapture, BUFFERS)
             .map_err(|e| err(format!("cannot map capture buffers: {e}")))?;
         // A camera that stops must surface as an error within a few frames, not hang the loop.
         let timeout = spec.period().mul_f64(3.0).max(Duration::from_millis(100));
         stream.set_timeout(timeout);
         let max_jpeg = format.frame_bytes() / MAX_JPEG_FRACTION;
-        let decoder = MjpegDecoder::new(spec.width as usize, spec.height as usize, format.pixel_format, max_jpeg);
-        Ok(Self { camera: spec.name.clone(), device_path: path, format, decoder, timeout, stream, _device: device })
+        let decoder = MjpegDecoder::new(
+            spec.width as usize,
+            spec.height as usize,
+            format.pixel_format,
+            max_jpeg,
+        );
+        Ok(Self {
+            camera: spec.name.clone(),
+            device_path: path,
+            format,
+            decoder,
+            timeout,
+            stream,
+            _device: device,
+        })
     }
 
     pub fn device_path(&self) -> &Path {
@@ -60,7 +84,10 @@ impl V4l2Source {
     }
 
     fn error(&self, message: std::fmt::Arguments<'_>) -> SourceError {
-        SourceError::Device { camera: self.camera.clone(), message: format!("{}: {message}", self.device_path.display()) }
+        SourceError::Device {
+            camera: self.camera.clone(),
+            message: format!("{}: {message}", self.device_path.display()),
+        }
     }
 }
 
@@ -84,7 +111,10 @@ impl FrameSource for V4l2Source {
         let (jpeg, meta) = match self.stream.next() {
             Ok(frame) => frame,
             Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {
-                return Err(self.error(format_args!("no frame for {} ms: camera stopped?", self.timeout.as_millis())));
+                return Err(self.error(format_args!(
+                    "no frame for {} ms: camera stopped?",
+                    self.timeout.as_millis()
+                )));
             }
             Err(e) => return Err(self.error(format_args!("capture failed: {e}"))),
         };
@@ -93,14 +123,20 @@ impl FrameSource for V4l2Source {
             let flags = meta.flags;
             return Err(SourceError::Device {
                 camera: self.camera.clone(),
-                message: format!("{}: buffer time stamp is not CLOCK_MONOTONIC (flags {flags:?})", self.device_path.display()),
+                message: format!(
+                    "{}: buffer time stamp is not CLOCK_MONOTONIC (flags {flags:?})",
+                    self.device_path.display()
+                ),
             });
         }
         let exposure_ns = buffer_time_ns(meta.timestamp.sec, meta.timestamp.usec);
         let used = (meta.bytesused as usize).min(jpeg.len());
         // Split borrows: the decoder is separate from the stream's buffer.
         let result = self.decoder.decode_into(&jpeg[..used], out);
-        result.map_err(|e| SourceError::Device { camera: self.camera.clone(), message: format!("{}: {e}", self.device_path.display()) })?;
+        result.map_err(|e| SourceError::Device {
+            camera: self.camera.clone(),
+            message: format!("{}: {e}", self.device_path.display()),
+        })?;
         Ok(exposure_ns)
     }
 }
@@ -123,8 +159,14 @@ mod tests {
             device: Some(PathBuf::from("/dev/video-does-not-exist")),
         };
         let format = FrameFormat::packed(640, 480, station_msgs::PixelFormat::Rgb8);
-        let err = V4l2Source::open(&spec, format).err().expect("no such device here").to_string();
-        assert!(err.contains("wrist_top") && err.contains("/dev/video-does-not-exist"), "{err}");
+        let err = V4l2Source::open(&spec, format)
+            .err()
+            .expect("no such device here")
+            .to_string();
+        assert!(
+            err.contains("wrist_top") && err.contains("/dev/video-does-not-exist"),
+            "{err}"
+        );
     }
 
     #[test]

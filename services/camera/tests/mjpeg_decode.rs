@@ -26,7 +26,11 @@ fn without_tables(jpeg: &[u8]) -> Vec<u8> {
 }
 
 fn max_abs_diff(a: &[u8], b: &[u8]) -> u8 {
-    a.iter().zip(b).map(|(x, y)| x.abs_diff(*y)).max().unwrap_or(0)
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| x.abs_diff(*y))
+        .max()
+        .unwrap_or(0)
 }
 
 #[test]
@@ -37,7 +41,12 @@ fn decodes_like_libjpeg_within_idct_rounding() {
     // Two decoders of one JPEG differ only by IDCT and upsampling rounding.
     let diff = max_abs_diff(&out, REFERENCE_RGB);
     assert!(diff <= 8, "max difference to libjpeg {diff}");
-    let mean: f64 = out.iter().zip(REFERENCE_RGB).map(|(a, b)| a.abs_diff(*b) as f64).sum::<f64>() / out.len() as f64;
+    let mean: f64 = out
+        .iter()
+        .zip(REFERENCE_RGB)
+        .map(|(a, b)| a.abs_diff(*b) as f64)
+        .sum::<f64>()
+        / out.len() as f64;
     assert!(mean < 1.5, "mean difference to libjpeg {mean}");
 }
 
@@ -59,17 +68,27 @@ fn the_standard_tables_are_the_ones_libjpeg_writes() {
     let bare = without_tables(JPEG);
     let tables_len = JPEG.len() - bare.len();
     assert_eq!(tables_len, STANDARD_HUFFMAN_TABLES.len());
-    assert!(JPEG.windows(tables_len).any(|w| w == STANDARD_HUFFMAN_TABLES));
+    assert!(
+        JPEG.windows(tables_len)
+            .any(|w| w == STANDARD_HUFFMAN_TABLES)
+    );
 }
 
 #[test]
 fn gray_and_bgr_outputs() {
     let mut bgr = vec![0u8; 64 * 48 * 3];
-    MjpegDecoder::new(64, 48, PixelFormat::Bgr8, JPEG.len()).decode_into(JPEG, &mut bgr).unwrap();
-    let swapped: Vec<u8> = REFERENCE_RGB.chunks(3).flat_map(|p| [p[2], p[1], p[0]]).collect();
+    MjpegDecoder::new(64, 48, PixelFormat::Bgr8, JPEG.len())
+        .decode_into(JPEG, &mut bgr)
+        .unwrap();
+    let swapped: Vec<u8> = REFERENCE_RGB
+        .chunks(3)
+        .flat_map(|p| [p[2], p[1], p[0]])
+        .collect();
     assert!(max_abs_diff(&bgr, &swapped) <= 8);
     let mut gray = vec![0u8; 64 * 48];
-    MjpegDecoder::new(64, 48, PixelFormat::Gray8, JPEG.len()).decode_into(JPEG, &mut gray).unwrap();
+    MjpegDecoder::new(64, 48, PixelFormat::Gray8, JPEG.len())
+        .decode_into(JPEG, &mut gray)
+        .unwrap();
     assert!(gray.iter().any(|&g| g > 200) && gray.iter().any(|&g| g < 60));
 }
 
@@ -77,10 +96,26 @@ fn gray_and_bgr_outputs() {
 fn bad_frames_are_named_errors() {
     let mut decoder = MjpegDecoder::new(64, 48, PixelFormat::Rgb8, JPEG.len());
     let mut out = vec![0u8; 64 * 48 * 3];
-    assert_eq!(decoder.decode_into(b"not a jpeg", &mut out), Err(MjpegError::NotJpeg));
-    assert!(matches!(decoder.decode_into(&JPEG[..40], &mut out), Err(MjpegError::Truncated(_) | MjpegError::Decode(_))));
+    assert_eq!(
+        decoder.decode_into(b"not a jpeg", &mut out),
+        Err(MjpegError::NotJpeg)
+    );
+    assert!(matches!(
+        decoder.decode_into(&JPEG[..40], &mut out),
+        Err(MjpegError::Truncated(_) | MjpegError::Decode(_))
+    ));
     let mut wrong = MjpegDecoder::new(640, 480, PixelFormat::Rgb8, JPEG.len());
     let mut big = vec![0u8; 640 * 480 * 3];
-    assert!(matches!(wrong.decode_into(JPEG, &mut big), Err(MjpegError::WrongSize { got_w: 64, got_h: 48, .. })));
-    assert!(matches!(decoder.decode_into(JPEG, &mut out[..10]), Err(MjpegError::OutputSize { .. })));
+    assert!(matches!(
+        wrong.decode_into(JPEG, &mut big),
+        Err(MjpegError::WrongSize {
+            got_w: 64,
+            got_h: 48,
+            ..
+        })
+    ));
+    assert!(matches!(
+        decoder.decode_into(JPEG, &mut out[..10]),
+        Err(MjpegError::OutputSize { .. })
+    ));
 }

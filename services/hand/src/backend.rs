@@ -27,7 +27,11 @@ pub trait HandBackend {
     /// Waits up to `timeout` for the next state (the newest one); `None` on timeout.
     fn next_state(&mut self, timeout: Duration) -> Result<Option<HandHardwareState>, BackendError>;
     /// Answers `state` with motor torques, in actuated order.
-    fn send(&mut self, state: &HandHardwareState, tau_nm: &[f64; HAND_ACTUATED]) -> Result<(), BackendError>;
+    fn send(
+        &mut self,
+        state: &HandHardwareState,
+        tau_nm: &[f64; HAND_ACTUATED],
+    ) -> Result<(), BackendError>;
 }
 
 /// The simulated hand of `services/sim`, over `sim/hand/state/v1` and `sim/hand/command/v1`.
@@ -63,13 +67,21 @@ impl HandBackend for SimHandBackend {
         Ok(self.state.latest()?.map(|s| *s.payload()))
     }
 
-    fn send(&mut self, state: &HandHardwareState, tau_nm: &[f64; HAND_ACTUATED]) -> Result<(), BackendError> {
+    fn send(
+        &mut self,
+        state: &HandHardwareState,
+        tau_nm: &[f64; HAND_ACTUATED],
+    ) -> Result<(), BackendError> {
         if tau_nm.iter().any(|t| !t.is_finite()) {
             return Err(BackendError::NonFinite { backend: "sim" });
         }
         self.command_seq += 1;
-        let command =
-            HandActuatorCommand { seq: self.command_seq, stamp_ns: monotonic_ns(), state_seq: state.seq, tau_nm: *tau_nm };
+        let command = HandActuatorCommand {
+            seq: self.command_seq,
+            stamp_ns: monotonic_ns(),
+            state_seq: state.seq,
+            tau_nm: *tau_nm,
+        };
         self.command.send(&command)?;
         Ok(())
     }
@@ -84,7 +96,9 @@ pub struct TendonHandBackend {
 
 impl TendonHandBackend {
     pub fn open(name: &str) -> Result<Self, BackendError> {
-        Err(BackendError::Unavailable { name: name.to_string() })
+        Err(BackendError::Unavailable {
+            name: name.to_string(),
+        })
     }
 }
 
@@ -93,11 +107,18 @@ impl HandBackend for TendonHandBackend {
         match self.never {}
     }
 
-    fn next_state(&mut self, _timeout: Duration) -> Result<Option<HandHardwareState>, BackendError> {
+    fn next_state(
+        &mut self,
+        _timeout: Duration,
+    ) -> Result<Option<HandHardwareState>, BackendError> {
         match self.never {}
     }
 
-    fn send(&mut self, _state: &HandHardwareState, _tau_nm: &[f64; HAND_ACTUATED]) -> Result<(), BackendError> {
+    fn send(
+        &mut self,
+        _state: &HandHardwareState,
+        _tau_nm: &[f64; HAND_ACTUATED],
+    ) -> Result<(), BackendError> {
         match self.never {}
     }
 }
@@ -134,7 +155,11 @@ impl HandBackend for AnyHandBackend {
         }
     }
 
-    fn send(&mut self, state: &HandHardwareState, tau_nm: &[f64; HAND_ACTUATED]) -> Result<(), BackendError> {
+    fn send(
+        &mut self,
+        state: &HandHardwareState,
+        tau_nm: &[f64; HAND_ACTUATED],
+    ) -> Result<(), BackendError> {
         match self {
             Self::Sim(b) => b.send(state, tau_nm),
             Self::Tendon(b) => b.send(state, tau_nm),

@@ -53,8 +53,12 @@ pub const TAU_MAX_FLEXION_NM: f64 = 1.0;
 pub const TAU_MAX_ABDUCTION_NM: f64 = 0.5;
 
 /// (PIP index in `joints_rad`, DIP index in `joints_rad`, name) of the four coupled fingers.
-pub const DIP_PIP: [(usize, usize, &str); 4] =
-    [(6, 7, "index"), (10, 11, "middle"), (14, 15, "ring"), (18, 19, "little")];
+pub const DIP_PIP: [(usize, usize, &str); 4] = [
+    (6, 7, "index"),
+    (10, 11, "middle"),
+    (14, 15, "ring"),
+    (18, 19, "little"),
+];
 
 /// A DIP farther than this from its PIP is a coupling violation (counted as a health error).
 pub const COUPLING_TOLERANCE_RAD: f64 = 0.1;
@@ -228,7 +232,11 @@ impl HandLaw {
         let dq = &state.actuated_vel_rad_s;
         if !finite(q) || !finite(dq) {
             self.counters.non_finite_state += 1;
-            return HandTick { tau_nm: [0.0; HAND_ACTUATED], mode: ControlMode::Fault, setpoint_rad: self.setpoint };
+            return HandTick {
+                tau_nm: [0.0; HAND_ACTUATED],
+                mode: ControlMode::Fault,
+                setpoint_rad: self.setpoint,
+            };
         }
         let braked = state.mode == ControlMode::Braked as u32;
         let fresh = self
@@ -261,7 +269,11 @@ impl HandLaw {
             let t = g.kp[i] * (self.setpoint[i] - q[i]) - g.kd[i] * dq[i];
             tau[i] = t.clamp(-g.tau_max[i], g.tau_max[i]);
         }
-        HandTick { tau_nm: tau, mode: self.mode, setpoint_rad: self.setpoint }
+        HandTick {
+            tau_nm: tau,
+            mode: self.mode,
+            setpoint_rad: self.setpoint,
+        }
     }
 
     pub fn mode(&self) -> ControlMode {
@@ -291,15 +303,27 @@ mod tests {
     use super::*;
 
     fn state(stamp_ns: u64, q: [f64; HAND_ACTUATED]) -> HandHardwareState {
-        HandHardwareState { stamp_ns, actuated_rad: q, mode: ControlMode::Tracking as u32, ..Default::default() }
+        HandHardwareState {
+            stamp_ns,
+            actuated_rad: q,
+            mode: ControlMode::Tracking as u32,
+            ..Default::default()
+        }
     }
 
     #[test]
     fn nan_and_inf_targets_are_refused_and_counted() {
         let mut law = HandLaw::new(HandLawConfig::default(), &[0.1; 16]);
-        let mut t = HandTarget { seq: 1, stamp_ns: 10, actuated_rad: [0.5; 16] };
+        let mut t = HandTarget {
+            seq: 1,
+            stamp_ns: 10,
+            actuated_rad: [0.5; 16],
+        };
         t.actuated_rad[3] = f64::NAN;
-        assert_eq!(law.push_target(&t), Err(TargetRejected::NonFinite { seq: 1 }));
+        assert_eq!(
+            law.push_target(&t),
+            Err(TargetRejected::NonFinite { seq: 1 })
+        );
         t.actuated_rad[3] = f64::INFINITY;
         assert!(law.push_target(&t).is_err());
         assert_eq!(law.counters().rejected_non_finite, 2);
@@ -309,9 +333,19 @@ mod tests {
     #[test]
     fn targets_are_clamped_to_the_joint_limits() {
         let mut law = HandLaw::new(HandLawConfig::default(), &[0.0; 16]);
-        law.push_target(&HandTarget { seq: 1, stamp_ns: 0, actuated_rad: [5.0; 16] }).unwrap();
+        law.push_target(&HandTarget {
+            seq: 1,
+            stamp_ns: 0,
+            actuated_rad: [5.0; 16],
+        })
+        .unwrap();
         assert_eq!(law.goal(), &Q_MAX);
-        law.push_target(&HandTarget { seq: 2, stamp_ns: 1, actuated_rad: [-5.0; 16] }).unwrap();
+        law.push_target(&HandTarget {
+            seq: 2,
+            stamp_ns: 1,
+            actuated_rad: [-5.0; 16],
+        })
+        .unwrap();
         assert_eq!(law.goal(), &Q_MIN);
         assert_eq!(law.counters().clamped, 2);
     }
@@ -319,13 +353,22 @@ mod tests {
     #[test]
     fn the_setpoint_moves_at_the_rate_limit_and_torques_are_clamped() {
         let mut law = HandLaw::new(HandLawConfig::default(), &[0.0; 16]);
-        law.push_target(&HandTarget { seq: 1, stamp_ns: 0, actuated_rad: [0.5; 16] }).unwrap();
+        law.push_target(&HandTarget {
+            seq: 1,
+            stamp_ns: 0,
+            actuated_rad: [0.5; 16],
+        })
+        .unwrap();
         let mut out = law.tick(&state(1_000_000, [0.0; 16]));
         for _ in 0..99 {
             out = law.tick(&state(1_000_000, [0.0; 16]));
         }
         // 100 ticks at 3 rad/s: 0.3 rad.
-        assert!((out.setpoint_rad[5] - 0.3).abs() < 1e-9, "{}", out.setpoint_rad[5]);
+        assert!(
+            (out.setpoint_rad[5] - 0.3).abs() < 1e-9,
+            "{}",
+            out.setpoint_rad[5]
+        );
         assert_eq!(out.mode, ControlMode::Tracking);
         let far = law.tick(&state(1_000_000, [-1.0; 16]));
         for i in 0..16 {
@@ -337,8 +380,20 @@ mod tests {
     #[test]
     fn an_out_of_order_target_is_refused() {
         let mut law = HandLaw::new(HandLawConfig::default(), &[0.0; 16]);
-        law.push_target(&HandTarget { seq: 1, stamp_ns: 100, actuated_rad: [0.2; 16] }).unwrap();
-        assert!(law.push_target(&HandTarget { seq: 2, stamp_ns: 50, actuated_rad: [0.4; 16] }).is_err());
+        law.push_target(&HandTarget {
+            seq: 1,
+            stamp_ns: 100,
+            actuated_rad: [0.2; 16],
+        })
+        .unwrap();
+        assert!(
+            law.push_target(&HandTarget {
+                seq: 2,
+                stamp_ns: 50,
+                actuated_rad: [0.4; 16]
+            })
+            .is_err()
+        );
         assert_eq!(law.counters().rejected_out_of_order, 1);
     }
 

@@ -14,8 +14,8 @@ pub mod law;
 
 pub use backend::{AnyHandBackend, BackendError, HandBackend, SimHandBackend, TendonHandBackend};
 pub use law::{
-    COUPLING_TOLERANCE_RAD, HandGains, HandLaw, HandLawConfig, HandLawCounters, HandTick, Q_MAX, Q_MIN,
-    TargetRejected, coupling_errors,
+    COUPLING_TOLERANCE_RAD, HandGains, HandLaw, HandLawConfig, HandLawCounters, HandTick, Q_MAX,
+    Q_MIN, TargetRejected, coupling_errors,
 };
 
 use station_ipc::{Ipc, IpcError, Publisher, Subscriber};
@@ -29,14 +29,21 @@ pub enum ControllerError {
     Backend(#[from] BackendError),
     #[error("hand: {0}")]
     Ipc(#[from] IpcError),
-    #[error("hand: no state from the {backend} backend within {waited_ms} ms (is the hand or the sim running?)")]
-    NoHardware { backend: &'static str, waited_ms: u128 },
+    #[error(
+        "hand: no state from the {backend} backend within {waited_ms} ms (is the hand or the sim running?)"
+    )]
+    NoHardware {
+        backend: &'static str,
+        waited_ms: u128,
+    },
 }
 
 /// What one call of [`HandController::step`] did.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum StepOutcome {
-    Commanded { mode: ControlMode },
+    Commanded {
+        mode: ControlMode,
+    },
     /// No state arrived in time; nothing was commanded.
     NoState,
 }
@@ -93,12 +100,20 @@ pub struct HandController<B: HandBackend> {
 impl<B: HandBackend> HandController<B> {
     /// Waits for the first hardware state and takes over from the pose found there (hold it
     /// until the first target), so there is no jump.
-    pub fn start(ipc: &Ipc, mut backend: B, config: HandLawConfig, first_state: Duration) -> Result<Self, ControllerError> {
+    pub fn start(
+        ipc: &Ipc,
+        mut backend: B,
+        config: HandLawConfig,
+        first_state: Duration,
+    ) -> Result<Self, ControllerError> {
         let targets = ipc.subscriber(&station_msgs::hand_target())?;
         let state_pub = ipc.publisher(&station_msgs::hand_state())?;
         let state = backend
             .next_state(first_state)?
-            .ok_or(ControllerError::NoHardware { backend: backend.name(), waited_ms: first_state.as_millis() })?;
+            .ok_or(ControllerError::NoHardware {
+                backend: backend.name(),
+                waited_ms: first_state.as_millis(),
+            })?;
         Ok(Self {
             backend,
             law: HandLaw::new(config, &state.actuated_rad),
@@ -114,9 +129,17 @@ impl<B: HandBackend> HandController<B> {
 
     /// One tick: wait for the hardware's state, take in new targets, command torques, publish
     /// the hand state. `timeout` bounds the wait (a few periods).
-    pub fn step(&mut self, health: &mut Health, timeout: Duration) -> Result<StepOutcome, ControllerError> {
+    pub fn step(
+        &mut self,
+        health: &mut Health,
+        timeout: Duration,
+    ) -> Result<StepOutcome, ControllerError> {
         let Some(state) = self.backend.next_state(timeout)? else {
-            health.error_fmt(format_args!("no state from the {} hand backend for {} ms", self.backend.name(), timeout.as_millis()));
+            health.error_fmt(format_args!(
+                "no state from the {} hand backend for {} ms",
+                self.backend.name(),
+                timeout.as_millis()
+            ));
             return Ok(StepOutcome::NoState);
         };
         let arrival_ns = monotonic_ns();
@@ -150,7 +173,11 @@ impl<B: HandBackend> HandController<B> {
         let _ = self.state_pub.send(&msg);
         health.set_publish_failures(self.state_pub.failures());
         let done_ns = monotonic_ns();
-        let period_error = if self.last_arrival_ns > 0 { (arrival_ns - self.last_arrival_ns).abs_diff(1_000_000) } else { 0 };
+        let period_error = if self.last_arrival_ns > 0 {
+            (arrival_ns - self.last_arrival_ns).abs_diff(1_000_000)
+        } else {
+            0
+        };
         self.last_arrival_ns = arrival_ns;
         health.record_iteration(done_ns - arrival_ns, period_error);
         health.tick(done_ns);

@@ -38,9 +38,11 @@ fn parse_args(extra: &[String]) -> anyhow::Result<String> {
 
 fn run() -> anyhow::Result<()> {
     let mut ctx = station_service::start()?;
-    let backend_name = parse_args(&ctx.args.extra).with_context(|| format!("service {} args", ctx.spec.name))?;
+    let backend_name =
+        parse_args(&ctx.args.extra).with_context(|| format!("service {} args", ctx.spec.name))?;
     let backend = AnyHandBackend::open(&ctx.ipc, &backend_name)?;
-    let mut controller = HandController::start(&ctx.ipc, backend, HandLawConfig::default(), FIRST_STATE)?;
+    let mut controller =
+        HandController::start(&ctx.ipc, backend, HandLawConfig::default(), FIRST_STATE)?;
     ctx.health.set_target_rate_hz(1000.0);
     ctx.health.ready();
     // The 1 kHz loop: paced by the hardware's states, no allocation, no other wait.

@@ -28,16 +28,34 @@ fn the_hand_follows_a_grasp_pose_and_the_dip_follows_the_pip() {
             worst_coupling = worst_coupling.max(e);
         }
         // The hardware starts braked; the first command releases it.
-        let want = if k == 0 { ControlMode::Braked } else { ControlMode::Tracking };
+        let want = if k == 0 {
+            ControlMode::Braked
+        } else {
+            ControlMode::Tracking
+        };
         assert_eq!(rig.last_tick.unwrap().mode, want, "tick {k}");
     }
     let q = rig.hand_state.actuated_rad;
     for i in 0..16 {
-        assert!((q[i] - GRASP_POSE[i]).abs() < 0.05, "joint {} ({}) at {:.4}, target {:.4}", i, hand::law::ACTUATED_NAMES[i], q[i], GRASP_POSE[i]);
+        assert!(
+            (q[i] - GRASP_POSE[i]).abs() < 0.05,
+            "joint {} ({}) at {:.4}, target {:.4}",
+            i,
+            hand::law::ACTUATED_NAMES[i],
+            q[i],
+            GRASP_POSE[i]
+        );
     }
-    assert!(worst_coupling < 0.05, "|dip - pip| reached {worst_coupling:.4} rad");
-    eprintln!("after 1.5 s: worst error {:.4} rad, worst |dip - pip| {worst_coupling:.4} rad",
-        (0..16).map(|i| (q[i] - GRASP_POSE[i]).abs()).fold(0.0, f64::max));
+    assert!(
+        worst_coupling < 0.05,
+        "|dip - pip| reached {worst_coupling:.4} rad"
+    );
+    eprintln!(
+        "after 1.5 s: worst error {:.4} rad, worst |dip - pip| {worst_coupling:.4} rad",
+        (0..16)
+            .map(|i| (q[i] - GRASP_POSE[i]).abs())
+            .fold(0.0, f64::max)
+    );
 }
 
 #[test]
@@ -53,7 +71,10 @@ fn a_step_target_is_rate_limited() {
         max_setpoint_step = max_setpoint_step.max((sp - prev).abs());
         prev = sp;
     }
-    assert!(max_setpoint_step <= 0.003 + 1e-12, "setpoint moved {max_setpoint_step} rad in one tick");
+    assert!(
+        max_setpoint_step <= 0.003 + 1e-12,
+        "setpoint moved {max_setpoint_step} rad in one tick"
+    );
     // 0.2 s at 3 rad/s (the first tick follows the braked start pose).
     assert!((prev - 0.6).abs() < 0.005, "{prev}");
 }
@@ -76,11 +97,23 @@ fn a_stale_target_holds_the_measured_pose_and_resumes_without_a_jump() {
     }
     let (k, held) = hold_start.expect("the watchdog went to Hold");
     // The last target was stamped at state 99; stale once a state is more than 200 ms newer.
-    assert!((199..=201).contains(&k), "hold began {} ms after the last target", k + 1);
-    assert!(held.iter().zip(&far).any(|(h, f)| (h - f).abs() > 0.2), "the hold latched the measured pose, not the target");
+    assert!(
+        (199..=201).contains(&k),
+        "hold began {} ms after the last target",
+        k + 1
+    );
+    assert!(
+        held.iter().zip(&far).any(|(h, f)| (h - f).abs() > 0.2),
+        "the hold latched the measured pose, not the target"
+    );
     let q = rig.hand_state.actuated_rad;
     for i in 0..16 {
-        assert!((q[i] - held[i]).abs() < 0.05, "joint {i} drifted from the held {:.3} to {:.3}", held[i], q[i]);
+        assert!(
+            (q[i] - held[i]).abs() < 0.05,
+            "joint {i} drifted from the held {:.3} to {:.3}",
+            held[i],
+            q[i]
+        );
     }
     assert_eq!(rig.law.mode(), ControlMode::Hold);
     // Resume: the setpoint starts at the held pose and moves at the rate limit; torques are smooth.
@@ -98,11 +131,17 @@ fn a_stale_target_holds_the_measured_pose_and_resumes_without_a_jump() {
         prev_sp = tick.setpoint_rad;
         prev_tau = tick.tau_nm;
     }
-    assert!(max_dsp <= 0.003 + 1e-9, "setpoint jumped {max_dsp} rad in a tick");
+    assert!(
+        max_dsp <= 0.003 + 1e-9,
+        "setpoint jumped {max_dsp} rad in a tick"
+    );
     assert!(max_dtau < 0.1, "torque jumped {max_dtau} Nm in a tick");
     let q = rig.hand_state.actuated_rad;
     for i in 0..16 {
-        assert!((q[i] - far[i]).abs() < 0.05, "joint {i} did not reach its target after the resume");
+        assert!(
+            (q[i] - far[i]).abs() < 0.05,
+            "joint {i} did not reach its target after the resume"
+        );
     }
 }
 
@@ -124,9 +163,17 @@ fn nan_targets_are_refused_and_the_hand_keeps_its_target() {
     assert_eq!(rig.law.mode(), ControlMode::Hold);
     let q = rig.hand_state.actuated_rad;
     for i in 0..16 {
-        assert!((q[i] - GRASP_POSE[i]).abs() < 0.05, "joint {i} moved to {:.3}", q[i]);
+        assert!(
+            (q[i] - GRASP_POSE[i]).abs() < 0.05,
+            "joint {i} moved to {:.3}",
+            q[i]
+        );
     }
-    assert_eq!(rig.world.rejected_commands(), 0, "no non-finite torque reached the hardware");
+    assert_eq!(
+        rig.world.rejected_commands(),
+        0,
+        "no non-finite torque reached the hardware"
+    );
 }
 
 #[test]
@@ -134,7 +181,11 @@ fn targets_beyond_the_joint_limits_are_clamped() {
     let mut rig = Rig::with_config(Scene::Table, 4, HandLawConfig::default());
     let mut beyond = [0.0; 16];
     for i in 0..16 {
-        beyond[i] = if i % 2 == 0 { Q_MAX[i] + 1.0 } else { Q_MIN[i] - 1.0 };
+        beyond[i] = if i % 2 == 0 {
+            Q_MAX[i] + 1.0
+        } else {
+            Q_MIN[i] - 1.0
+        };
     }
     for _ in 0..1500 {
         rig.step(Some(beyond), None);
@@ -144,7 +195,11 @@ fn targets_beyond_the_joint_limits_are_clamped() {
     for i in 0..16 {
         let want = beyond[i].clamp(Q_MIN[i], Q_MAX[i]);
         assert_eq!(rig.law.goal()[i], want);
-        assert!((q[i] - want).abs() < 0.05, "joint {i} at {:.3}, clamped target {want:.3}", q[i]);
+        assert!(
+            (q[i] - want).abs() < 0.05,
+            "joint {i} at {:.3}, clamped target {want:.3}",
+            q[i]
+        );
     }
 }
 
@@ -181,7 +236,11 @@ fn xml_range(hand: &str, common: &str, name: &str) -> (f64, f64) {
 fn the_limit_constants_match_the_model_xml() {
     let hand = include_str!("../../sim/models/hand.xml");
     let common = include_str!("../../sim/models/common.xml");
-    assert_eq!(hand::law::ACTUATED_NAMES, sim::model::HAND_ACTUATED_NAMES, "same actuated order as the sim");
+    assert_eq!(
+        hand::law::ACTUATED_NAMES,
+        sim::model::HAND_ACTUATED_NAMES,
+        "same actuated order as the sim"
+    );
     for (i, name) in hand::law::ACTUATED_NAMES.iter().enumerate() {
         let (lo, hi) = xml_range(hand, common, name);
         assert_eq!((Q_MIN[i], Q_MAX[i]), (lo, hi), "{name}");

@@ -52,18 +52,32 @@ struct Outcome {
 
 fn grasp_and_lift(seed: u64) -> Outcome {
     let mut rig = Rig::new(Scene::Bread, seed);
-    let loaf0 = rig.world.body_pos("bread").expect("the loaf is body `bread`");
+    let loaf0 = rig
+        .world
+        .body_pos("bread")
+        .expect("the loaf is body `bread`");
     let yaw = loaf_yaw(&rig);
     let loaf_y = Vector3::new(-yaw.sin(), yaw.cos(), 0.0);
     let zf = loaf_y;
     let yf = Vector3::new(0.0, 0.0, -1.0);
     let rot = rotation_from_axes(yf.cross(&zf), yf, zf);
     let centre = Vector3::new(loaf0[0], loaf0[1], 0.0) - LOAF_ALONG_FLANGE_Z * zf;
-    let at = |z: f64| Isometry3::from_parts(Translation3::from(centre + Vector3::new(0.0, 0.0, z)), rot);
-    let (start, pre, grasp, lift) = (rig.flange(), at(GRASP_FLANGE_Z + 0.12), at(GRASP_FLANGE_Z), at(GRASP_FLANGE_Z + LIFT));
+    let at =
+        |z: f64| Isometry3::from_parts(Translation3::from(centre + Vector3::new(0.0, 0.0, z)), rot);
+    let (start, pre, grasp, lift) = (
+        rig.flange(),
+        at(GRASP_FLANGE_Z + 0.12),
+        at(GRASP_FLANGE_Z),
+        at(GRASP_FLANGE_Z + LIFT),
+    );
     let closed = hand_pose(1.6, 1.7, [0.0, -0.2, 0.0, 0.0]);
     // Each phase: ms of sim time, arm from -> to, hand from -> to (both blended).
-    let run = |rig: &mut Rig, ms: u64, from: Isometry3<f64>, to: Isometry3<f64>, h0: [f64; 16], h1: [f64; 16]| {
+    let run = |rig: &mut Rig,
+               ms: u64,
+               from: Isometry3<f64>,
+               to: Isometry3<f64>,
+               h0: [f64; 16],
+               h1: [f64; 16]| {
         let (mut min_z, mut max_d) = (f64::INFINITY, 0.0f64);
         for k in 0..ms {
             let s = k as f64 / ms as f64;
@@ -75,7 +89,9 @@ fn grasp_and_lift(seed: u64) -> Outcome {
             let b = rig.world.body_pos("bread").unwrap();
             let p = rig.world.site_pos("palm_center").unwrap();
             min_z = min_z.min(b[2]);
-            max_d = max_d.max(((b[0] - p[0]).powi(2) + (b[1] - p[1]).powi(2) + (b[2] - p[2]).powi(2)).sqrt());
+            max_d = max_d.max(
+                ((b[0] - p[0]).powi(2) + (b[1] - p[1]).powi(2) + (b[2] - p[2]).powi(2)).sqrt(),
+            );
         }
         (min_z, max_d)
     };
@@ -87,7 +103,12 @@ fn grasp_and_lift(seed: u64) -> Outcome {
     let lifted_z = rig.world.body_pos("bread").unwrap()[2];
     let (min_z_during_hold, max_palm_distance) = run(&mut rig, 1000, lift, lift, closed, closed);
     assert_eq!(rig.law.counters().rejected_non_finite, 0);
-    Outcome { start_z: loaf0[2], lifted_z, min_z_during_hold, max_palm_distance }
+    Outcome {
+        start_z: loaf0[2],
+        lifted_z,
+        min_z_during_hold,
+        max_palm_distance,
+    }
 }
 
 #[test]
@@ -98,12 +119,20 @@ fn a_scripted_grasp_lifts_the_bread_loaf() {
             "seed {seed}: loaf z {:.4} -> {:.4} after the lift, lowest {:.4} during the 1 s hold; loaf to palm at most {:.3} m",
             o.start_z, o.lifted_z, o.min_z_during_hold, o.max_palm_distance
         );
-        assert!(o.lifted_z - o.start_z > 0.05, "seed {seed}: the loaf rose only {:.4} m", o.lifted_z - o.start_z);
+        assert!(
+            o.lifted_z - o.start_z > 0.05,
+            "seed {seed}: the loaf rose only {:.4} m",
+            o.lifted_z - o.start_z
+        );
         assert!(
             o.min_z_during_hold - o.start_z > 0.05,
             "seed {seed}: the loaf fell to {:.4} m above its start during the hold",
             o.min_z_during_hold - o.start_z
         );
-        assert!(o.max_palm_distance < 0.1, "seed {seed}: the loaf moved {:.3} m from the palm", o.max_palm_distance);
+        assert!(
+            o.max_palm_distance < 0.1,
+            "seed {seed}: the loaf moved {:.3} m from the palm",
+            o.max_palm_distance
+        );
     }
 }

@@ -578,12 +578,22 @@ impl Cx<'_> {
             None => 4,
         };
         let device = match (c.source, &c.device) {
-            (CameraSource::V4l2, Some(d)) if d.get_ref().starts_with("/dev/") => Some(PathBuf::from(d.get_ref())),
+            (CameraSource::V4l2, Some(d)) if d.get_ref().starts_with("/dev/") => {
+                Some(PathBuf::from(d.get_ref()))
+            }
             (CameraSource::V4l2, Some(d)) => {
-                return Err(self.err(d.span(), f("device"), format!("must be a device node under /dev, got {:?}", d.get_ref())));
+                return Err(self.err(
+                    d.span(),
+                    f("device"),
+                    format!("must be a device node under /dev, got {:?}", d.get_ref()),
+                ));
             }
             (CameraSource::V4l2, None) => {
-                return Err(self.err(c.name.span(), f("device"), "source \"v4l2\" needs `device = \"/dev/videoN\"`"));
+                return Err(self.err(
+                    c.name.span(),
+                    f("device"),
+                    "source \"v4l2\" needs `device = \"/dev/videoN\"`",
+                ));
             }
             (_, Some(d)) => {
                 return Err(self.err(d.span(), f("device"), "only a \"v4l2\" camera has a device"));

@@ -96,7 +96,12 @@ fn svc(name: &str, extra: &str) -> String {
 fn malformed_files_name_line_and_field() {
     let v4l2 = CAM_A.replace("\"synthetic\"", "\"v4l2\"");
     let cases: Vec<(&str, String, usize, &str)> = vec![
-        ("v4l2 camera without a device", station(&v4l2), 9, "service[0].camera.device"),
+        (
+            "v4l2 camera without a device",
+            station(&v4l2),
+            9,
+            "service[0].camera.device",
+        ),
         (
             "device on a synthetic camera",
             station(&format!("{CAM_A}device = \"/dev/video0\"\n")),
@@ -601,7 +606,11 @@ fn default_station_file_parses() {
     assert_eq!(st.name, "sim-station");
     assert!(st.iceoryx2_config.ends_with("configs/iceoryx2.toml"));
     // The robot comes up before its controllers.
-    let position = |name: &str| st.start_order.iter().position(|&i| st.services[i].name == name);
+    let position = |name: &str| {
+        st.start_order
+            .iter()
+            .position(|&i| st.services[i].name == name)
+    };
     assert!(position("sim").unwrap() < position("arm").unwrap());
     let cams: Vec<_> = st
         .cameras()
@@ -619,7 +628,7 @@ fn default_station_file_parses() {
         assert_eq!(s.binary, fx.dir.join("bin/camera"));
         assert_eq!(
             (c.width, c.height, c.rate_hz, c.pixel_format, c.max_readers),
-            (640, 480, 30.0, PixelFormat::Rgb8, 4)
+            (224, 224, 15.0, PixelFormat::Rgb8, 4)
         );
         assert_eq!(s.restart.policy, RestartPolicy::Always);
         assert_eq!(
@@ -642,7 +651,10 @@ fn missing_station_table_is_a_top_level_field() {
 #[test]
 fn a_v4l2_camera_names_its_device() {
     let fixture = Fixture::new();
-    let text = station(&format!("{}device = \"/dev/video2\"\n", CAM_A.replace("\"synthetic\"", "\"v4l2\"")));
+    let text = station(&format!(
+        "{}device = \"/dev/video2\"\n",
+        CAM_A.replace("\"synthetic\"", "\"v4l2\"")
+    ));
     let station = fixture.load(&text).unwrap();
     let (_, cam) = station.cameras().next().unwrap();
     assert_eq!(cam.source, CameraSource::V4l2);

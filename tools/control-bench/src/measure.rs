@@ -29,7 +29,13 @@ pub fn run(args: &Args) -> Result<()> {
     let station = load_station(&args.station)?;
     let arm = station
         .service(&args.arm_service)
-        .with_context(|| format!("{}: no service {:?}", station.path.display(), args.arm_service))?
+        .with_context(|| {
+            format!(
+                "{}: no service {:?}",
+                station.path.display(),
+                args.arm_service
+            )
+        })?
         .clone();
     let exe = std::env::current_exe()?;
     let orchestrator = match &args.orchestrator {
@@ -37,9 +43,14 @@ pub fn run(args: &Args) -> Result<()> {
         None => exe.with_file_name("orchestrator"),
     };
     if !orchestrator.is_file() {
-        bail!("no orchestrator at {} (build the workspace's binaries, or pass --orchestrator)", orchestrator.display());
+        bail!(
+            "no orchestrator at {} (build the workspace's binaries, or pass --orchestrator)",
+            orchestrator.display()
+        );
     }
-    let threads = args.load_threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get()));
+    let threads = args
+        .load_threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get()));
     let reader_prio = args.reader_rt_priority.unwrap_or(arm.rt_priority);
     let work = std::env::temp_dir().join(format!("control-bench-{}", std::process::id()));
     std::fs::create_dir_all(&work)?;
@@ -55,19 +66,44 @@ pub fn run(args: &Args) -> Result<()> {
         arm_rt_priority: arm.rt_priority,
         sim_rt_priority: station.service("sim").map_or(0, |s| s.rt_priority),
         cpus: std::thread::available_parallelism().map_or(0, |n| n.get()),
-        build: if cfg!(debug_assertions) { "debug" } else { "release" },
+        build: if cfg!(debug_assertions) {
+            "debug"
+        } else {
+            "release"
+        },
     };
     eprintln!(
         "control-bench: {} s per phase, reader SCHED_FIFO {}, load {} threads; logs in {}",
-        args.seconds, reader_prio, threads, work.display()
+        args.seconds,
+        reader_prio,
+        threads,
+        work.display()
     );
 
     let phases = with_node(&station, "control_bench", |ipc| {
-        let idle = phase(ipc, args, &orchestrator, &idle_station, "idle", None, reader_prio, &work)?;
+        let idle = phase(
+            ipc,
+            args,
+            &orchestrator,
+            &idle_station,
+            "idle",
+            None,
+            reader_prio,
+            &work,
+        )?;
         if station_ipc::shutdown::requested() {
             bail!("interrupted");
         }
-        let loaded = phase(ipc, args, &orchestrator, &station, "loaded", Some((&exe, threads)), reader_prio, &work)?;
+        let loaded = phase(
+            ipc,
+            args,
+            &orchestrator,
+            &station,
+            "loaded",
+            Some((&exe, threads)),
+            reader_prio,
+            &work,
+        )?;
         Ok(vec![idle, loaded])
     })?;
     report::write(&args.out, &settings, &phases)?;
@@ -87,7 +123,10 @@ fn phase(
     work: &std::path::Path,
 ) -> Result<Phase> {
     let services: Vec<String> = station.services.iter().map(|s| s.name.clone()).collect();
-    eprintln!("control-bench: phase {name}: orchestrator up ({})", services.join(", "));
+    eprintln!(
+        "control-bench: phase {name}: orchestrator up ({})",
+        services.join(", ")
+    );
     let mut running = Running::up(orchestrator, station, ipc, work.join(format!("{name}.log")))?;
     let result = (|| -> Result<Phase> {
         let mut load_child = match load {
@@ -136,7 +175,10 @@ fn measure(ipc: &Ipc, args: &Args, reader_prio: u8) -> Result<Phase> {
     let window = Duration::from_secs_f64(args.seconds.max(0.1));
     // Open everything before the window; heartbeats are read on this thread.
     let beats = [
-        ("arm", ipc.subscriber(&station_msgs::heartbeat(&args.arm_service))?),
+        (
+            "arm",
+            ipc.subscriber(&station_msgs::heartbeat(&args.arm_service))?,
+        ),
         ("sim", ipc.subscriber(&station_msgs::heartbeat("sim"))?),
     ];
     let states = ipc.waiting_subscriber(&station_msgs::arm_state())?;
@@ -150,7 +192,11 @@ fn measure(ipc: &Ipc, args: &Args, reader_prio: u8) -> Result<Phase> {
     set_fifo(0);
     let (mut r, hb) = result?;
     r.rt_applied = rt_applied;
-    let heartbeats = beats.iter().zip(&hb).map(|((n, _), v)| HeartbeatStats::from_beats(n, v)).collect();
+    let heartbeats = beats
+        .iter()
+        .zip(&hb)
+        .map(|((n, _), v)| HeartbeatStats::from_beats(n, v))
+        .collect();
     if r.arrival.count == 0 {
         bail!("no arm/state/v1 received during the phase");
     }
@@ -173,12 +219,19 @@ fn measure(ipc: &Ipc, args: &Args, reader_prio: u8) -> Result<Phase> {
 
 /// This thread to SCHED_FIFO `prio`, or back to SCHED_OTHER for 0; true if the kernel agreed.
 fn set_fifo(prio: u8) -> bool {
-    let (policy, p) = if prio > 0 { (libc::SCHED_FIFO, prio as i32) } else { (libc::SCHED_OTHER, 0) };
+    let (policy, p) = if prio > 0 {
+        (libc::SCHED_FIFO, prio as i32)
+    } else {
+        (libc::SCHED_OTHER, 0)
+    };
     let param = libc::sched_param { sched_priority: p };
     // SAFETY: changes only the calling thread's scheduling.
     let ok = unsafe { libc::sched_setscheduler(0, policy, &param) } == 0;
     if !ok && prio > 0 {
-        eprintln!("control-bench: warning: SCHED_FIFO {prio} refused for the reader: {}", std::io::Error::last_os_error());
+        eprintln!(
+            "control-bench: warning: SCHED_FIFO {prio} refused for the reader: {}",
+            std::io::Error::last_os_error()
+        );
     }
     ok && prio > 0
 }

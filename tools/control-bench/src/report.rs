@@ -76,19 +76,35 @@ impl HeartbeatStats {
             if v.is_empty() { 0 } else { v[v.len() / 2] }
         };
         if beats.is_empty() {
-            return HeartbeatStats { service: service.into(), ..Default::default() };
+            return HeartbeatStats {
+                service: service.into(),
+                ..Default::default()
+            };
         }
         // Counters restart with a restarted process: count growth only while they grow.
         let grow = |f: fn(&Heartbeat) -> u64| {
-            beats.windows(2).map(|w| f(&w[1]).saturating_sub(f(&w[0]))).sum::<u64>()
+            beats
+                .windows(2)
+                .map(|w| f(&w[1]).saturating_sub(f(&w[0])))
+                .sum::<u64>()
         };
         HeartbeatStats {
             service: service.into(),
             heartbeats: beats.len(),
             mean_rate_hz: beats.iter().map(|b| b.loop_rate_hz).sum::<f64>() / beats.len() as f64,
-            period_error_p99_median_us: us(median(beats.iter().map(|b| b.period_error_p99_ns).collect())),
-            period_error_p99_worst_us: us(beats.iter().map(|b| b.period_error_p99_ns).max().unwrap_or(0)),
-            period_error_max_us: us(beats.iter().map(|b| b.period_error_max_ns).max().unwrap_or(0)),
+            period_error_p99_median_us: us(median(
+                beats.iter().map(|b| b.period_error_p99_ns).collect(),
+            )),
+            period_error_p99_worst_us: us(beats
+                .iter()
+                .map(|b| b.period_error_p99_ns)
+                .max()
+                .unwrap_or(0)),
+            period_error_max_us: us(beats
+                .iter()
+                .map(|b| b.period_error_max_ns)
+                .max()
+                .unwrap_or(0)),
             latency_p50_median_us: us(median(beats.iter().map(|b| b.latency_p50_ns).collect())),
             latency_p99_worst_us: us(beats.iter().map(|b| b.latency_p99_ns).max().unwrap_or(0)),
             deadline_misses: grow(|b| b.deadline_misses),
@@ -137,35 +153,81 @@ fn markdown(settings: &Settings, phases: &[Phase]) -> String {
     let f1 = |v: f64| format!("{v:.1}");
     row(&mut s, "services", &|p| p.services.join(", "));
     row(&mut s, "CPU load threads", &|p| p.load_threads.to_string());
-    row(&mut s, "arm/state samples", &|p| p.arrival.count.to_string());
-    row(&mut s, "**arm/state period error p50 us** (received)", &|p| f1(p.arrival.p50_us));
+    row(&mut s, "arm/state samples", &|p| {
+        p.arrival.count.to_string()
+    });
+    row(
+        &mut s,
+        "**arm/state period error p50 us** (received)",
+        &|p| f1(p.arrival.p50_us),
+    );
     row(&mut s, "p99 us", &|p| f1(p.arrival.p99_us));
     row(&mut s, "p99.9 us", &|p| f1(p.arrival.p999_us));
     row(&mut s, "max us", &|p| f1(p.arrival.max_us));
-    row(&mut s, "**deadline misses** (state > 1 ms late, received)", &|p| p.arrival.deadline_misses.to_string());
-    row(&mut s, "state-stamp period error p50 / p99 / max us", &|p| {
-        format!("{:.1} / {:.1} / {:.1}", p.stamp.p50_us, p.stamp.p99_us, p.stamp.max_us)
+    row(
+        &mut s,
+        "**deadline misses** (state > 1 ms late, received)",
+        &|p| p.arrival.deadline_misses.to_string(),
+    );
+    row(
+        &mut s,
+        "state-stamp period error p50 / p99 / max us",
+        &|p| {
+            format!(
+                "{:.1} / {:.1} / {:.1}",
+                p.stamp.p50_us, p.stamp.p99_us, p.stamp.max_us
+            )
+        },
+    );
+    row(&mut s, "state-stamp deadline misses", &|p| {
+        p.stamp.deadline_misses.to_string()
     });
-    row(&mut s, "state-stamp deadline misses", &|p| p.stamp.deadline_misses.to_string());
     row(&mut s, "stamp -> reader latency p50 / p99 / max us", &|p| {
-        format!("{:.1} / {:.1} / {:.1}", p.latency.p50_us, p.latency.p99_us, p.latency.max_us)
+        format!(
+            "{:.1} / {:.1} / {:.1}",
+            p.latency.p50_us, p.latency.p99_us, p.latency.max_us
+        )
     });
-    row(&mut s, "arm/state seq gaps at the reader", &|p| p.arm_state_gaps.to_string());
+    row(&mut s, "arm/state seq gaps at the reader", &|p| {
+        p.arm_state_gaps.to_string()
+    });
     row(&mut s, "braked states", &|p| p.braked_states.to_string());
     row(&mut s, "arm restarts", &|p| p.arm_restarts.to_string());
     for (i, svc) in ["arm", "sim"].iter().enumerate() {
         let hb = |p: &Phase| p.heartbeats.get(i).cloned().unwrap_or_default();
-        row(&mut s, &format!("{svc} heartbeat: rate Hz"), &|p| f1(hb(p).mean_rate_hz));
-        row(&mut s, &format!("{svc} heartbeat: period error p99 (median / worst window) us"), &|p| {
-            let h = hb(p);
-            format!("{:.1} / {:.1}", h.period_error_p99_median_us, h.period_error_p99_worst_us)
+        row(&mut s, &format!("{svc} heartbeat: rate Hz"), &|p| {
+            f1(hb(p).mean_rate_hz)
         });
-        row(&mut s, &format!("{svc} heartbeat: period error max us"), &|p| f1(hb(p).period_error_max_us));
-        row(&mut s, &format!("{svc} heartbeat: work p50 (median) / p99 (worst) us"), &|p| {
-            let h = hb(p);
-            format!("{:.1} / {:.1}", h.latency_p50_median_us, h.latency_p99_worst_us)
+        row(
+            &mut s,
+            &format!("{svc} heartbeat: period error p99 (median / worst window) us"),
+            &|p| {
+                let h = hb(p);
+                format!(
+                    "{:.1} / {:.1}",
+                    h.period_error_p99_median_us, h.period_error_p99_worst_us
+                )
+            },
+        );
+        row(
+            &mut s,
+            &format!("{svc} heartbeat: period error max us"),
+            &|p| f1(hb(p).period_error_max_us),
+        );
+        row(
+            &mut s,
+            &format!("{svc} heartbeat: work p50 (median) / p99 (worst) us"),
+            &|p| {
+                let h = hb(p);
+                format!(
+                    "{:.1} / {:.1}",
+                    h.latency_p50_median_us, h.latency_p99_worst_us
+                )
+            },
+        );
+        row(&mut s, &format!("{svc} heartbeat: deadline misses"), &|p| {
+            hb(p).deadline_misses.to_string()
         });
-        row(&mut s, &format!("{svc} heartbeat: deadline misses"), &|p| hb(p).deadline_misses.to_string());
     }
     let _ = writeln!(
         s,
@@ -180,7 +242,11 @@ fn markdown(settings: &Settings, phases: &[Phase]) -> String {
         settings.arm_rt_priority,
         settings.sim_rt_priority,
         settings.reader_rt_priority,
-        if phases.iter().all(|p| p.reader_rt_applied) { "applied" } else { "not applied" },
+        if phases.iter().all(|p| p.reader_rt_applied) {
+            "applied"
+        } else {
+            "not applied"
+        },
         settings.load_threads
     );
     s
@@ -209,16 +275,25 @@ fn svg(path: &Path, phases: &[Phase]) -> Result<()> {
     root.fill(&WHITE)?;
     let max_count = phases
         .iter()
-        .flat_map(|p| bins.iter().map(|&(lo, hi)| p.arrival_hist.count_between(lo, hi)))
+        .flat_map(|p| {
+            bins.iter()
+                .map(|&(lo, hi)| p.arrival_hist.count_between(lo, hi))
+        })
         .max()
         .unwrap_or(1)
         .max(10);
     let mut chart = ChartBuilder::on(&root)
-        .caption("arm/state period error |inter-arrival - 1 ms| at the subscriber", ("sans-serif", 22))
+        .caption(
+            "arm/state period error |inter-arrival - 1 ms| at the subscriber",
+            ("sans-serif", 22),
+        )
         .margin(15)
         .x_label_area_size(45)
         .y_label_area_size(65)
-        .build_cartesian_2d((1f64..1e5).log_scale(), (0.5f64..max_count as f64 * 2.0).log_scale())?;
+        .build_cartesian_2d(
+            (1f64..1e5).log_scale(),
+            (0.5f64..max_count as f64 * 2.0).log_scale(),
+        )?;
     chart
         .configure_mesh()
         .x_desc("period error (us), log bins")
@@ -241,11 +316,21 @@ fn svg(path: &Path, phases: &[Phase]) -> Result<()> {
                 "{} (p99 {:.0} us, max {:.0} us, {} misses)",
                 p.name, p.arrival.p99_us, p.arrival.max_us, p.arrival.deadline_misses
             ))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
-        chart.draw_series(points.into_iter().filter(|p| p.1 >= 1.0).map(|p| Circle::new(p, 3, color.filled())))?;
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+            });
+        chart.draw_series(
+            points
+                .into_iter()
+                .filter(|p| p.1 >= 1.0)
+                .map(|p| Circle::new(p, 3, color.filled())),
+        )?;
     }
     chart
-        .draw_series(LineSeries::new(vec![(1000.0, 0.5), (1000.0, max_count as f64 * 2.0)], BLACK.stroke_width(1)))?
+        .draw_series(LineSeries::new(
+            vec![(1000.0, 0.5), (1000.0, max_count as f64 * 2.0)],
+            BLACK.stroke_width(1),
+        ))?
         .label("1 ms late = deadline miss")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.stroke_width(1)));
     chart
@@ -262,9 +347,15 @@ pub fn write(out: &Path, settings: &Settings, phases: &[Phase]) -> Result<()> {
     let md = markdown(settings, phases);
     println!("{md}");
     std::fs::create_dir_all(out).with_context(|| format!("create {}", out.display()))?;
-    std::fs::write(out.join("control.json"), serde_json::to_string_pretty(&Report { settings, phases })?)?;
+    std::fs::write(
+        out.join("control.json"),
+        serde_json::to_string_pretty(&Report { settings, phases })?,
+    )?;
     std::fs::write(out.join("control.md"), format!("# control-bench\n\n{md}"))?;
     svg(&out.join("control.svg"), phases).context("control.svg")?;
-    eprintln!("wrote {0}/control.json, {0}/control.md, {0}/control.svg", out.display());
+    eprintln!(
+        "wrote {0}/control.json, {0}/control.md, {0}/control.svg",
+        out.display()
+    );
     Ok(())
 }

@@ -26,7 +26,8 @@ impl Bins {
     }
 
     fn load(&self, file: &str) -> Station {
-        Station::load(&configs().join(file), std::slice::from_ref(&self.0)).unwrap_or_else(|e| panic!("{e}"))
+        Station::load(&configs().join(file), std::slice::from_ref(&self.0))
+            .unwrap_or_else(|e| panic!("{e}"))
     }
 }
 
@@ -56,12 +57,24 @@ fn simulated_station_validates() {
         assert_eq!(hand.depends_on, ["sim"]);
     }
     // The sim starts before the arm.
-    let pos = |n: &str| st.start_order.iter().position(|&i| st.services[i].name == n).unwrap();
+    let pos = |n: &str| {
+        st.start_order
+            .iter()
+            .position(|&i| st.services[i].name == n)
+            .unwrap()
+    };
     assert!(pos("sim") < pos("arm"));
-    let cams: Vec<_> = st.cameras().map(|(_, c)| (c.name.as_str(), c.source)).collect();
+    let cams: Vec<_> = st
+        .cameras()
+        .map(|(_, c)| (c.name.as_str(), c.source))
+        .collect();
     assert_eq!(
         cams,
-        [("wrist_top", CameraSource::Synthetic), ("wrist_bottom", CameraSource::Synthetic), ("overhead", CameraSource::Synthetic)]
+        [
+            ("wrist_top", CameraSource::Sim),
+            ("wrist_bottom", CameraSource::Sim),
+            ("overhead", CameraSource::Sim)
+        ]
     );
 }
 
@@ -72,7 +85,10 @@ fn franka_station_validates() {
     assert_eq!(st.name, "franka-station");
     assert!(st.service("sim").is_none(), "the robot PC runs no sim");
     let arm = st.service("arm").expect("arm");
-    assert_eq!(arm.args, ["--backend", "franka", "--robot-ip", "172.16.0.2"]);
+    assert_eq!(
+        arm.args,
+        ["--backend", "franka", "--robot-ip", "172.16.0.2"]
+    );
     assert_eq!(arm.rt_priority, 80);
     assert!(!arm.cpu_affinity.is_empty());
     assert!(arm.depends_on.is_empty());
@@ -84,7 +100,10 @@ fn franka_station_validates() {
     let mut devices = Vec::new();
     for (s, c) in cams {
         assert_eq!(c.source, CameraSource::V4l2, "{}", s.name);
-        assert_eq!((c.width, c.height, c.rate_hz, c.pixel_format), (640, 480, 30.0, PixelFormat::Rgb8));
+        assert_eq!(
+            (c.width, c.height, c.rate_hz, c.pixel_format),
+            (640, 480, 30.0, PixelFormat::Rgb8)
+        );
         devices.push(c.device.clone().expect("a v4l2 camera has a device"));
     }
     devices.sort();

@@ -4,10 +4,14 @@
 #![allow(dead_code)]
 
 use arm_control::nalgebra::{Isometry3, UnitQuaternion, Vector3};
-use arm_control::{ArmControlPipeline, CartesianTarget, ImpedanceGains, PipelineConfig, StampedTarget, Vector7};
+use arm_control::{
+    ArmControlPipeline, CartesianTarget, ImpedanceGains, PipelineConfig, StampedTarget, Vector7,
+};
 use hand::{HandLaw, HandLawConfig, HandTick};
 use sim::{Scene, World, WorldConfig};
-use station_msgs::{ArmHardwareState, ArmTorqueCommand, HandActuatorCommand, HandHardwareState, HandTarget};
+use station_msgs::{
+    ArmHardwareState, ArmTorqueCommand, HandActuatorCommand, HandHardwareState, HandTarget,
+};
 
 pub const STEP_NS: u64 = 1_000_000;
 
@@ -58,11 +62,17 @@ impl Rig {
     /// A hand target stamped now.
     pub fn target(&mut self, q: [f64; 16]) -> HandTarget {
         self.target_seq += 1;
-        HandTarget { seq: self.target_seq, stamp_ns: self.now_ns(), actuated_rad: q }
+        HandTarget {
+            seq: self.target_seq,
+            stamp_ns: self.now_ns(),
+            actuated_rad: q,
+        }
     }
 
     pub fn flange(&self) -> Isometry3<f64> {
-        self.arm.kinematics().flange_in_base(&Vector7::from_column_slice(&self.arm_state.q_rad))
+        self.arm
+            .kinematics()
+            .flange_in_base(&Vector7::from_column_slice(&self.arm_state.q_rad))
     }
 
     /// One tick: answer the current states (hand law; arm pipeline toward `arm_goal`, or hold
@@ -76,15 +86,28 @@ impl Rig {
         self.hand_state.stamp_ns = now;
         let out = self.law.tick(&self.hand_state);
         self.seq += 1;
-        self.world.command_hand(&HandActuatorCommand { seq: self.seq, stamp_ns: now, state_seq: self.hand_state.seq, tau_nm: out.tau_nm });
+        self.world.command_hand(&HandActuatorCommand {
+            seq: self.seq,
+            stamp_ns: now,
+            state_seq: self.hand_state.seq,
+            tau_nm: out.tau_nm,
+        });
         self.last_tick = Some(out);
         let q = Vector7::from_column_slice(&self.arm_state.q_rad);
         let dq = Vector7::from_column_slice(&self.arm_state.dq_rad_s);
         if let Some(goal) = arm_goal {
-            let _ = self.arm.push_target(StampedTarget { stamp_ns: now, target: CartesianTarget::new(goal, ImpedanceGains::DEFAULT) });
+            let _ = self.arm.push_target(StampedTarget {
+                stamp_ns: now,
+                target: CartesianTarget::new(goal, ImpedanceGains::DEFAULT),
+            });
         }
         let arm_out = self.arm.tick(now, &q, &dq, None);
-        self.world.command_arm(&ArmTorqueCommand { seq: self.seq, stamp_ns: now, state_seq: self.arm_state.seq, tau_nm: arm_out.torque_nm });
+        self.world.command_arm(&ArmTorqueCommand {
+            seq: self.seq,
+            stamp_ns: now,
+            state_seq: self.arm_state.seq,
+            tau_nm: arm_out.torque_nm,
+        });
         self.world.step().expect("the sim stays stable");
         self.world.hand_state(&mut self.hand_state);
         self.world.arm_state(&mut self.arm_state);
@@ -103,7 +126,13 @@ pub fn blend(a: &Isometry3<f64>, b: &Isometry3<f64>, s: f64) -> Isometry3<f64> {
 }
 
 /// A rotation from its three column axes.
-pub fn rotation_from_axes(x: Vector3<f64>, y: Vector3<f64>, z: Vector3<f64>) -> UnitQuaternion<f64> {
+pub fn rotation_from_axes(
+    x: Vector3<f64>,
+    y: Vector3<f64>,
+    z: Vector3<f64>,
+) -> UnitQuaternion<f64> {
     let m = arm_control::nalgebra::Matrix3::from_columns(&[x, y, z]);
-    UnitQuaternion::from_rotation_matrix(&arm_control::nalgebra::Rotation3::from_matrix_unchecked(m))
+    UnitQuaternion::from_rotation_matrix(&arm_control::nalgebra::Rotation3::from_matrix_unchecked(
+        m,
+    ))
 }

@@ -92,16 +92,30 @@ fn run() -> anyhow::Result<()> {
     shutdown::install().context("cannot install the Ctrl-C handler")?;
     let station = load_station(&cli.station)?;
     with_node(&station, "station_cmd", |ipc| match cli.command {
-        Command::ArmPose { x, y, z, rpy, seconds } => {
+        Command::ArmPose {
+            x,
+            y,
+            z,
+            rpy,
+            seconds,
+        } => {
             let now = current_arm(ipc)?;
             let orientation = match rpy {
                 Some(v) => rpy_to_quat(v[0], v[1], v[2]),
                 None => now.ee_in_base.orientation_xyzw,
             };
-            let target = Pose { position_m: [x, y, z], orientation_xyzw: orientation };
+            let target = Pose {
+                position_m: [x, y, z],
+                orientation_xyzw: orientation,
+            };
             drive_arm(ipc, &now, target, seconds)
         }
-        Command::ArmNudge { dx, dy, dz, seconds } => {
+        Command::ArmNudge {
+            dx,
+            dy,
+            dz,
+            seconds,
+        } => {
             let now = current_arm(ipc)?;
             let p = now.ee_in_base.position_m;
             let target = Pose {
@@ -152,9 +166,16 @@ fn drive_arm(ipc: &Ipc, now: &ArmState, target: Pose, seconds: f64) -> anyhow::R
     }
     let publisher = ipc.publisher(&station_msgs::arm_target())?;
     let states = ipc.subscriber(&station_msgs::arm_state())?;
-    println!("from    {}  ({})", format_pose(&now.ee_in_base), mode_name(now.mode));
+    println!(
+        "from    {}  ({})",
+        format_pose(&now.ee_in_base),
+        mode_name(now.mode)
+    );
     println!("target  {}", format_pose(&target));
-    let mut msg = ArmTarget { ee_target_in_base: target, ..Default::default() };
+    let mut msg = ArmTarget {
+        ee_target_in_base: target,
+        ..Default::default()
+    };
     let mut timer = PeriodicTimer::new(Duration::from_secs_f64(1.0 / TARGET_RATE_HZ));
     let start = Instant::now();
     let mut last_print = Instant::now();
@@ -170,7 +191,12 @@ fn drive_arm(ipc: &Ipc, now: &ArmState, target: Pose, seconds: f64) -> anyhow::R
         }
         if last_print.elapsed() >= Duration::from_millis(500) {
             last_print = Instant::now();
-            println!("{:5.1} s  {}  ({})", start.elapsed().as_secs_f64(), format_pose(&latest.ee_in_base), mode_name(latest.mode));
+            println!(
+                "{:5.1} s  {}  ({})",
+                start.elapsed().as_secs_f64(),
+                format_pose(&latest.ee_in_base),
+                mode_name(latest.mode)
+            );
         }
         timer.wait();
     }
@@ -212,14 +238,19 @@ fn hand_pose(words: &[String]) -> anyhow::Result<[f64; HAND_ACTUATED]> {
         _ if words.len() == HAND_ACTUATED => {
             let mut out = [0.0; HAND_ACTUATED];
             for (o, w) in out.iter_mut().zip(words) {
-                *o = w.parse::<f64>().with_context(|| format!("{w:?} is not a number"))?;
+                *o = w
+                    .parse::<f64>()
+                    .with_context(|| format!("{w:?} is not a number"))?;
                 if !o.is_finite() {
                     bail!("{w:?} is not finite");
                 }
             }
             Ok(out)
         }
-        _ => bail!("hand-pose wants `open`, `close` or {HAND_ACTUATED} numbers, got {} word(s)", words.len()),
+        _ => bail!(
+            "hand-pose wants `open`, `close` or {HAND_ACTUATED} numbers, got {} word(s)",
+            words.len()
+        ),
     }
 }
 
@@ -232,7 +263,10 @@ fn drive_hand(ipc: &Ipc, actuated: [f64; HAND_ACTUATED], seconds: f64) -> anyhow
         );
     }
     println!("hand target {actuated:.2?}");
-    let mut msg = HandTarget { actuated_rad: actuated, ..Default::default() };
+    let mut msg = HandTarget {
+        actuated_rad: actuated,
+        ..Default::default()
+    };
     let mut timer = PeriodicTimer::new(Duration::from_secs_f64(1.0 / TARGET_RATE_HZ));
     let start = Instant::now();
     while start.elapsed().as_secs_f64() < seconds.max(0.0) && !shutdown::requested() {
@@ -252,7 +286,10 @@ fn drive_hand(ipc: &Ipc, actuated: [f64; HAND_ACTUATED], seconds: f64) -> anyhow
                 .zip(actuated)
                 .map(|(a, b)| (a - b).abs())
                 .fold(0.0, f64::max);
-            println!("hand now {:.2?}, worst joint {worst:.3} rad from the target; sent {} targets", s.actuated_rad, msg.seq);
+            println!(
+                "hand now {:.2?}, worst joint {worst:.3} rad from the target; sent {} targets",
+                s.actuated_rad, msg.seq
+            );
         }
         None => println!("sent {} targets; no hand/state/v1 seen", msg.seq),
     }
