@@ -8,52 +8,21 @@ pub mod supervisor;
 
 use anyhow::Context;
 use station_config::Station;
-use station_ipc::{Ipc, IpcSettings};
-use std::path::{Path, PathBuf};
+use station_ipc::Ipc;
 
 /// The iceoryx2 node name of the running orchestrator of a station.
 pub const ORCHESTRATOR_NODE: &str = "orchestrator";
 
-pub fn load_station(path: &Path) -> anyhow::Result<Station> {
-    Ok(Station::load(path, &binary_dirs())?)
-}
+pub use station_service::{ipc_settings, load_station};
 
-/// Service binaries are looked up beside the orchestrator's own executable first: a station
-/// runs the build it was started from.
-pub fn binary_dirs() -> Vec<PathBuf> {
-    std::env::current_exe()
-        .ok()
-        .and_then(|exe| exe.parent().map(PathBuf::from))
-        .into_iter()
-        .collect()
-}
-
-pub fn ipc_settings(station: &Station) -> IpcSettings {
-    IpcSettings {
-        config_file: station.iceoryx2_config.clone(),
-        prefix: station.ipc_prefix.clone(),
-        root: station.ipc_root.clone(),
-    }
-}
-
-/// Runs a command-line tool (`status`, `down`) on a short-lived node of its own, and removes
-/// the station's last iceoryx2 file afterwards if the tool was alone (no station running).
+/// A command-line tool's node (`orchestrator_<what>_<pid>`); see [`station_service::with_tool_node`].
 pub fn with_cli_node<T>(
     station: &Station,
     what: &str,
     f: impl FnOnce(&Ipc) -> anyhow::Result<T>,
 ) -> anyhow::Result<T> {
-    let ipc = Ipc::new(
-        &format!("orchestrator_{what}_{}", std::process::id()),
-        &ipc_settings(station),
-    )
-    .with_context(|| format!("station {}", station.path.display()))?;
-    let result = f(&ipc);
-    let config = ipc.config().clone();
-    drop(ipc);
-    let _ = station_ipc::resources::remove_domain_if_unused(&config);
-    station_ipc::resources::remove_empty_dirs(&station.ipc_root);
-    result
+    station_service::with_tool_node(station, &format!("orchestrator_{what}"), f)
+        .with_context(|| format!("station {}", station.path.display()))
 }
 
 /// Formats nanoseconds for a table: "850 ns", "12.3 us", "4.56 ms", "1.20 s".

@@ -99,6 +99,32 @@ pub fn own_binary_dirs() -> Vec<PathBuf> {
         .collect()
 }
 
+/// Loads a station file, looking up bare binary names beside the running program.
+pub fn load_station(path: &std::path::Path) -> Result<Station, station_config::ConfigError> {
+    Station::load(path, &own_binary_dirs())
+}
+
+/// Runs a command-line tool (`orchestrator status`, `station-cmd`, ...) on a short-lived node of
+/// its own (`<name>_<pid>`) with the station's iceoryx2 settings. Afterwards it removes the
+/// station's last iceoryx2 file and empty directories only if no node is left (no station
+/// running), so a tool run without a station leaves nothing behind; it touches nothing else.
+pub fn with_tool_node<T, E: From<station_ipc::IpcError>>(
+    station: &Station,
+    name: &str,
+    f: impl FnOnce(&Ipc) -> Result<T, E>,
+) -> Result<T, E> {
+    let ipc = Ipc::new(
+        &format!("{name}_{}", std::process::id()),
+        &ipc_settings(station),
+    )?;
+    let result = f(&ipc);
+    let config = ipc.config().clone();
+    drop(ipc);
+    let _ = station_ipc::resources::remove_domain_if_unused(&config);
+    station_ipc::resources::remove_empty_dirs(&station.ipc_root);
+    result
+}
+
 /// A started service: its station, its own entry, its node and its heartbeat.
 pub struct ServiceContext {
     pub args: ServiceArgs,

@@ -5,38 +5,23 @@ use anyhow::Context;
 use station_config::Station;
 use station_ipc::Ipc;
 use station_msgs::Pose;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::{Duration, Instant};
 
 /// Service binaries (and the orchestrator) are looked up beside this tool's own executable
 /// first, as the orchestrator does: the tool drives the build it belongs to.
-pub fn binary_dirs() -> Vec<PathBuf> {
-    station_service::own_binary_dirs()
-}
-
 pub fn load_station(path: &Path) -> anyhow::Result<Station> {
-    Ok(Station::load(path, &binary_dirs())?)
+    Ok(station_service::load_station(path)?)
 }
 
-/// Runs `f` on a node of this tool's own (`<what>_<pid>`) with the station's iceoryx2 settings.
-/// Afterwards, like `orchestrator status`, it removes the station's last iceoryx2 file only if
-/// no node is left (no station running) and the empty directories under the root; nothing else.
+/// This tool's node (`<what>_<pid>`); see [`station_service::with_tool_node`].
 pub fn with_node<T>(
     station: &Station,
     what: &str,
     f: impl FnOnce(&Ipc) -> anyhow::Result<T>,
 ) -> anyhow::Result<T> {
-    let ipc = Ipc::new(
-        &format!("{what}_{}", std::process::id()),
-        &station_service::ipc_settings(station),
-    )
-    .with_context(|| format!("station {}", station.path.display()))?;
-    let result = f(&ipc);
-    let config = ipc.config().clone();
-    drop(ipc);
-    let _ = station_ipc::resources::remove_domain_if_unused(&config);
-    station_ipc::resources::remove_empty_dirs(&station.ipc_root);
-    result
+    station_service::with_tool_node(station, what, f)
+        .with_context(|| format!("station {}", station.path.display()))
 }
 
 /// Polls `sub` for its newest sample until `timeout`.
