@@ -4,26 +4,8 @@
 
 use station_msgs::{ControlMode, HAND_ACTUATED, HAND_JOINTS, HandHardwareState, HandTarget};
 
-/// Actuated joints in `HandTarget::actuated_rad` / `HandActuatorCommand::tau_nm` order (the
-/// sim's `HAND_ACTUATED_NAMES`).
-pub const ACTUATED_NAMES: [&str; HAND_ACTUATED] = [
-    "thumb_cmc_rot",
-    "thumb_cmc_flex",
-    "thumb_mcp",
-    "thumb_ip",
-    "index_abd",
-    "index_mcp",
-    "index_pip",
-    "middle_abd",
-    "middle_mcp",
-    "middle_pip",
-    "ring_abd",
-    "ring_mcp",
-    "ring_pip",
-    "little_abd",
-    "little_mcp",
-    "little_pip",
-];
+/// Actuated joints in `HandTarget::actuated_rad` / `HandActuatorCommand::tau_nm` order.
+pub use station_msgs::HAND_ACTUATED_NAMES as ACTUATED_NAMES;
 
 /// Joint limits of the model (`services/sim/models/hand.xml`, abduction from the `hand_abd`
 /// class in `common.xml`); a test compares them with the XML.

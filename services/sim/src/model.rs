@@ -100,50 +100,8 @@ pub const ARM_ACTUATOR_NAMES: [&str; 7] = [
     "motor1", "motor2", "motor3", "motor4", "motor5", "motor6", "motor7",
 ];
 
-/// The 20 hand joints in `HandHardwareState::joints_rad` order.
-pub const HAND_JOINT_NAMES: [&str; 20] = [
-    "thumb_cmc_rot",
-    "thumb_cmc_flex",
-    "thumb_mcp",
-    "thumb_ip",
-    "index_abd",
-    "index_mcp",
-    "index_pip",
-    "index_dip",
-    "middle_abd",
-    "middle_mcp",
-    "middle_pip",
-    "middle_dip",
-    "ring_abd",
-    "ring_mcp",
-    "ring_pip",
-    "ring_dip",
-    "little_abd",
-    "little_mcp",
-    "little_pip",
-    "little_dip",
-];
-
-/// The 16 actuated hand joints in `actuated_rad` / `HandActuatorCommand::tau_nm` order (the DIPs
-/// follow the PIPs and are not actuated).
-pub const HAND_ACTUATED_NAMES: [&str; 16] = [
-    "thumb_cmc_rot",
-    "thumb_cmc_flex",
-    "thumb_mcp",
-    "thumb_ip",
-    "index_abd",
-    "index_mcp",
-    "index_pip",
-    "middle_abd",
-    "middle_mcp",
-    "middle_pip",
-    "ring_abd",
-    "ring_mcp",
-    "ring_pip",
-    "little_abd",
-    "little_mcp",
-    "little_pip",
-];
+/// The hand joint orders are part of the message contract (`station-msgs`).
+pub use station_msgs::{HAND_ACTUATED_NAMES, HAND_JOINT_NAMES};
 
 /// Touch sensors in `fingertip_force_n` order.
 pub const FINGERTIP_SENSOR_NAMES: [&str; 5] = [

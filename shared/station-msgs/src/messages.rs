@@ -140,6 +140,51 @@ pub const ARM_JOINTS: usize = 7;
 pub const HAND_ACTUATED: usize = 16;
 pub const HAND_JOINTS: usize = 20;
 
+/// The 20 hand joints in `HandHardwareState::joints_rad` order.
+pub const HAND_JOINT_NAMES: [&str; HAND_JOINTS] = [
+    "thumb_cmc_rot",
+    "thumb_cmc_flex",
+    "thumb_mcp",
+    "thumb_ip",
+    "index_abd",
+    "index_mcp",
+    "index_pip",
+    "index_dip",
+    "middle_abd",
+    "middle_mcp",
+    "middle_pip",
+    "middle_dip",
+    "ring_abd",
+    "ring_mcp",
+    "ring_pip",
+    "ring_dip",
+    "little_abd",
+    "little_mcp",
+    "little_pip",
+    "little_dip",
+];
+
+/// The 16 actuated hand joints in `actuated_rad` / `HandActuatorCommand::tau_nm` order (the DIPs
+/// follow the PIPs and are not actuated).
+pub const HAND_ACTUATED_NAMES: [&str; HAND_ACTUATED] = [
+    "thumb_cmc_rot",
+    "thumb_cmc_flex",
+    "thumb_mcp",
+    "thumb_ip",
+    "index_abd",
+    "index_mcp",
+    "index_pip",
+    "middle_abd",
+    "middle_mcp",
+    "middle_pip",
+    "ring_abd",
+    "ring_mcp",
+    "ring_pip",
+    "little_abd",
+    "little_mcp",
+    "little_pip",
+];
+
 /// The arm as its controller observes it, at 1 kHz.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
