@@ -259,31 +259,37 @@ pub const CHUNK_ACTIONS: usize = 48;
 pub const ACTION_DIM: usize = 25;
 pub const OBS_HORIZON: usize = 2;
 
-/// The executor asks the policy for the next chunk.
+/// The executor asks the policy for the next chunk. Every policy instance that is up answers it
+/// (the live one and, during a swap, a shadow); the executor takes only the live instance's.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("station.PolicyRequest.v1")]
+#[type_name("station.PolicyRequest.v2")]
 pub struct PolicyRequest {
     pub seq: u64,
     pub stamp_ns: u64,
-    /// When the first action of the answer is to be played.
+    /// When the first action of the answer is to be played (on the executor's 15 Hz grid).
     pub first_action_ns: u64,
+    /// Period of the action grid the answer is played on.
+    pub action_period_ns: u64,
 }
 
 /// An answer of the policy: 48 relative actions and everything needed to make them absolute.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("station.ActionChunk.v1")]
+#[type_name("station.ActionChunk.v2")]
 pub struct ActionChunk {
     pub seq: u64,
     pub stamp_ns: u64,
     pub request_seq: u64,
+    /// Which policy process computed it (`--instance`); the executor plays only the live one's.
+    pub policy_instance: u64,
     /// The last observed EE pose the relative actions are expressed in.
     pub base_ee_in_base: Pose,
+    /// Sample times of the observations used, oldest first (newest camera exposure / state).
     pub observation_stamps_ns: [u64; OBS_HORIZON],
     pub first_action_ns: u64,
     pub action_period_ns: u64,
-    /// Rows of (translation 3, rotation 6D 6, hand 16).
+    /// Rows of (translation 3, rotation 6D 6, hand 16), de-normalised, relative to the base pose.
     pub actions: [[f32; ACTION_DIM]; CHUNK_ACTIONS],
     pub model_id: FixedStr<64>,
     pub encode_ns: u64,
@@ -297,6 +303,7 @@ impl Default for ActionChunk {
             seq: 0,
             stamp_ns: 0,
             request_seq: 0,
+            policy_instance: 0,
             base_ee_in_base: Pose::default(),
             observation_stamps_ns: [0; OBS_HORIZON],
             first_action_ns: 0,
@@ -308,6 +315,79 @@ impl Default for ActionChunk {
             total_ns: 0,
         }
     }
+}
+
+/// What the executor plays: teleop commands, policy chunks, or a hold of the last target.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum ExecutorMode {
+    Hold = 0,
+    Teleop = 1,
+    Policy = 2,
+}
+
+impl ExecutorMode {
+    pub const fn from_code(code: u32) -> Option<Self> {
+        Some(match code {
+            0 => ExecutorMode::Hold,
+            1 => ExecutorMode::Teleop,
+            2 => ExecutorMode::Policy,
+            _ => return None,
+        })
+    }
+
+    pub const fn label(self) -> &'static str {
+        match self {
+            ExecutorMode::Hold => "hold",
+            ExecutorMode::Teleop => "teleop",
+            ExecutorMode::Policy => "policy",
+        }
+    }
+}
+
+/// Tells the executor which mode to run and which policy instance is live. Published with
+/// history 1 (the orchestrator, `station-cmd`), so an executor that (re)starts gets the latest.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("station.ExecutorControl.v1")]
+pub struct ExecutorControl {
+    pub seq: u64,
+    pub stamp_ns: u64,
+    /// An [`ExecutorMode`] code.
+    pub mode: u32,
+    pub _pad: u32,
+    /// Chunks of this instance are played; from the next chunk boundary on when it changes.
+    pub live_policy_instance: u64,
+}
+
+/// What the executor is doing, published on every 15 Hz tick.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("station.ExecutorStatus.v1")]
+pub struct ExecutorStatus {
+    pub seq: u64,
+    pub stamp_ns: u64,
+    /// The requested [`ExecutorMode`] code.
+    pub mode: u32,
+    /// 1 while the executor holds because no fresh chunk (or teleop command) is there.
+    pub starved: u32,
+    /// The instance the executor takes chunks from.
+    pub live_policy_instance: u64,
+    /// The instance whose chunk is playing now (0: none).
+    pub playing_policy_instance: u64,
+    /// `seq` of the chunk playing now, and its index of the action just played.
+    pub playing_chunk_seq: u64,
+    pub playing_action: u32,
+    pub _pad: u32,
+    pub chunks_received: u64,
+    /// Chunks of other instances (shadows, a stopped one) that were ignored.
+    pub chunks_ignored: u64,
+    pub requests_sent: u64,
+    pub actions_played: u64,
+    /// Actions whose time had passed when their chunk arrived.
+    pub actions_dropped: u64,
+    /// Ticks spent holding for lack of a fresh chunk.
+    pub starved_ticks: u64,
 }
 
 /// Recording events: start, stop, label, discard.
@@ -508,6 +588,8 @@ stamped!(
     PolicyRequest,
     ActionChunk,
     EpisodeEvent,
+    ExecutorControl,
+    ExecutorStatus,
     Heartbeat
 );
 

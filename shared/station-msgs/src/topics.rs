@@ -133,12 +133,29 @@ pub fn teleop_command() -> Topic<TeleopCommand> {
     Topic::new("teleop/command/v1".into(), COMMAND_QOS)
 }
 
+/// Two policy instances publish chunks during a swap; a killed one's port lingers until cleanup.
+const POLICY_CHUNK_QOS: Qos = Qos {
+    history: 1,
+    buffer: 8,
+    max_subscribers: 8,
+    max_publishers: 4,
+};
+
 pub fn policy_request() -> Topic<PolicyRequest> {
-    Topic::new("policy/request/v1".into(), COMMAND_QOS)
+    Topic::new("policy/request/v2".into(), COMMAND_QOS)
 }
 
 pub fn policy_chunk() -> Topic<ActionChunk> {
-    Topic::new("policy/chunk/v1".into(), COMMAND_QOS)
+    Topic::new("policy/chunk/v2".into(), POLICY_CHUNK_QOS)
+}
+
+/// Mode and live policy instance for the executor; history 1 so a restarted executor gets it.
+pub fn executor_control() -> Topic<ExecutorControl> {
+    Topic::new("executor/control/v1".into(), COMMAND_QOS)
+}
+
+pub fn executor_status() -> Topic<ExecutorStatus> {
+    Topic::new("executor/status/v1".into(), STATE_QOS)
 }
 
 pub fn episode_event() -> Topic<EpisodeEvent> {
@@ -208,6 +225,8 @@ mod tests {
             teleop_command().name().to_string(),
             policy_request().name().to_string(),
             policy_chunk().name().to_string(),
+            executor_control().name().to_string(),
+            executor_status().name().to_string(),
             episode_event().name().to_string(),
             sim_arm_state().name().to_string(),
             sim_arm_command().name().to_string(),
