@@ -1,1 +1,4 @@
-//! placeholder
+//! The mimic-one diffusion policy (DESIGN section 1 and 7) in candle.
+
+pub mod vision;
+pub mod preprocess;

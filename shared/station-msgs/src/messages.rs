@@ -346,18 +346,25 @@ impl ExecutorMode {
 }
 
 /// Tells the executor which mode to run and which policy instance is live. Published with
-/// history 1 (the orchestrator, `station-cmd`), so an executor that (re)starts gets the latest.
+/// history 1 by the orchestrator (live instance) and `station-cmd` (mode), so an executor that
+/// (re)starts gets the latest of each; it applies them in `stamp_ns` order.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[type_name("station.ExecutorControl.v1")]
 pub struct ExecutorControl {
     pub seq: u64,
     pub stamp_ns: u64,
-    /// An [`ExecutorMode`] code.
+    /// An [`ExecutorMode`] code, or [`ExecutorControl::KEEP_MODE`].
     pub mode: u32,
     pub _pad: u32,
-    /// Chunks of this instance are played; from the next chunk boundary on when it changes.
+    /// Chunks of this instance are played, from the next chunk boundary on when it changes;
+    /// [`ExecutorControl::KEEP_INSTANCE`] leaves it.
     pub live_policy_instance: u64,
+}
+
+impl ExecutorControl {
+    pub const KEEP_MODE: u32 = u32::MAX;
+    pub const KEEP_INSTANCE: u64 = 0;
 }
 
 /// What the executor is doing, published on every 15 Hz tick.

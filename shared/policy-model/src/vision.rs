@@ -1,0 +1,1 @@
+//! CLIP ViT vision encoder (placeholder until implemented).
