@@ -2,3 +2,5 @@
 
 pub mod vision;
 pub mod preprocess;
+pub use preprocess::{FramePreprocessor, ImagePreprocess, PreprocessError};
+pub use vision::{VisionActivation, VisionConfig, VisionEncoder};
