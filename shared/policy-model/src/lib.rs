@@ -4,3 +4,5 @@ pub mod vision;
 pub mod preprocess;
 pub use preprocess::{FramePreprocessor, ImagePreprocess, PreprocessError};
 pub use vision::{VisionActivation, VisionConfig, VisionEncoder};
+pub mod unet;
+pub mod schedule;
