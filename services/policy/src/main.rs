@@ -1,1 +1,210 @@
-fn main() {}
+//! `policy --station <file> --service <name> --checkpoint <dir> [--instance N] [--device cpu|cuda]
+//! [--dtype f32|bf16|f16] [--warmup N] [--noise-seed N] [--no-pre-encode] [--max-frame-age-ms N]`
+//!
+//! Loads and warms up the checkpoint (a NaN at warm-up, a missing file or a wrong tensor shape
+//! ends the process with the reason before it reports ready), then answers requests until
+//! SIGTERM. Every chunk carries `--instance`, so the executor can tell a live instance from a
+//! shadow started by `orchestrator swap`.
+
+use anyhow::{Context, bail};
+use candle_core::{DType, Device};
+use policy::{CandlePolicy, ChunkModel, PolicyServer, ServerSettings};
+use station_ipc::{Publisher, SliceSubscriber, Subscriber, shutdown};
+use station_msgs::{ActionChunk, CameraFrameHeader, ServiceState, monotonic_ns};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+fn main() -> ExitCode {
+    match run() {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("policy: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+struct Args {
+    checkpoint: Option<PathBuf>,
+    instance: u64,
+    device: String,
+    dtype: DType,
+    warmup: usize,
+    noise_seed: u64,
+    pre_encode: bool,
+    max_frame_age_ms: u64,
+}
+
+fn parse_args(extra: &[String]) -> anyhow::Result<Args> {
+    let mut a = Args {
+        checkpoint: None,
+        instance: 1,
+        device: "cpu".into(),
+        dtype: DType::F32,
+        warmup: 3,
+        noise_seed: 0,
+        pre_encode: true,
+        max_frame_age_ms: 500,
+    };
+    let mut it = extra.iter();
+    while let Some(arg) = it.next() {
+        let mut value = |name: &str| it.next().with_context(|| format!("{name} needs a value"));
+        match arg.as_str() {
+            "--checkpoint" => a.checkpoint = Some(PathBuf::from(value("--checkpoint")?)),
+            "--instance" => a.instance = value("--instance")?.parse().context("--instance")?,
+            "--device" => a.device = value("--device")?.clone(),
+            "--dtype" => {
+                a.dtype = match value("--dtype")?.as_str() {
+                    "f32" => DType::F32,
+                    "bf16" => DType::BF16,
+                    "f16" => DType::F16,
+                    other => bail!("--dtype {other:?}: expected f32, bf16 or f16"),
+                }
+            }
+            "--warmup" => a.warmup = value("--warmup")?.parse().context("--warmup")?,
+            "--noise-seed" => a.noise_seed = value("--noise-seed")?.parse().context("--noise-seed")?,
+            "--no-pre-encode" => a.pre_encode = false,
+            "--max-frame-age-ms" => {
+                a.max_frame_age_ms = value("--max-frame-age-ms")?
+                    .parse()
+                    .context("--max-frame-age-ms")?
+            }
+            other => bail!("unknown argument {other:?}"),
+        }
+    }
+    if a.instance == 0 {
+        bail!("--instance must be at least 1");
+    }
+    Ok(a)
+}
+
+fn device(name: &str) -> anyhow::Result<Device> {
+    match name {
+        "cpu" => Ok(Device::Cpu),
+        "cuda" => Device::new_cuda(0).context("--device cuda"),
+        other => bail!("--device {other:?}: expected cpu or cuda"),
+    }
+}
+
+fn run() -> anyhow::Result<()> {
+    let mut ctx = station_service::start()?;
+    let name = ctx.spec.name.clone();
+    let args = parse_args(&ctx.args.extra).with_context(|| format!("service {name} args"))?;
+    let checkpoint = args
+        .checkpoint
+        .clone()
+        .or_else(|| ctx.spec.policy.as_ref().map(|p| p.checkpoint.clone()))
+        .with_context(|| format!("service {name}: no --checkpoint and no [service.policy] checkpoint"))?;
+    let device = device(&args.device)?;
+
+    let model = CandlePolicy::load(&checkpoint, &device, args.dtype)
+        .with_context(|| format!("checkpoint {}", checkpoint.display()))?;
+    let warm = model
+        .policy()
+        .warm_up(args.warmup)
+        .with_context(|| format!("checkpoint {}: warm-up", checkpoint.display()))?;
+    // Warm-up inferences are the first latencies the heartbeat reports: the orchestrator checks
+    // them against the chunk budget before it lets this instance go live.
+    for total_ns in warm.total_ns.iter() {
+        ctx.health.record_iteration(*total_ns, 0);
+    }
+    eprintln!(
+        "policy: instance {} loaded {} ({}) in {:?}; warm-up {:?} ms a chunk",
+        args.instance,
+        model.model_id(),
+        checkpoint.display(),
+        args.dtype,
+        warm.total_ns.iter().map(|n| n / 1_000_000).collect::<Vec<_>>()
+    );
+
+    // The model's cameras must be cameras of this station; their topics are sized there.
+    let mut frames: Vec<SliceSubscriber<CameraFrameHeader>> = Vec::new();
+    for camera in &model.spec().cameras {
+        let spec = ctx
+            .station
+            .services
+            .iter()
+            .filter_map(|s| s.camera.as_ref())
+            .find(|c| &c.name == camera)
+            .with_context(|| {
+                format!(
+                    "checkpoint {} wants camera {camera:?}, which {} does not have",
+                    checkpoint.display(),
+                    ctx.station.path.display()
+                )
+            })?;
+        frames.push(
+            ctx.ipc
+                .slice_subscriber(&station_msgs::camera_frame(camera, spec.max_readers))?,
+        );
+    }
+    let requests: Subscriber<station_msgs::PolicyRequest> =
+        ctx.ipc.waiting_subscriber(&station_msgs::policy_request())?;
+    let arm = ctx.ipc.subscriber(&station_msgs::arm_state())?;
+    let hand = ctx.ipc.subscriber(&station_msgs::hand_state())?;
+    let chunks: Publisher<ActionChunk> = ctx.ipc.publisher(&station_msgs::policy_chunk())?;
+
+    let mut server = PolicyServer::new(
+        model,
+        ServerSettings {
+            instance: args.instance,
+            max_frame_age_ns: args.max_frame_age_ms * 1_000_000,
+            noise_seed: args.noise_seed,
+            ..Default::default()
+        },
+    )?;
+    ctx.health.set_target_rate_hz(0.0);
+    ctx.health.ready();
+
+    while !shutdown::requested() {
+        requests.wait(Duration::from_millis(10));
+        while let Some(s) = arm.receive()? {
+            server.on_arm_state(s.payload());
+        }
+        while let Some(s) = hand.receive()? {
+            server.on_hand_state(s.payload());
+        }
+        for (index, sub) in frames.iter().enumerate() {
+            // After a long inference a backlog waits: only the last two frames matter (the
+            // newest and the one a step before it).
+            let mut last = [None, None];
+            while let Some(frame) = sub.receive()? {
+                last = [last[1].take(), Some(frame)];
+            }
+            for frame in last.into_iter().flatten() {
+                if let Err(e) = server.on_frame(index, frame.user_header(), frame.payload()) {
+                    ctx.health.error_fmt(format_args!("{e}"));
+                }
+            }
+        }
+        let request = requests.latest()?.map(|r| *r.payload());
+        match request {
+            Some(request) => match server.answer(&request) {
+                Ok(chunk) => {
+                    ctx.health.record_iteration(chunk.total_ns, 0);
+                    if let Err(e) = chunks.send(&chunk) {
+                        ctx.health
+                            .error_fmt(format_args!("cannot publish chunk {}: {e:?}", chunk.seq));
+                    }
+                    ctx.health.set_state(ServiceState::Ready);
+                }
+                Err(e) => {
+                    // The executor holds until an answer comes; the heartbeat says why.
+                    ctx.health
+                        .error_fmt(format_args!("request {}: {e}", request.seq));
+                    ctx.health.set_state(ServiceState::Degraded);
+                }
+            },
+            None if args.pre_encode => {
+                if let Err(e) = server.encode_newest() {
+                    ctx.health.error_fmt(format_args!("{e}"));
+                }
+            }
+            None => {}
+        }
+        ctx.health.tick(monotonic_ns());
+    }
+    ctx.health.set_state(ServiceState::Stopping);
+    Ok(())
+}
