@@ -1,0 +1,180 @@
+//! The executor (action scheduler, DESIGN section 2): owns what the robot is told. On a 15 Hz
+//! grid it plays policy chunks (made absolute with each chunk's own base pose, stale actions
+//! dropped, overlaps blended), forwards teleop commands, or holds; it asks the policy for the
+//! next chunk after the 10th action and takes chunks only from the live policy instance.
+//!
+//! - [`schedule`]: the pure scheduler, driven by an injected clock;
+//! - [`Executor`]: its ports on iceoryx2, one [`Executor::step`] per tick;
+//! - [`run_loop`]: the absolute-deadline loop of the `executor` binary.
+
+pub mod schedule;
+
+pub use schedule::{
+    Blend, ChunkOutcome, ChunkRejection, ConfigError, Counters, MAX_CHUNKS, Scheduler,
+    SchedulerConfig, Source, TickOutput, blend_pose, period_ns_of,
+};
+
+use station_ipc::{Ipc, IpcError, Publisher, Subscriber, shutdown};
+use station_msgs::{
+    ActionChunk, ArmState, ArmTarget, ExecutorControl, ExecutorStatus, HandState, HandTarget,
+    PolicyRequest, TeleopCommand, monotonic_ns,
+};
+use station_rt::{PeriodicTimer, Tick};
+use station_service::Health;
+use std::time::Duration;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ExecutorError {
+    #[error("executor: {0}")]
+    Ipc(#[from] IpcError),
+    #[error("executor: {0}")]
+    Config(#[from] ConfigError),
+}
+
+/// Control messages read per tick; more in one period would be a runaway publisher.
+const MAX_CONTROLS_PER_TICK: usize = 16;
+
+/// The scheduler on its topics.
+pub struct Executor {
+    scheduler: Scheduler,
+    control: Subscriber<ExecutorControl>,
+    chunks: Subscriber<ActionChunk>,
+    arm_state: Subscriber<ArmState>,
+    hand_state: Subscriber<HandState>,
+    teleop: Subscriber<TeleopCommand>,
+    arm_target: Publisher<ArmTarget>,
+    hand_target: Publisher<HandTarget>,
+    request: Publisher<PolicyRequest>,
+    status: Publisher<ExecutorStatus>,
+    last_output: Option<TickOutput>,
+}
+
+impl Executor {
+    pub fn new(ipc: &Ipc, config: SchedulerConfig) -> Result<Self, ExecutorError> {
+        Ok(Self {
+            scheduler: Scheduler::new(config)?,
+            control: ipc.subscriber(&station_msgs::executor_control())?,
+            chunks: ipc.subscriber(&station_msgs::policy_chunk())?,
+            arm_state: ipc.subscriber(&station_msgs::arm_state())?,
+            hand_state: ipc.subscriber(&station_msgs::hand_state())?,
+            teleop: ipc.subscriber(&station_msgs::teleop_command())?,
+            arm_target: ipc.publisher(&station_msgs::arm_target())?,
+            hand_target: ipc.publisher(&station_msgs::hand_target())?,
+            request: ipc.publisher(&station_msgs::policy_request())?,
+            status: ipc.publisher(&station_msgs::executor_status())?,
+            last_output: None,
+        })
+    }
+
+    pub fn scheduler(&self) -> &Scheduler {
+        &self.scheduler
+    }
+
+    pub fn last_output(&self) -> Option<&TickOutput> {
+        self.last_output.as_ref()
+    }
+
+    /// One tick at the grid time `tick_ns`: take in what arrived, play, publish.
+    pub fn step(&mut self, tick_ns: u64, health: &mut Health) -> Result<(), ExecutorError> {
+        // Controls in stamp order (a restarted executor gets one per publisher, in any order).
+        let mut controls = [ExecutorControl::default(); MAX_CONTROLS_PER_TICK];
+        let mut n = 0;
+        while let Some(c) = self.control.receive()? {
+            if n == MAX_CONTROLS_PER_TICK {
+                controls.copy_within(1.., 0);
+                n -= 1;
+            }
+            controls[n] = *c;
+            n += 1;
+        }
+        controls[..n].sort_unstable_by_key(|c| c.stamp_ns);
+        for c in &controls[..n] {
+            self.scheduler.on_control(c);
+        }
+        if let Some(s) = self.arm_state.latest()? {
+            self.scheduler.on_arm_state(&s);
+        }
+        if let Some(s) = self.hand_state.latest()? {
+            self.scheduler.on_hand_state(&s);
+        }
+        while let Some(c) = self.teleop.receive()? {
+            self.scheduler.on_teleop(&c);
+        }
+        while let Some(chunk) = self.chunks.receive()? {
+            match self.scheduler.on_chunk(&chunk, tick_ns) {
+                ChunkOutcome::Rejected(why) => health.error_fmt(format_args!(
+                    "chunk {} of policy instance {} refused: {why:?}",
+                    chunk.seq, chunk.policy_instance
+                )),
+                ChunkOutcome::AllPassed => health.error_fmt(format_args!(
+                    "chunk {} of policy instance {} came after all its actions' times",
+                    chunk.seq, chunk.policy_instance
+                )),
+                _ => {}
+            }
+        }
+        let out = self.scheduler.tick(tick_ns);
+        // Failed sends are counted by the publishers and reported in the heartbeat.
+        if let Some(t) = &out.arm {
+            let _ = self.arm_target.send(t);
+        }
+        if let Some(t) = &out.hand {
+            let _ = self.hand_target.send(t);
+        }
+        if let Some(r) = &out.request {
+            let _ = self.request.send(r);
+        }
+        let _ = self.status.send(&out.status);
+        if out.starvation_began {
+            health.error_fmt(format_args!(
+                "starved in {} mode: no fresh {} for the tick; holding the last target",
+                station_msgs::ExecutorMode::from_code(out.status.mode).map_or("?", |m| m.label()),
+                if out.status.mode == station_msgs::ExecutorMode::Teleop as u32 {
+                    "teleop command"
+                } else {
+                    "chunk action"
+                }
+            ));
+        }
+        health.set_publish_failures(
+            self.arm_target.failures()
+                + self.hand_target.failures()
+                + self.request.failures()
+                + self.status.failures(),
+        );
+        self.last_output = Some(out);
+        Ok(())
+    }
+}
+
+/// The tick loop: absolute deadlines on the grid, one [`Executor::step`] per deadline, until
+/// shutdown or `max_ticks`. Returns the ticks run.
+pub fn run_loop(
+    executor: &mut Executor,
+    health: &mut Health,
+    max_ticks: Option<u64>,
+) -> Result<u64, ExecutorError> {
+    let period = Duration::from_nanos(executor.scheduler().config().period_ns);
+    health.set_target_rate_hz(1e9 / period.as_nanos() as f64);
+    let mut timer = PeriodicTimer::new(period);
+    let mut ticks = 0;
+    while !shutdown::requested() && max_ticks.is_none_or(|m| ticks < m) {
+        let Tick {
+            deadline_ns,
+            lateness_ns,
+            skipped,
+            interrupted,
+        } = timer.wait();
+        if interrupted {
+            continue;
+        }
+        let started = monotonic_ns();
+        executor.step(deadline_ns + skipped * timer.period_ns(), health)?;
+        let done = monotonic_ns();
+        health.record_iteration(done - started, lateness_ns);
+        health.record_deadline_misses(skipped);
+        health.tick(done);
+        ticks += 1;
+    }
+    Ok(ticks)
+}
