@@ -9,7 +9,8 @@ use clap::{Parser, Subcommand};
 use control_bench::{format_pose, load_station, rpy_to_quat, wait_latest, with_node};
 use station_ipc::{Ipc, shutdown};
 use station_msgs::{
-    ArmState, ArmTarget, ControlMode, HAND_ACTUATED, HandTarget, Pose, monotonic_ns,
+    ArmState, ArmTarget, ControlMode, ExecutorControl, ExecutorMode, HAND_ACTUATED, HandTarget,
+    Pose, monotonic_ns,
 };
 use station_rt::PeriodicTimer;
 use std::path::PathBuf;
@@ -69,6 +70,12 @@ enum Command {
         #[arg(long, default_value_t = 3.0)]
         seconds: f64,
     },
+    /// Tell the executor what to play: `teleop`, `policy` or `hold` (the live policy instance is
+    /// left as it is).
+    Mode {
+        #[arg(value_parser = ["teleop", "policy", "hold"])]
+        mode: String,
+    },
     /// Print the arm's end-effector pose, mode and state rate at 2 Hz (Ctrl-C stops).
     Watch {
         /// Stop after this many seconds (default: until Ctrl-C).
@@ -125,6 +132,7 @@ fn run() -> anyhow::Result<()> {
             drive_arm(ipc, &now, target, seconds)
         }
         Command::HandPose { pose, seconds } => drive_hand(ipc, hand_pose(&pose)?, seconds),
+        Command::Mode { mode } => set_mode(ipc, &mode),
         Command::Watch { seconds } => watch(ipc, seconds.map(Duration::from_secs_f64)),
     })
 }
@@ -330,4 +338,51 @@ fn watch(ipc: &Ipc, limit: Option<Duration>) -> anyhow::Result<()> {
         timer.wait();
     }
     Ok(())
+}
+
+/// How long `mode` waits for the executor's status to show the new mode.
+const MODE_CONFIRM: Duration = Duration::from_secs(2);
+
+fn set_mode(ipc: &Ipc, name: &str) -> anyhow::Result<()> {
+    let mode = match name {
+        "teleop" => ExecutorMode::Teleop,
+        "policy" => ExecutorMode::Policy,
+        "hold" => ExecutorMode::Hold,
+        other => bail!("mode {other:?}: expected teleop, policy or hold"),
+    };
+    let publisher = ipc.publisher(&station_msgs::executor_control())?;
+    let statuses = ipc.subscriber(&station_msgs::executor_status())?;
+    let msg = ExecutorControl {
+        seq: 1,
+        stamp_ns: monotonic_ns(),
+        mode: mode as u32,
+        _pad: 0,
+        live_policy_instance: ExecutorControl::KEEP_INSTANCE,
+    };
+    publisher
+        .send(&msg)
+        .map_err(|e| anyhow::anyhow!("executor control not sent: {e}"))?;
+    // The message stays in the topic's history only while this publisher lives: wait until the
+    // executor shows it took the mode (or give up and say so).
+    let start = Instant::now();
+    while start.elapsed() < MODE_CONFIRM && !shutdown::requested() {
+        if let Some(s) = statuses.latest()?
+            && s.stamp_ns >= msg.stamp_ns
+            && s.mode == mode as u32
+        {
+            println!(
+                "executor in {} mode (live policy instance {}, starved {})",
+                mode.label(),
+                s.live_policy_instance,
+                s.starved
+            );
+            return Ok(());
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    bail!(
+        "sent mode {}, but no executor/status/v1 showed it within {} s: is an executor running?",
+        mode.label(),
+        MODE_CONFIRM.as_secs()
+    )
 }
