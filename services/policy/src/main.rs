@@ -1,6 +1,10 @@
 //! `policy --station <file> --service <name> --checkpoint <dir> [--instance N] [--device cpu|cuda]
 //! [--dtype f32|bf16|f16] [--warmup N] [--noise-seed N] [--no-pre-encode] [--max-frame-age-ms N]`
 //!
+//! A request is answered from frames exposed after it arrived (at most `--fresh-frame-ms`,
+//! default 100 ms, 1.5 camera periods at 15 Hz, of waiting): the chunk then starts from the
+//! freshest observation instead of one up to a camera period old.
+//!
 //! Loads and warms up the checkpoint (a NaN at warm-up, a missing file or a wrong tensor shape
 //! ends the process with the reason before it reports ready), then answers requests until
 //! SIGTERM. Every chunk carries `--instance`, so the executor can tell a live instance from a
@@ -34,6 +38,7 @@ struct Args {
     noise_seed: u64,
     pre_encode: bool,
     max_frame_age_ms: u64,
+    fresh_frame_ms: u64,
 }
 
 fn parse_args(extra: &[String]) -> anyhow::Result<Args> {
@@ -46,6 +51,7 @@ fn parse_args(extra: &[String]) -> anyhow::Result<Args> {
         noise_seed: 0,
         pre_encode: true,
         max_frame_age_ms: 500,
+        fresh_frame_ms: 100,
     };
     let mut it = extra.iter();
     while let Some(arg) = it.next() {
@@ -69,6 +75,11 @@ fn parse_args(extra: &[String]) -> anyhow::Result<Args> {
                 a.max_frame_age_ms = value("--max-frame-age-ms")?
                     .parse()
                     .context("--max-frame-age-ms")?
+            }
+            "--fresh-frame-ms" => {
+                a.fresh_frame_ms = value("--fresh-frame-ms")?
+                    .parse()
+                    .context("--fresh-frame-ms")?
             }
             other => bail!("unknown argument {other:?}"),
         }
@@ -157,8 +168,16 @@ fn run() -> anyhow::Result<()> {
     ctx.health.set_target_rate_hz(0.0);
     ctx.health.ready();
 
+    // A request waits here until every camera has a frame exposed after it (or the wait ends).
+    let mut pending: Option<(station_msgs::PolicyRequest, u64)> = None;
+    let mut degraded = false;
     while !shutdown::requested() {
-        requests.wait(Duration::from_millis(10));
+        if pending.is_some() {
+            // Waiting for fresh frames: poll the cameras closely.
+            std::thread::sleep(Duration::from_millis(1));
+        } else {
+            requests.wait(Duration::from_millis(10));
+        }
         while let Some(s) = arm.receive()? {
             server.on_arm_state(s.payload());
         }
@@ -178,24 +197,42 @@ fn run() -> anyhow::Result<()> {
                 }
             }
         }
-        let request = requests.latest()?.map(|r| *r.payload());
-        match request {
-            Some(request) => match server.answer(&request) {
-                Ok(chunk) => {
-                    ctx.health.record_iteration(chunk.total_ns, 0);
-                    if let Err(e) = chunks.send(&chunk) {
-                        ctx.health
-                            .error_fmt(format_args!("cannot publish chunk {}: {e:?}", chunk.seq));
+        if let Some(request) = requests.latest()?.map(|r| *r.payload()) {
+            // A newer request replaces one still waiting: the executor wants the newest.
+            pending = Some((request, monotonic_ns() + args.fresh_frame_ms * 1_000_000));
+        }
+        let now = monotonic_ns();
+        match pending {
+            Some((request, deadline))
+                if server.has_frames_since(request.stamp_ns) || now >= deadline =>
+            {
+                pending = None;
+                match server.answer(&request) {
+                    Ok(chunk) => {
+                        ctx.health.record_iteration(chunk.total_ns, 0);
+                        if let Err(e) = chunks.send(&chunk) {
+                            ctx.health.error_fmt(format_args!(
+                                "cannot publish chunk {}: {e:?}",
+                                chunk.seq
+                            ));
+                        }
+                        if degraded {
+                            degraded = false;
+                            ctx.health.set_state(ServiceState::Ready);
+                        }
                     }
-                    ctx.health.set_state(ServiceState::Ready);
+                    Err(e) => {
+                        // The executor holds until an answer comes; the heartbeat says why.
+                        ctx.health
+                            .error_fmt(format_args!("request {}: {e}", request.seq));
+                        if !degraded {
+                            degraded = true;
+                            ctx.health.set_state(ServiceState::Degraded);
+                        }
+                    }
                 }
-                Err(e) => {
-                    // The executor holds until an answer comes; the heartbeat says why.
-                    ctx.health
-                        .error_fmt(format_args!("request {}: {e}", request.seq));
-                    ctx.health.set_state(ServiceState::Degraded);
-                }
-            },
+            }
+            Some(_) => {}
             None if args.pre_encode => {
                 if let Err(e) = server.encode_newest() {
                     ctx.health.error_fmt(format_args!("{e}"));

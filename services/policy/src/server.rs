@@ -186,6 +186,15 @@ impl<M: ChunkModel> PolicyServer<M> {
         Ok(())
     }
 
+    /// Whether every camera has a frame exposed at or after `stamp_ns`.
+    pub fn has_frames_since(&self, stamp_ns: u64) -> bool {
+        self.cameras.iter().all(|cam| {
+            cam.frames
+                .back()
+                .is_some_and(|f| f.exposure_ns >= stamp_ns)
+        })
+    }
+
     pub fn on_arm_state(&mut self, state: &ArmState) {
         self.arm.push(state.stamp_ns, state.ee_in_base);
     }
