@@ -23,20 +23,48 @@ use thiserror::Error;
 /// CLIP's per-channel mean (RGB), as in openai/clip-vit-base-patch16's preprocessor_config.json.
 pub const CLIP_MEAN: [f32; 3] = [0.481_454_66, 0.457_827_5, 0.408_210_73];
 /// CLIP's per-channel standard deviation (RGB).
+// The published digits, a few more than f32 holds.
+#[allow(clippy::excessive_precision)]
 pub const CLIP_STD: [f32; 3] = [0.268_629_54, 0.261_302_58, 0.275_777_11];
 
 #[derive(Debug, Error, PartialEq, Eq)]
 pub enum PreprocessError {
     #[error("image preprocessing: {what} must be positive")]
     ZeroSize { what: &'static str },
-    #[error("image preprocessing: frame is {width}x{height}, this preprocessor was made for {expected_width}x{expected_height}")]
-    FrameSize { width: usize, height: usize, expected_width: usize, expected_height: usize },
-    #[error("image preprocessing: stride {stride} bytes is less than a row of {width} {format:?} pixels")]
-    Stride { stride: usize, width: usize, format: PixelFormat },
-    #[error("image preprocessing: frame has {len} bytes, {needed} needed for {height} rows of stride {stride}")]
-    FrameTooShort { len: usize, needed: usize, height: usize, stride: usize },
-    #[error("image preprocessing: output slice has {len} floats, expected 3 x {out_size} x {out_size} = {expected}")]
-    OutputLen { len: usize, out_size: usize, expected: usize },
+    #[error(
+        "image preprocessing: frame is {width}x{height}, this preprocessor was made for {expected_width}x{expected_height}"
+    )]
+    FrameSize {
+        width: usize,
+        height: usize,
+        expected_width: usize,
+        expected_height: usize,
+    },
+    #[error(
+        "image preprocessing: stride {stride} bytes is less than a row of {width} {format:?} pixels"
+    )]
+    Stride {
+        stride: usize,
+        width: usize,
+        format: PixelFormat,
+    },
+    #[error(
+        "image preprocessing: frame has {len} bytes, {needed} needed for {height} rows of stride {stride}"
+    )]
+    FrameTooShort {
+        len: usize,
+        needed: usize,
+        height: usize,
+        stride: usize,
+    },
+    #[error(
+        "image preprocessing: output slice has {len} floats, expected 3 x {out_size} x {out_size} = {expected}"
+    )]
+    OutputLen {
+        len: usize,
+        out_size: usize,
+        expected: usize,
+    },
 }
 
 /// Preprocessing settings (part of a policy's config).
@@ -59,7 +87,11 @@ impl Default for ImagePreprocess {
 impl ImagePreprocess {
     /// CLIP's mean and std at the given input size.
     pub fn clip(out_size: usize) -> Self {
-        Self { out_size, mean: CLIP_MEAN, std: CLIP_STD }
+        Self {
+            out_size,
+            mean: CLIP_MEAN,
+            std: CLIP_STD,
+        }
     }
 
     /// Floats one preprocessed image takes: `3 * out_size * out_size`.
@@ -69,7 +101,11 @@ impl ImagePreprocess {
 
     /// A preprocessor for frames of one size, its sampling tables computed here. Keep one per camera:
     /// [`FramePreprocessor::run`] then allocates nothing.
-    pub fn for_frame(&self, width: usize, height: usize) -> Result<FramePreprocessor, PreprocessError> {
+    pub fn for_frame(
+        &self,
+        width: usize,
+        height: usize,
+    ) -> Result<FramePreprocessor, PreprocessError> {
         FramePreprocessor::new(self, width, height)
     }
 
@@ -85,7 +121,8 @@ impl ImagePreprocess {
         format: PixelFormat,
         out: &mut [f32],
     ) -> Result<(), PreprocessError> {
-        self.for_frame(width, height)?.run(frame, width, height, stride, format, out)
+        self.for_frame(width, height)?
+            .run(frame, width, height, stride, format, out)
     }
 }
 
@@ -104,7 +141,11 @@ impl Taps {
     /// computed as PyTorch's antialiased bilinear kernel does (in f32, its opmath for f32 images).
     fn new(input: usize, resized: usize, offset: usize, count: usize) -> Self {
         let scale = input as f32 / resized as f32;
-        let (support, inv_scale) = if scale >= 1.0 { (scale, 1.0 / scale) } else { (1.0, 1.0) };
+        let (support, inv_scale) = if scale >= 1.0 {
+            (scale, 1.0 / scale)
+        } else {
+            (1.0, 1.0)
+        };
         let triangle = |x: f32| (1.0 - x.abs()).max(0.0);
         let mut per_output: Vec<(usize, Vec<f32>)> = Vec::with_capacity(count);
         for o in offset..offset + count {
@@ -112,7 +153,9 @@ impl Taps {
             // `as` truncates toward zero like the C++ cast it mirrors.
             let lo = ((center - support + 0.5) as i64).max(0) as usize;
             let hi = ((center + support + 0.5) as i64).min(input as i64) as usize;
-            let mut w: Vec<f32> = (lo..hi).map(|j| triangle((j as f32 - center + 0.5) * inv_scale)).collect();
+            let mut w: Vec<f32> = (lo..hi)
+                .map(|j| triangle((j as f32 - center + 0.5) * inv_scale))
+                .collect();
             let total: f32 = w.iter().sum();
             if total != 0.0 {
                 w.iter_mut().for_each(|v| *v /= total);
@@ -123,7 +166,12 @@ impl Taps {
             let last = w.iter().rposition(|&v| v != 0.0).map_or(first, |p| p + 1);
             per_output.push((lo + first, w[first..last.max(first)].to_vec()));
         }
-        let max_len = per_output.iter().map(|(_, w)| w.len()).max().unwrap_or(0).max(1);
+        let max_len = per_output
+            .iter()
+            .map(|(_, w)| w.len())
+            .max()
+            .unwrap_or(0)
+            .max(1);
         let mut taps = Self {
             start: Vec::with_capacity(count),
             len: Vec::with_capacity(count),
@@ -139,7 +187,10 @@ impl Taps {
     }
 
     fn get(&self, o: usize) -> (usize, &[f32]) {
-        (self.start[o], &self.weights[o * self.max_len..o * self.max_len + self.len[o]])
+        (
+            self.start[o],
+            &self.weights[o * self.max_len..o * self.max_len + self.len[o]],
+        )
     }
 }
 
@@ -164,8 +215,16 @@ pub struct FramePreprocessor {
 }
 
 impl FramePreprocessor {
-    pub fn new(cfg: &ImagePreprocess, width: usize, height: usize) -> Result<Self, PreprocessError> {
-        for (what, v) in [("out_size", cfg.out_size), ("frame width", width), ("frame height", height)] {
+    pub fn new(
+        cfg: &ImagePreprocess,
+        width: usize,
+        height: usize,
+    ) -> Result<Self, PreprocessError> {
+        for (what, v) in [
+            ("out_size", cfg.out_size),
+            ("frame width", width),
+            ("frame height", height),
+        ] {
             if v == 0 {
                 return Err(PreprocessError::ZeroSize { what });
             }
@@ -234,15 +293,28 @@ impl FramePreprocessor {
         }
         let bpp = format.bytes_per_pixel();
         if stride < width * bpp {
-            return Err(PreprocessError::Stride { stride, width, format });
+            return Err(PreprocessError::Stride {
+                stride,
+                width,
+                format,
+            });
         }
         let needed = stride * (height - 1) + width * bpp;
         if frame.len() < needed {
-            return Err(PreprocessError::FrameTooShort { len: frame.len(), needed, height, stride });
+            return Err(PreprocessError::FrameTooShort {
+                len: frame.len(),
+                needed,
+                height,
+                stride,
+            });
         }
         let plane = self.out_size * self.out_size;
         if out.len() != 3 * plane {
-            return Err(PreprocessError::OutputLen { len: out.len(), out_size: self.out_size, expected: 3 * plane });
+            return Err(PreprocessError::OutputLen {
+                len: out.len(),
+                out_size: self.out_size,
+                expected: 3 * plane,
+            });
         }
         // Byte offset of R, G and B inside a pixel.
         let channel: [usize; 3] = match format {

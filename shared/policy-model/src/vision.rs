@@ -106,14 +106,14 @@ impl VisionConfig {
         if let Some((name, _)) = positive.iter().find(|(_, v)| *v == 0) {
             candle_core::bail!("vision config: {name} must be positive");
         }
-        if self.image_size % self.patch_size != 0 {
+        if !self.image_size.is_multiple_of(self.patch_size) {
             candle_core::bail!(
                 "vision config: image_size {} is not a multiple of patch_size {}",
                 self.image_size,
                 self.patch_size
             );
         }
-        if self.hidden_size % self.num_attention_heads != 0 {
+        if !self.hidden_size.is_multiple_of(self.num_attention_heads) {
             candle_core::bail!(
                 "vision config: hidden_size {} is not a multiple of num_attention_heads {}",
                 self.hidden_size,
@@ -121,7 +121,10 @@ impl VisionConfig {
             );
         }
         if !(self.layer_norm_eps.is_finite() && self.layer_norm_eps > 0.0) {
-            candle_core::bail!("vision config: layer_norm_eps {} must be positive", self.layer_norm_eps);
+            candle_core::bail!(
+                "vision config: layer_norm_eps {} must be positive",
+                self.layer_norm_eps
+            );
         }
         Ok(())
     }
@@ -134,10 +137,17 @@ pub fn expected_tensors(cfg: &VisionConfig) -> Vec<(String, Vec<usize>)> {
     let i = cfg.intermediate_size;
     let p = cfg.patch_size;
     let mut out: Vec<(String, Vec<usize>)> = Vec::new();
-    let mut push = |name: String, shape: Vec<usize>| out.push((format!("{VISION_PREFIX}.{name}"), shape));
+    let mut push =
+        |name: String, shape: Vec<usize>| out.push((format!("{VISION_PREFIX}.{name}"), shape));
     push("embeddings.class_embedding".into(), vec![h]);
-    push("embeddings.patch_embedding.weight".into(), vec![h, cfg.num_channels, p, p]);
-    push("embeddings.position_embedding.weight".into(), vec![cfg.num_positions(), h]);
+    push(
+        "embeddings.patch_embedding.weight".into(),
+        vec![h, cfg.num_channels, p, p],
+    );
+    push(
+        "embeddings.position_embedding.weight".into(),
+        vec![cfg.num_positions(), h],
+    );
     push("pre_layrnorm.weight".into(), vec![h]);
     push("pre_layrnorm.bias".into(), vec![h]);
     for l in 0..cfg.num_hidden_layers {
@@ -187,12 +197,19 @@ struct LayerNormParams {
 
 impl LayerNormParams {
     fn new(vb: VarBuilder, size: usize, eps: f64) -> Result<Self> {
-        Ok(Self { weight: vb.get(size, "weight")?, bias: vb.get(size, "bias")?, eps: eps as f32 })
+        Ok(Self {
+            weight: vb.get(size, "weight")?,
+            bias: vb.get(size, "bias")?,
+            eps: eps as f32,
+        })
     }
 }
 
 fn linear(vb: VarBuilder, in_dim: usize, out_dim: usize) -> Result<Linear> {
-    Ok(Linear::new(vb.get((out_dim, in_dim), "weight")?, Some(vb.get(out_dim, "bias")?)))
+    Ok(Linear::new(
+        vb.get((out_dim, in_dim), "weight")?,
+        Some(vb.get(out_dim, "bias")?),
+    ))
 }
 
 #[derive(Clone, Debug)]
@@ -211,8 +228,19 @@ impl Attention {
         let k = linear(vb.pp("k_proj"), h, h)?;
         let v = linear(vb.pp("v_proj"), h, h)?;
         let scale = (cfg.head_dim() as f64).powf(-0.5);
-        let bias = |l: &Linear| l.bias().cloned().ok_or_else(|| candle_core::Error::Msg("no bias".into()));
-        let weight = Tensor::cat(&[(q.weight() * scale)?, k.weight().clone(), v.weight().clone()], 0)?;
+        let bias = |l: &Linear| {
+            l.bias()
+                .cloned()
+                .ok_or_else(|| candle_core::Error::Msg("no bias".into()))
+        };
+        let weight = Tensor::cat(
+            &[
+                (q.weight() * scale)?,
+                k.weight().clone(),
+                v.weight().clone(),
+            ],
+            0,
+        )?;
         let b = Tensor::cat(&[(bias(&q)? * scale)?, bias(&k)?, bias(&v)?], 0)?;
         Ok(Self {
             qkv: Linear::new(weight, Some(b)),
@@ -236,7 +264,11 @@ impl Attention {
             .to_dtype(compute_dtype(dtype))?
             .contiguous()?;
         let q = qkv.i(0)?;
-        let (q, q_rows) = if cls_only { (q.narrow(2, 0, 1)?, 1) } else { (q, seq) };
+        let (q, q_rows) = if cls_only {
+            (q.narrow(2, 0, 1)?, 1)
+        } else {
+            (q, seq)
+        };
         let q = q.reshape((n * heads, q_rows, d))?;
         let k = qkv.i(1)?.reshape((n * heads, seq, d))?;
         let v = qkv.i(2)?.reshape((n * heads, seq, d))?;
@@ -283,16 +315,22 @@ impl EncoderLayer {
     /// `cls_only`: compute only what the CLS token's output needs (the last layer, whose other
     /// tokens are not pooled): keys and values of every token, the rest for the CLS row.
     fn forward(&self, xs: &Tensor, n: usize, seq: usize, cls_only: bool) -> Result<Tensor> {
-        let attn = self.attn.forward(&layer_norm(&self.layer_norm1, xs)?, n, seq, cls_only)?;
+        let attn = self
+            .attn
+            .forward(&layer_norm(&self.layer_norm1, xs)?, n, seq, cls_only)?;
         let residual = if cls_only {
-            xs.reshape((n, seq, xs.dim(1)?))?.i((.., 0, ..))?.contiguous()?
+            xs.reshape((n, seq, xs.dim(1)?))?
+                .i((.., 0, ..))?
+                .contiguous()?
         } else {
             xs.clone()
         };
         let xs = (attn + residual)?;
         let hidden = self.fc1.forward(&layer_norm(&self.layer_norm2, &xs)?)?;
         let hidden = match self.act {
-            VisionActivation::QuickGelu => (&hidden * candle_nn::ops::sigmoid(&(&hidden * 1.702)?)?)?,
+            VisionActivation::QuickGelu => {
+                (&hidden * candle_nn::ops::sigmoid(&(&hidden * 1.702)?)?)?
+            }
             VisionActivation::Gelu => hidden.gelu_erf()?,
         };
         self.fc2.forward(&hidden)? + xs
@@ -323,7 +361,9 @@ impl VisionEncoder {
         let (h, c, p) = (cfg.hidden_size, cfg.num_channels, cfg.patch_size);
         let emb = vb.pp("embeddings");
         let class_embedding = emb.get(h, "class_embedding")?;
-        let patch_weight = emb.get((h, c, p, p), "patch_embedding.weight")?.reshape((h, c * p * p))?;
+        let patch_weight = emb
+            .get((h, c, p, p), "patch_embedding.weight")?
+            .reshape((h, c * p * p))?;
         let positions = emb.get((cfg.num_positions(), h), "position_embedding.weight")?;
         let cls_token = (class_embedding.unsqueeze(0)? + positions.narrow(0, 0, 1)?)?;
         let patch_positions = positions.narrow(0, 1, cfg.num_positions() - 1)?;

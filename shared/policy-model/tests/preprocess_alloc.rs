@@ -32,7 +32,11 @@ fn allocations() -> usize {
 
 #[test]
 fn run_allocates_nothing() {
-    for (w, h, format) in [(224, 224, PixelFormat::Rgb8), (640, 480, PixelFormat::Bgr8), (160, 120, PixelFormat::Gray8)] {
+    for (w, h, format) in [
+        (224, 224, PixelFormat::Rgb8),
+        (640, 480, PixelFormat::Bgr8),
+        (160, 120, PixelFormat::Gray8),
+    ] {
         let pre = ImagePreprocess::default();
         let p = pre.for_frame(w, h).unwrap();
         let stride = w * format.bytes_per_pixel();

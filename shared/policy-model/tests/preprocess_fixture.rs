@@ -9,9 +9,12 @@ use policy_model::preprocess::{CLIP_MEAN, CLIP_STD, ImagePreprocess, PreprocessE
 use station_msgs::PixelFormat;
 
 fn fixture(name: &str) -> HashMap<String, Tensor> {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tools/reference/fixtures/clip").join(name);
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../tools/reference/fixtures/clip")
+        .join(name);
     // A missing fixture is a broken checkout: panicking with the path is the useful failure.
-    candle_core::safetensors::load(&path, &Device::Cpu).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+    candle_core::safetensors::load(&path, &Device::Cpu)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
 /// (HWC RGB bytes, width, height) of a fixture frame.
@@ -22,20 +25,30 @@ fn frame(name: &str) -> (Vec<u8>, usize, usize) {
 }
 
 fn reference(key: &str) -> Vec<f32> {
-    fixture("preprocessed.safetensors")[key].flatten_all().unwrap().to_vec1::<f32>().unwrap()
+    fixture("preprocessed.safetensors")[key]
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap()
 }
 
 fn run(name: &str, out_size: usize, format: PixelFormat, bytes: &[u8], stride: usize) -> Vec<f32> {
     let (_, w, h) = frame(name);
     let pre = ImagePreprocess::clip(out_size);
     let mut out = vec![f32::NAN; pre.output_len()];
-    pre.for_frame(w, h).unwrap().run(bytes, w, h, stride, format, &mut out).unwrap();
+    pre.for_frame(w, h)
+        .unwrap()
+        .run(bytes, w, h, stride, format, &mut out)
+        .unwrap();
     out
 }
 
 fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
     assert_eq!(a.len(), b.len());
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
 }
 
 #[test]
@@ -43,9 +56,9 @@ fn matches_the_reference_for_every_fixture() {
     for (name, out_size) in [
         ("a_224x224", 224),
         ("b_224x224", 224),
-        ("small_160x120", 224),    // enlarge 120 -> 224 (298 wide), crop columns
-        ("small_160x120", 64),     // shrink with antialiasing, crop offset 10.5 rounds to even
-        ("portrait_120x160", 64),  // crop rows
+        ("small_160x120", 224), // enlarge 120 -> 224 (298 wide), crop columns
+        ("small_160x120", 64),  // shrink with antialiasing, crop offset 10.5 rounds to even
+        ("portrait_120x160", 64), // crop rows
     ] {
         let (bytes, w, _) = frame(name);
         let got = run(name, out_size, PixelFormat::Rgb8, &bytes, 3 * w);
@@ -71,7 +84,11 @@ fn a_frame_at_the_model_size_is_only_normalised() {
 
 #[test]
 fn bgr_with_padded_rows_equals_rgb() {
-    for (name, out_size) in [("small_160x120", 224), ("small_160x120", 64), ("a_224x224", 224)] {
+    for (name, out_size) in [
+        ("small_160x120", 224),
+        ("small_160x120", 64),
+        ("a_224x224", 224),
+    ] {
         let (rgb, w, h) = frame(name);
         let stride = 3 * w + 13;
         let mut bgr = vec![0xAB; stride * h];
@@ -99,9 +116,11 @@ fn gray_equals_rgb_with_equal_channels() {
     for out_size in [224, 64] {
         let pre = ImagePreprocess::clip(out_size);
         let mut from_gray = vec![0.0; pre.output_len()];
-        pre.preprocess(&gray, w, h, w, PixelFormat::Gray8, &mut from_gray).unwrap();
+        pre.preprocess(&gray, w, h, w, PixelFormat::Gray8, &mut from_gray)
+            .unwrap();
         let mut from_rgb = vec![0.0; pre.output_len()];
-        pre.preprocess(&grey_rgb, w, h, 3 * w, PixelFormat::Rgb8, &mut from_rgb).unwrap();
+        pre.preprocess(&grey_rgb, w, h, 3 * w, PixelFormat::Rgb8, &mut from_rgb)
+            .unwrap();
         assert_eq!(from_gray, from_rgb);
     }
 }
@@ -114,9 +133,17 @@ fn bad_frames_and_buffers_are_refused() {
     let mut out = vec![0.0; pre.output_len()];
     assert_eq!(
         p.run(&frame, 160, 121, 480, PixelFormat::Rgb8, &mut out),
-        Err(PreprocessError::FrameSize { width: 160, height: 121, expected_width: 160, expected_height: 120 })
+        Err(PreprocessError::FrameSize {
+            width: 160,
+            height: 121,
+            expected_width: 160,
+            expected_height: 120
+        })
     );
-    assert!(matches!(p.run(&frame, 160, 120, 479, PixelFormat::Rgb8, &mut out), Err(PreprocessError::Stride { .. })));
+    assert!(matches!(
+        p.run(&frame, 160, 120, 479, PixelFormat::Rgb8, &mut out),
+        Err(PreprocessError::Stride { .. })
+    ));
     assert!(matches!(
         p.run(&frame[1..], 160, 120, 480, PixelFormat::Rgb8, &mut out),
         Err(PreprocessError::FrameTooShort { needed: 57600, .. })
@@ -125,7 +152,18 @@ fn bad_frames_and_buffers_are_refused() {
         p.run(&frame, 160, 120, 480, PixelFormat::Rgb8, &mut out[1..]),
         Err(PreprocessError::OutputLen { .. })
     ));
-    assert!(matches!(pre.for_frame(0, 120), Err(PreprocessError::ZeroSize { .. })));
+    assert!(matches!(
+        pre.for_frame(0, 120),
+        Err(PreprocessError::ZeroSize { .. })
+    ));
     // A gray frame of the same size is a third as long: fine.
-    p.run(&frame[..160 * 120], 160, 120, 160, PixelFormat::Gray8, &mut out).unwrap();
+    p.run(
+        &frame[..160 * 120],
+        160,
+        120,
+        160,
+        PixelFormat::Gray8,
+        &mut out,
+    )
+    .unwrap();
 }

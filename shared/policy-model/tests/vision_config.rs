@@ -30,7 +30,9 @@ fn vit_b16_builds_from_a_random_varmap_with_its_parameter_count() {
     let listed = expected_tensors(&cfg);
     assert_eq!(listed.len(), vars.len());
     for (name, shape) in &listed {
-        let var = vars.get(name).unwrap_or_else(|| panic!("{name} listed but not read"));
+        let var = vars
+            .get(name)
+            .unwrap_or_else(|| panic!("{name} listed but not read"));
         assert_eq!(var.dims(), shape.as_slice(), "{name}");
     }
 }
@@ -54,18 +56,43 @@ fn reads_a_hugging_face_vision_config() {
     }"#;
     let cfg: VisionConfig = serde_json::from_str(json).unwrap();
     assert_eq!(cfg, VisionConfig::vit_b16());
-    let back = serde_json::to_value(VisionConfig { hidden_act: VisionActivation::Gelu, ..cfg }).unwrap();
+    let back = serde_json::to_value(VisionConfig {
+        hidden_act: VisionActivation::Gelu,
+        ..cfg
+    })
+    .unwrap();
     assert_eq!(back["hidden_act"], "gelu");
     assert!(serde_json::from_str::<VisionConfig>(&json.replace("quick_gelu", "relu")).is_err());
 }
 
 #[test]
 fn sizes_that_cannot_be_built_are_refused() {
-    let bad_heads = VisionConfig { num_attention_heads: 5, ..VisionConfig::tiny() };
-    assert!(bad_heads.validate().unwrap_err().to_string().contains("num_attention_heads"));
-    let bad_patch = VisionConfig { image_size: 200, ..VisionConfig::tiny() };
-    assert!(bad_patch.validate().unwrap_err().to_string().contains("patch_size"));
-    let zero = VisionConfig { num_hidden_layers: 0, ..VisionConfig::tiny() };
+    let bad_heads = VisionConfig {
+        num_attention_heads: 5,
+        ..VisionConfig::tiny()
+    };
+    assert!(
+        bad_heads
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("num_attention_heads")
+    );
+    let bad_patch = VisionConfig {
+        image_size: 200,
+        ..VisionConfig::tiny()
+    };
+    assert!(
+        bad_patch
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("patch_size")
+    );
+    let zero = VisionConfig {
+        num_hidden_layers: 0,
+        ..VisionConfig::tiny()
+    };
     assert!(zero.validate().is_err());
     let vb = VarBuilder::zeros(DType::F32, &Device::Cpu);
     assert!(VisionEncoder::new(vb, &bad_heads).is_err());

@@ -9,34 +9,58 @@ use candle_nn::VarBuilder;
 use policy_model::vision::{VisionActivation, VisionConfig, VisionEncoder, expected_tensors};
 
 fn fixture(name: &str) -> HashMap<String, Tensor> {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tools/reference/fixtures/clip").join(name);
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../tools/reference/fixtures/clip")
+        .join(name);
     // A missing fixture is a broken checkout: panicking with the path is the useful failure.
-    candle_core::safetensors::load(&path, &Device::Cpu).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+    candle_core::safetensors::load(&path, &Device::Cpu)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
 /// The batch the reference embedded: [a@224, b@224, small@224].
 fn pixels() -> Tensor {
     let pre = fixture("preprocessed.safetensors");
-    let imgs: Vec<&Tensor> =
-        ["a_224x224@224", "b_224x224@224", "small_160x120@224"].iter().map(|k| &pre[*k]).collect();
+    let imgs: Vec<&Tensor> = ["a_224x224@224", "b_224x224@224", "small_160x120@224"]
+        .iter()
+        .map(|k| &pre[*k])
+        .collect();
     Tensor::stack(&imgs, 0).unwrap()
 }
 
-fn encoder(weights: HashMap<String, Tensor>, cfg: &VisionConfig, dtype: DType) -> candle_core::Result<VisionEncoder> {
+fn encoder(
+    weights: HashMap<String, Tensor>,
+    cfg: &VisionConfig,
+    dtype: DType,
+) -> candle_core::Result<VisionEncoder> {
     VisionEncoder::new(VarBuilder::from_tensors(weights, dtype, &Device::Cpu), cfg)
 }
 
 fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
     let a = a.to_dtype(DType::F32).unwrap();
     let b = b.to_dtype(DType::F32).unwrap();
-    (a - b).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap()
+    (a - b)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .max(0)
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap()
 }
 
 #[test]
 fn pooled_embedding_matches_transformers_in_f32() {
     let expected = fixture("embeddings.safetensors");
-    for (act, key) in [(VisionActivation::QuickGelu, "pooled_quick_gelu"), (VisionActivation::Gelu, "pooled_gelu")] {
-        let cfg = VisionConfig { hidden_act: act, ..VisionConfig::tiny() };
+    for (act, key) in [
+        (VisionActivation::QuickGelu, "pooled_quick_gelu"),
+        (VisionActivation::Gelu, "pooled_gelu"),
+    ] {
+        let cfg = VisionConfig {
+            hidden_act: act,
+            ..VisionConfig::tiny()
+        };
         let enc = encoder(fixture("weights.safetensors"), &cfg, DType::F32).unwrap();
         let got = enc.forward(&pixels()).unwrap();
         assert_eq!(got.dims(), &[3, 64]);
@@ -50,7 +74,12 @@ fn pooled_embedding_matches_transformers_in_f32() {
 
 #[test]
 fn one_image_equals_its_row_of_the_batch() {
-    let enc = encoder(fixture("weights.safetensors"), &VisionConfig::tiny(), DType::F32).unwrap();
+    let enc = encoder(
+        fixture("weights.safetensors"),
+        &VisionConfig::tiny(),
+        DType::F32,
+    )
+    .unwrap();
     let batch = enc.forward(&pixels()).unwrap();
     let single = enc.forward(&pixels().narrow(0, 2, 1).unwrap()).unwrap();
     assert!(max_abs_diff(&single, &batch.narrow(0, 2, 1).unwrap()) < 1e-5);
@@ -76,7 +105,9 @@ fn expected_tensors_is_the_file_layout() {
     let listed = expected_tensors(&VisionConfig::tiny());
     assert_eq!(listed.len(), file.len());
     for (name, shape) in &listed {
-        let t = file.get(name).unwrap_or_else(|| panic!("{name} listed but not in the file"));
+        let t = file
+            .get(name)
+            .unwrap_or_else(|| panic!("{name} listed but not in the file"));
         assert_eq!(t.dims(), shape.as_slice(), "{name}");
     }
 }
@@ -90,7 +121,9 @@ fn a_missing_tensor_is_named() {
     ] {
         let mut weights = fixture("weights.safetensors");
         weights.remove(name);
-        let err = encoder(weights, &VisionConfig::tiny(), DType::F32).unwrap_err().to_string();
+        let err = encoder(weights, &VisionConfig::tiny(), DType::F32)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains(name), "error `{err}` does not name {name}");
     }
 }
@@ -98,20 +131,39 @@ fn a_missing_tensor_is_named() {
 #[test]
 fn a_misshaped_tensor_is_named() {
     for (name, shape) in [
-        ("vision_model.embeddings.position_embedding.weight", vec![196, 64]),
-        ("vision_model.encoder.layers.0.mlp.fc1.weight", vec![64, 128]),
-        ("vision_model.encoder.layers.1.self_attn.q_proj.weight", vec![64, 65]),
+        (
+            "vision_model.embeddings.position_embedding.weight",
+            vec![196, 64],
+        ),
+        (
+            "vision_model.encoder.layers.0.mlp.fc1.weight",
+            vec![64, 128],
+        ),
+        (
+            "vision_model.encoder.layers.1.self_attn.q_proj.weight",
+            vec![64, 65],
+        ),
     ] {
         let mut weights = fixture("weights.safetensors");
-        weights.insert(name.to_string(), Tensor::zeros(shape, DType::F32, &Device::Cpu).unwrap());
-        let err = encoder(weights, &VisionConfig::tiny(), DType::F32).unwrap_err().to_string();
+        weights.insert(
+            name.to_string(),
+            Tensor::zeros(shape, DType::F32, &Device::Cpu).unwrap(),
+        );
+        let err = encoder(weights, &VisionConfig::tiny(), DType::F32)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains(name), "error `{err}` does not name {name}");
     }
 }
 
 #[test]
 fn pixels_of_the_wrong_size_are_refused() {
-    let enc = encoder(fixture("weights.safetensors"), &VisionConfig::tiny(), DType::F32).unwrap();
+    let enc = encoder(
+        fixture("weights.safetensors"),
+        &VisionConfig::tiny(),
+        DType::F32,
+    )
+    .unwrap();
     let wrong = Tensor::zeros((1, 3, 160, 224), DType::F32, &Device::Cpu).unwrap();
     let err = enc.forward(&wrong).unwrap_err().to_string();
     assert!(err.contains("[1, 3, 160, 224]"), "{err}");
