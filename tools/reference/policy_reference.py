@@ -65,7 +65,7 @@ PROJ_VISION = dict(
     image_size=32, patch_size=16, hidden_size=16, num_hidden_layers=1, num_attention_heads=2,
     intermediate_size=32, layer_norm_eps=1e-5, hidden_act="quick_gelu", num_channels=3,
 )
-PROJ_UNET = dict(down_dims=[8, 16], kernel_size=5, n_groups=8, diffusion_step_embed_dim=16)
+PROJ_UNET = dict(down_dims=[16, 32], kernel_size=5, n_groups=8, diffusion_step_embed_dim=32)
 
 
 def station_ranges() -> dict:

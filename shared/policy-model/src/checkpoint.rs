@@ -170,7 +170,7 @@ impl Checkpoint {
         Ok(None)
     }
 
-    /// A short hash of the weight file(s) (64-bit FNV-1a, 12 hex digits).
+    /// A short hash of the weight file(s) (64-bit FNV-1a over words, 12 hex digits).
     pub fn weights_hash(&self) -> Result<String, PolicyError> {
         let mut h = Fnv1a::new();
         h.file(&self.weights_path)?;
@@ -252,6 +252,8 @@ pub fn validate_tensors(
     Ok(())
 }
 
+const FNV_PRIME: u64 = 0x0000_0100_0000_01b3;
+
 struct Fnv1a(u64);
 
 impl Fnv1a {
@@ -261,18 +263,40 @@ impl Fnv1a {
     fn update(&mut self, bytes: &[u8]) {
         for &b in bytes {
             self.0 ^= b as u64;
-            self.0 = self.0.wrapping_mul(0x0000_0100_0000_01b3);
+            self.0 = self.0.wrapping_mul(FNV_PRIME);
         }
+    }
+    /// FNV-1a over 8-byte little-endian words (then the tail bytewise): a weights file of
+    /// hundreds of MB is hashed at memory speed.
+    fn update_words(&mut self, bytes: &[u8]) {
+        let mut words = bytes.chunks_exact(8);
+        for w in &mut words {
+            // chunks_exact(8) yields 8-byte slices.
+            self.0 ^= u64::from_le_bytes(w.try_into().expect("8 bytes"));
+            self.0 = self.0.wrapping_mul(FNV_PRIME);
+        }
+        self.update(words.remainder());
     }
     fn file(&mut self, path: &Path) -> Result<(), PolicyError> {
         let mut f = std::fs::File::open(path).map_err(|e| PolicyError::io(path, e))?;
         let mut buf = vec![0u8; 1 << 20];
         loop {
-            let n = f.read(&mut buf).map_err(|e| PolicyError::io(path, e))?;
-            if n == 0 {
+            // Fill the buffer completely so that word boundaries do not depend on how the reads
+            // happen to split the file.
+            let mut n = 0;
+            while n < buf.len() {
+                match f
+                    .read(&mut buf[n..])
+                    .map_err(|e| PolicyError::io(path, e))?
+                {
+                    0 => break,
+                    k => n += k,
+                }
+            }
+            self.update_words(&buf[..n]);
+            if n < buf.len() {
                 return Ok(());
             }
-            self.update(&buf[..n]);
         }
     }
 }

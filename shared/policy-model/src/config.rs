@@ -248,7 +248,7 @@ impl PolicyConfig {
                 return Err(err(field, "must be at least 1"));
             }
         }
-        if v.image_size % v.patch_size != 0 {
+        if !v.image_size.is_multiple_of(v.patch_size) {
             return Err(err(
                 "vision.image_size",
                 format!(
@@ -257,7 +257,7 @@ impl PolicyConfig {
                 ),
             ));
         }
-        if v.hidden_size % v.num_attention_heads != 0 {
+        if !v.hidden_size.is_multiple_of(v.num_attention_heads) {
             return Err(err(
                 "vision.hidden_size",
                 format!(
@@ -290,7 +290,7 @@ impl PolicyConfig {
             return Err(err("unet.n_groups", "must be at least 1"));
         }
         for (i, &d) in u.down_dims.iter().enumerate() {
-            if d == 0 || d % u.n_groups != 0 {
+            if d == 0 || !d.is_multiple_of(u.n_groups) {
                 return Err(err(
                     format!("unet.down_dims[{i}]"),
                     format!(
@@ -300,13 +300,13 @@ impl PolicyConfig {
                 ));
             }
         }
-        if u.kernel_size % 2 == 0 {
+        if u.kernel_size.is_multiple_of(2) {
             return Err(err(
                 "unet.kernel_size",
                 format!("{} must be odd", u.kernel_size),
             ));
         }
-        if u.diffusion_step_embed_dim < 4 || u.diffusion_step_embed_dim % 2 != 0 {
+        if u.diffusion_step_embed_dim < 4 || !u.diffusion_step_embed_dim.is_multiple_of(2) {
             return Err(err(
                 "unet.diffusion_step_embed_dim",
                 format!("{} must be even and at least 4", u.diffusion_step_embed_dim),
@@ -314,7 +314,7 @@ impl PolicyConfig {
         }
         // Every down level but the last halves the length and the up path doubles it back.
         let factor = 1usize << (u.down_dims.len() - 1);
-        if self.action_horizon % factor != 0 {
+        if !self.action_horizon.is_multiple_of(factor) {
             return Err(err(
                 "action_horizon",
                 format!(

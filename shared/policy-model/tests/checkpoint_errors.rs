@@ -54,6 +54,9 @@ impl Drop for Copy {
     }
 }
 
+/// Changes one field of a JSON file.
+type Edit = Box<dyn Fn(&mut serde_json::Value)>;
+
 fn assert_mentions(err: &PolicyError, parts: &[&str]) {
     let msg = err.to_string();
     for p in parts {
@@ -110,7 +113,7 @@ fn bad_json_names_file_line_and_column() {
 
 #[test]
 fn wrong_config_fields_are_named() {
-    let cases: Vec<(&str, Box<dyn Fn(&mut serde_json::Value)>, &str)> = vec![
+    let cases: Vec<(&str, Edit, &str)> = vec![
         (
             "action-dim",
             Box::new(|v| v["action_dim"] = 24.into()),
@@ -278,7 +281,7 @@ fn nan_weights_refused_by_warm_up_and_found_by_scan() {
 
 #[test]
 fn bad_normalization_fields_are_named() {
-    let cases: Vec<(&str, Box<dyn Fn(&mut serde_json::Value)>, &str)> = vec![
+    let cases: Vec<(&str, Edit, &str)> = vec![
         (
             "short",
             Box::new(|v| {

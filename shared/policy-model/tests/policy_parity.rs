@@ -57,6 +57,7 @@ fn check_case(dir: &Path, io: &str) -> DiffusionPolicy {
         .reshape((cfg.obs_horizon, cfg.cameras.len(), cfg.vision.hidden_size))
         .unwrap();
     let e = max_abs_diff(&emb, &io["embeddings"]);
+    eprintln!("{}: embeddings max abs difference {e:e}", dir.display());
     assert!(e < 1e-4, "embeddings differ by {e}");
     let gc = policy.global_cond(&emb, &io["state"]).unwrap();
     let e = max_abs_diff(&gc, &io["global_cond"]);
@@ -64,6 +65,7 @@ fn check_case(dir: &Path, io: &str) -> DiffusionPolicy {
     let actions = policy.sample(&emb, &io["state"], &io["noise"]).unwrap();
     assert_eq!(actions.dims(), [cfg.action_horizon, cfg.action_dim]);
     let e = max_abs_diff(&actions, &io["actions"]);
+    eprintln!("{}: action chunk max abs difference {e:e}", dir.display());
     assert!(e < 1e-4, "action chunk differs by {e}");
     // `infer` is the same pipeline in one call.
     let again = policy.infer(&px, &io["state"], &io["noise"]).unwrap();
