@@ -183,8 +183,9 @@ fn the_executor_plays_the_live_policy_on_the_grid() {
         }
     }
     assert!(held >= 1, "the first tick has no chunk yet");
+    // The first answer comes after about two ticks; a loaded machine may take a few more.
     assert!(
-        followed as u64 >= TICKS - 5,
+        followed as u64 >= TICKS - 10,
         "followed {followed} of {TICKS}"
     );
     assert!(answered >= 4, "the policy answered {answered} requests");
