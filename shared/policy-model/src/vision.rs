@@ -3,13 +3,19 @@
 //!
 //! Written here rather than taken from `candle_transformers::models::clip`, which fixes the
 //! LayerNorm epsilon and the activation, silently puts a random `class_embedding` in place of a
-//! missing one, and projects q, k and v with three matmuls. This one reads the same tensors and:
+//! missing one, projects q, k and v with three matmuls, and whose patch convolution has no bf16
+//! kernel on CPU ("unsupported dtype BF16 for op matmul"). This one reads the same tensors and:
 //! - projects q, k and v with one fused matmul, the attention scale folded into the q rows (exact
 //!   for the usual head sizes, whose scale is a power of two);
 //! - embeds patches with one matmul over the unfolded image (the stride-p convolution it is);
 //! - keeps the residual stream as a `[N * tokens, hidden]` matrix, so every Linear is one matmul;
+//! - in the last layer computes only the CLS row past the key/value projection (nothing else is
+//!   pooled);
 //! - in bf16/f16 runs the weights' matmuls in that dtype and attention (scores, softmax, weighted
 //!   sum) in f32; LayerNorm always accumulates in f32.
+//!
+//! candle's fused LayerNorm and softmax kernels have no backward pass: a graph that tracks
+//! gradients (training from a `VarMap`) takes their composed forms instead.
 
 use candle_core::{D, DType, IndexOp, Module, Result, Tensor};
 use candle_nn::{Linear, VarBuilder};

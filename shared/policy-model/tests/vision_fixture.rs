@@ -89,7 +89,7 @@ fn one_image_equals_its_row_of_the_batch() {
 fn half_precision_weights_stay_close_to_f32() {
     let expected = &fixture("embeddings.safetensors")["pooled_quick_gelu"];
     // Outputs are LayerNorm'd (order 1); bf16 keeps 8 mantissa bits, f16 11.
-    for (dtype, tol) in [(DType::BF16, 0.15), (DType::F16, 0.02)] {
+    for (dtype, tol) in [(DType::BF16, 0.06), (DType::F16, 0.01)] {
         let enc = encoder(fixture("weights.safetensors"), &VisionConfig::tiny(), dtype).unwrap();
         assert_eq!(enc.dtype(), dtype);
         let got = enc.forward(&pixels()).unwrap();
