@@ -145,3 +145,25 @@ fn wrong_input_shapes_name_the_input() {
     let err = policy.encode_images(&small).unwrap_err().to_string();
     assert!(err.contains("pixels") && err.contains("224"), "{err}");
 }
+
+#[test]
+fn half_precision_weights_follow_f32() {
+    // Weights and activations in f16/bf16 (norms and softmax in f32): the chunk stays near the
+    // f32 reference. Measured 0.046 (f16) and 0.11 (bf16, 8 mantissa bits through 16 DDIM steps)
+    // at most, on entries of range up to 1.6; a wrong weight or layout is off by about 1.
+    let dir = repo().join("configs/policies/tiny-untrained");
+    let io = fixture("tiny_io.safetensors");
+    for (dtype, bound) in [(DType::F16, 0.1), (DType::BF16, 0.25)] {
+        let policy = DiffusionPolicy::load(&dir, &Device::Cpu, dtype).unwrap();
+        let px = pixels(&io["frames"], policy.config());
+        let actions = policy.infer(&px, &io["state"], &io["noise"]).unwrap();
+        assert_eq!(
+            actions.dtype(),
+            DType::F32,
+            "chunks are de-normalised in f32"
+        );
+        let e = max_abs_diff(&actions, &io["actions"]);
+        eprintln!("{dtype:?}: action chunk max abs difference {e:e}");
+        assert!(e < bound, "{dtype:?} chunk differs by {e}");
+    }
+}
