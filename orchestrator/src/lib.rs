@@ -1,10 +1,12 @@
 //! The orchestrator: starts every service of a station file as its own process, watches each
 //! (process exit, iceoryx2 node liveness, heartbeat), restarts by policy, cleans what dead
-//! processes leave in shared memory, and stops everything in reverse order.
+//! processes leave in shared memory, stops everything in reverse order, and hot-swaps the policy
+//! (`swap`).
 
 pub mod down;
 pub mod status;
 pub mod supervisor;
+pub mod swap;
 
 use anyhow::Context;
 use station_config::Station;

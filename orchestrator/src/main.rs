@@ -1,7 +1,8 @@
-//! `orchestrator up|down|status [station.toml]`: runs, stops and shows a station.
+//! `orchestrator up|down|status [station.toml]`: runs, stops and shows a station;
+//! `orchestrator swap <service> <checkpoint>` hot-swaps its policy.
 
 use clap::{Parser, Subcommand};
-use orchestrator::{down, status, supervisor};
+use orchestrator::{down, status, supervisor, swap};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -39,6 +40,24 @@ enum Command {
         #[arg(long, default_value_t = 1.0)]
         window: f64,
     },
+    /// Hot-swap a policy service to another checkpoint without stopping control: start a new
+    /// instance beside the live one, wait until it is ready (and compare it in shadow), switch the
+    /// executor at a chunk boundary, stop the old one. On any failure the old one stays live.
+    Swap {
+        /// The policy service (one with a `[service.policy]` table).
+        service: String,
+        /// The checkpoint directory (relative to the current directory).
+        checkpoint: PathBuf,
+        /// Compare this many pairs of chunks (same request) of both instances before switching,
+        /// and print their divergence.
+        #[arg(long, default_value_t = 0)]
+        shadow: u32,
+        /// Limit of each wait: ready, shadow, executor switch (default: the station's ready timeout).
+        #[arg(long)]
+        timeout_s: Option<f64>,
+        #[arg(long, default_value = "configs/station.toml")]
+        station: PathBuf,
+    },
 }
 
 fn main() -> ExitCode {
@@ -56,6 +75,24 @@ fn main() -> ExitCode {
             topics: true,
             window,
         } => status::print_topics(&station, window),
+        Command::Swap {
+            service,
+            checkpoint,
+            shadow,
+            timeout_s,
+            station,
+        } => match timeout_s.map(std::time::Duration::try_from_secs_f64) {
+            Some(Err(_)) => Err(anyhow::anyhow!(
+                "--timeout-s must be a positive number of seconds"
+            )),
+            timeout => swap::swap(&swap::SwapArgs {
+                station,
+                service,
+                checkpoint,
+                shadow_pairs: shadow,
+                timeout: timeout.and_then(Result::ok),
+            }),
+        },
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

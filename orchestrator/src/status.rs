@@ -5,7 +5,7 @@ use crate::{human_bytes, human_ns, load_station, with_cli_node};
 use anyhow::bail;
 use station_config::Station;
 use station_ipc::Ipc;
-use station_msgs::{OrchestratorStatus, Stamped, SupervisedState, monotonic_ns};
+use station_msgs::{OrchestratorStatus, Stamped, SupervisedState, SwapPhase, monotonic_ns};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -86,6 +86,30 @@ pub fn format_status(status: &OrchestratorStatus, now_ns: u64) -> String {
             human_bytes(s.shm_mapped_bytes),
             s.last_error
         );
+    }
+    let p = &status.policy;
+    if !p.service.as_str().is_empty() {
+        out += &format!(
+            "live policy: {} instance {} (pid {}) checkpoint {}\n",
+            p.service,
+            p.live_instance,
+            if p.live_pid > 0 {
+                p.live_pid.to_string()
+            } else {
+                "-".into()
+            },
+            p.checkpoint
+        );
+        if let Some(phase) = SwapPhase::from_code(p.swap_phase).filter(|&s| s != SwapPhase::Idle) {
+            out += &format!(
+                "swap in progress: {} instance {} (pid {}) checkpoint {}: {}\n",
+                p.service,
+                p.swap_instance,
+                p.swap_pid,
+                p.swap_checkpoint,
+                phase.label()
+            );
+        }
     }
     out
 }

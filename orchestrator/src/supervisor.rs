@@ -4,7 +4,13 @@
 //! (a restart is scheduled) or `Failed` (policy says no, or the restart cap is reached). A service
 //! is launched once all its dependencies are `Ready`, so the start order follows the file's
 //! dependency graph and every service is watched from the moment it exists.
+//!
+//! A service with a `[service.policy]` table runs as instance N (`--checkpoint <dir> --instance
+//! <N>`, node and heartbeat `service#N`, see [`station_service::process_name`]); a restart keeps its
+//! checkpoint and instance. `orchestrator swap` starts instance N+1 beside it; the swap is a state
+//! machine ticked from the supervision loop (see [`Swap`]), so supervision never waits on it.
 
+use crate::swap::{ShadowPairs, check_checkpoint};
 use crate::{ORCHESTRATOR_NODE, human_ns, ipc_settings, load_station};
 use anyhow::{Context, bail};
 use nix::sys::signal::{Signal, kill};
@@ -13,13 +19,17 @@ use station_config::{RestartPolicy, ServiceSpec, Station};
 use station_ipc::resources::{self, list_nodes, remove_dead_nodes};
 use station_ipc::{Ipc, Publisher, Subscriber, shutdown};
 use station_msgs::{
-    Heartbeat, MAX_SERVICES, OrchestratorStatus, ServiceState, ServiceStatus, SupervisedState,
-    monotonic_ns,
+    ActionChunk, ExecutorControl, ExecutorMode, ExecutorStatus, FixedStr, Heartbeat, MAX_SERVICES,
+    OrchestratorStatus, PolicyStatus, ServiceState, ServiceStatus, SupervisedState, SwapOutcome,
+    SwapPhase, SwapProgress, SwapRequest, monotonic_ns,
 };
+use station_service::{process_name, split_process_name};
+use std::collections::VecDeque;
 use std::io::{BufRead, BufReader};
 use std::os::unix::process::{CommandExt, ExitStatusExt};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 const LOOP_PERIOD: Duration = Duration::from_millis(10);
@@ -33,6 +43,12 @@ struct Supervised {
     state: SupervisedState,
     child: Option<Child>,
     pid: u32,
+    /// Which instance the process is (1 unless a swap replaced it); kept across restarts.
+    instance: u64,
+    /// A policy service's current checkpoint; kept across restarts.
+    checkpoint: Option<PathBuf>,
+    /// The process's last lines on stderr, to say why it died.
+    stderr_tail: StderrTail,
     started: Option<Instant>,
     started_ns: u64,
     /// Restarts so far (shown in status).
@@ -89,6 +105,9 @@ pub fn up(station_path: &Path) -> anyhow::Result<()> {
             state: SupervisedState::Pending,
             child: None,
             pid: 0,
+            instance: 1,
+            checkpoint: spec.policy.as_ref().map(|p| p.checkpoint.clone()),
+            stderr_tail: StderrTail::default(),
             started: None,
             started_ns: 0,
             restarts: 0,
@@ -109,7 +128,16 @@ pub fn up(station_path: &Path) -> anyhow::Result<()> {
         station.path.display()
     );
 
+    let policy = services.iter().position(|s| s.spec.policy.is_some());
+    let control_pub = match policy {
+        Some(_) => Some(ipc.publisher(&station_msgs::executor_control())?),
+        None => None,
+    };
+    let swap_requests = ipc.subscriber(&station_msgs::swap_request())?;
+    let swap_progress = ipc.publisher(&station_msgs::swap_progress())?;
+
     let mut sup = Supervisor {
+        ipc: &ipc,
         station,
         config,
         services,
@@ -118,8 +146,20 @@ pub fn up(station_path: &Path) -> anyhow::Result<()> {
         started_ns: monotonic_ns(),
         status_seq: 0,
         shm_total: 0,
+        policy,
+        control_pub,
+        control: ExecutorControl::default(),
+        live_instance: 1,
+        highest_instance: 1,
+        swap: None,
+        swap_requests,
+        swap_progress,
+        progress_seq: 0,
     };
+    // Before the executor starts: it must know from its first chunk on whose chunks to play.
+    sup.publish_live_instance();
     let exit = sup.run();
+    sup.abort_swap("the orchestrator is stopping");
     sup.stop_all();
     sup.publish_status();
     let Supervisor {
@@ -127,9 +167,12 @@ pub fn up(station_path: &Path) -> anyhow::Result<()> {
         config,
         status_pub,
         services,
+        control_pub,
+        swap_requests,
+        swap_progress,
         ..
     } = sup;
-    drop(status_pub);
+    drop((status_pub, control_pub, swap_requests, swap_progress));
     drop(services);
     drop(ipc);
     finish_clean(&station, &config);
@@ -161,7 +204,10 @@ fn prepare_clean_slate(
     // them the stop timeout to go, then make sure.
     let leftovers: Vec<i32> = nodes
         .iter()
-        .filter(|n| n.alive && station.service(&n.name).is_some())
+        .filter(|n| {
+            n.alive
+                && split_process_name(&n.name).is_some_and(|(s, _)| station.service(s).is_some())
+        })
         .filter_map(|n| n.pid)
         .collect();
     if !leftovers.is_empty() {
@@ -228,7 +274,8 @@ fn process_alive(pid: i32) -> bool {
     kill(Pid::from_raw(pid), None).is_ok()
 }
 
-struct Supervisor {
+struct Supervisor<'a> {
+    ipc: &'a Ipc,
     station: Station,
     config: station_ipc::iceoryx2::config::Config,
     services: Vec<Supervised>,
@@ -238,9 +285,83 @@ struct Supervisor {
     started_ns: u64,
     status_seq: u64,
     shm_total: u64,
+    /// Index of the station's policy service (the one with a `[service.policy]` table).
+    policy: Option<usize>,
+    control_pub: Option<Publisher<ExecutorControl>>,
+    /// The last control sent. iceoryx2 hands its history to a subscriber that connected since
+    /// only when the publisher next sends, so it is sent again with the status.
+    control: ExecutorControl,
+    /// The instance the executor is told to play.
+    live_instance: u64,
+    /// Highest instance number handed out: a new one is never reused, so a late chunk of a
+    /// failed candidate cannot be taken for a later one's.
+    highest_instance: u64,
+    swap: Option<Swap>,
+    swap_requests: Subscriber<SwapRequest>,
+    swap_progress: Publisher<SwapProgress>,
+    progress_seq: u64,
 }
 
-impl Supervisor {
+/// A hot swap in progress: `Starting -> [Shadow ->] Switching -> StoppingOld`, or, on any failure
+/// before the executor played the new instance, the candidate is stopped and the old one stays.
+struct Swap {
+    request_id: u64,
+    /// The service being swapped (index into `services`).
+    service: usize,
+    checkpoint: PathBuf,
+    instance: u64,
+    /// The instance that was live when the swap began (restored if the switch fails).
+    old_instance: u64,
+    child: Option<Child>,
+    pid: u32,
+    stderr_tail: StderrTail,
+    heartbeat: Option<Subscriber<Heartbeat>>,
+    last_beat: Option<Heartbeat>,
+    last_beat_at: Option<Instant>,
+    phase: SwapPhase,
+    /// Limit of each wait (ready, shadow, switch).
+    timeout: Duration,
+    phase_started: Instant,
+    spawned_at: Instant,
+    shadow_wanted: u32,
+    chunks: Option<Subscriber<ActionChunk>>,
+    pairs: ShadowPairs,
+    executor: Option<Subscriber<ExecutorStatus>>,
+    /// Processes told to stop (the old instance, or a failed candidate) and when to SIGKILL them.
+    stopping: Vec<(String, Child, Instant)>,
+    /// Set once the swap's result is known; sent when `stopping` is empty.
+    outcome: Option<(SwapOutcome, String)>,
+}
+
+/// The last lines a process wrote to stderr.
+#[derive(Clone, Default)]
+struct StderrTail(Arc<Mutex<VecDeque<String>>>);
+
+const STDERR_TAIL_LINES: usize = 4;
+
+impl StderrTail {
+    fn push(&self, line: &str) {
+        let Ok(mut lines) = self.0.lock() else { return };
+        if lines.len() == STDERR_TAIL_LINES {
+            lines.pop_front();
+        }
+        lines.push_back(line.to_string());
+    }
+
+    /// The last non-empty line, which is where our binaries put their final error.
+    fn last(&self) -> Option<String> {
+        let lines = self.0.lock().ok()?;
+        lines.iter().rev().find(|l| !l.trim().is_empty()).cloned()
+    }
+
+    fn clear(&self) {
+        if let Ok(mut lines) = self.0.lock() {
+            lines.clear();
+        }
+    }
+}
+
+impl Supervisor<'_> {
     fn run(&mut self) -> Exit {
         let mut next_status = Instant::now();
         let mut next_resources = Instant::now();
@@ -262,12 +383,15 @@ impl Supervisor {
                     return exit;
                 }
             }
+            self.take_swap_requests();
+            self.tick_swap(Instant::now());
             if now >= next_resources {
                 self.check_resources();
                 next_resources = now + RESOURCE_PERIOD;
             }
             if now >= next_status {
                 self.publish_status();
+                self.resend_control();
                 next_status = now + STATUS_PERIOD;
             }
             if !announced_ready
@@ -310,40 +434,15 @@ impl Supervisor {
     }
 
     fn spawn(&mut self, i: usize) -> anyhow::Result<()> {
-        let station_path = self.station.path.clone();
         let svc = &mut self.services[i];
-        let spec = &svc.spec;
-        let mut cmd = Command::new(&spec.binary);
-        cmd.arg("--station")
-            .arg(&station_path)
-            .arg("--service")
-            .arg(&spec.name)
-            .args(&spec.args)
-            .envs(&spec.env)
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            // Its own process group: Ctrl-C reaches the orchestrator only, which then stops the
-            // services in order instead of all at once.
-            .process_group(0);
-        let parent = std::process::id();
-        // SAFETY: runs between fork and exec; prctl and getppid are async-signal-safe syscalls and
-        // nothing here allocates.
-        unsafe {
-            cmd.pre_exec(move || {
-                // If the orchestrator dies (even by SIGKILL) its services get SIGTERM and stop
-                // cleanly instead of running unsupervised.
-                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
-                if libc::getppid() as u32 != parent {
-                    libc::_exit(1);
-                }
-                Ok(())
-            });
-        }
-        let mut child = cmd
-            .spawn()
-            .with_context(|| format!("cannot start {}", spec.binary.display()))?;
-        forward_output(&spec.name, &mut child);
+        svc.stderr_tail.clear();
+        let child = spawn_process(
+            &self.station.path,
+            &svc.spec,
+            svc.instance,
+            svc.checkpoint.as_deref(),
+            &svc.stderr_tail,
+        )?;
         svc.pid = child.id();
         svc.child = Some(child);
         svc.state = SupervisedState::Starting;
@@ -352,7 +451,11 @@ impl Supervisor {
         svc.restart_at = None;
         svc.last_beat = None;
         svc.last_beat_at = None;
-        println!("orchestrator: started {} (pid {})", svc.spec.name, svc.pid);
+        println!(
+            "orchestrator: started {} (pid {})",
+            process_name(&svc.spec.name, svc.instance),
+            svc.pid
+        );
         Ok(())
     }
 
@@ -418,11 +521,9 @@ impl Supervisor {
             SupervisedState::Backoff if svc.restart_at.is_some_and(|t| now >= t) => {
                 // A killed predecessor cannot remove its own node: do it before the new
                 // process opens the same services.
-                if let Err(e) = remove_dead_nodes(&self.config, Some(&self.services[i].spec.name)) {
-                    eprintln!(
-                        "orchestrator: warning: cleaning {}: {e}",
-                        self.services[i].spec.name
-                    );
+                let node = process_name(&self.services[i].spec.name, self.services[i].instance);
+                if let Err(e) = remove_dead_nodes(&self.config, Some(&node)) {
+                    eprintln!("orchestrator: warning: cleaning {node}: {e}");
                 }
                 self.services[i].restarts += 1;
                 if let Err(e) = self.spawn(i) {
@@ -512,9 +613,10 @@ impl Supervisor {
                     if svc.state != SupervisedState::Ready || svc.pid == 0 {
                         continue;
                     }
-                    let alive = nodes.iter().any(|n| {
-                        n.alive && n.name == svc.spec.name && n.pid == Some(svc.pid as i32)
-                    });
+                    let node = process_name(&svc.spec.name, svc.instance);
+                    let alive = nodes
+                        .iter()
+                        .any(|n| n.alive && n.name == node && n.pid == Some(svc.pid as i32));
                     if !alive {
                         svc.last_error = "process runs but its iceoryx2 node is gone".into();
                     }
@@ -557,6 +659,7 @@ impl Supervisor {
             ..Default::default()
         };
         status.station.set(&self.station.name);
+        status.policy = self.policy_status();
         for (slot, svc) in status.services.iter_mut().zip(&self.services) {
             let beat = svc.last_beat.unwrap_or_default();
             *slot = ServiceStatus {
@@ -611,7 +714,7 @@ impl Supervisor {
             match status {
                 Some(status) => println!(
                     "orchestrator: stopped {} ({})",
-                    svc.spec.name,
+                    process_name(&svc.spec.name, svc.instance),
                     describe_exit(status).0
                 ),
                 None => {
@@ -630,6 +733,556 @@ impl Supervisor {
         // Services that were killed could not remove their nodes.
         let _ = remove_dead_nodes(&self.config, None);
     }
+}
+
+/// The hot swap (DESIGN section 3), one step per loop iteration.
+impl Supervisor<'_> {
+    /// Tells the executor which instance to play (history 1: a restarted executor learns it too).
+    fn publish_live_instance(&mut self) {
+        self.control = ExecutorControl {
+            seq: self.control.seq + 1,
+            stamp_ns: monotonic_ns(),
+            mode: ExecutorControl::KEEP_MODE,
+            live_policy_instance: self.live_instance,
+            ..Default::default()
+        };
+        self.resend_control();
+    }
+
+    /// Sends the last control again, unchanged (same seq and stamp: not a new command).
+    fn resend_control(&self) {
+        if let Some(publisher) = &self.control_pub
+            && let Err(e) = publisher.send(&self.control)
+        {
+            eprintln!("orchestrator: warning: executor control not published: {e}");
+        }
+    }
+
+    fn set_live_instance(&mut self, instance: u64) {
+        if instance != self.live_instance {
+            self.live_instance = instance;
+            self.publish_live_instance();
+        }
+    }
+
+    /// One line for the client that asked, and the same in the orchestrator's log.
+    fn progress(&mut self, request_id: u64, outcome: SwapOutcome, text: &str) {
+        self.progress_seq += 1;
+        let mut line = SwapProgress {
+            seq: self.progress_seq,
+            stamp_ns: monotonic_ns(),
+            request_id,
+            outcome: outcome as u32,
+            ..Default::default()
+        };
+        line.text.set(text);
+        if let Err(e) = self.swap_progress.send(&line) {
+            eprintln!("orchestrator: warning: swap progress not published: {e}");
+        }
+        match outcome {
+            SwapOutcome::Failed => eprintln!("orchestrator: swap: {text}"),
+            _ => println!("orchestrator: swap: {text}"),
+        }
+    }
+
+    fn take_swap_requests(&mut self) {
+        loop {
+            let request = match self.swap_requests.receive() {
+                Ok(Some(sample)) => *sample,
+                Ok(None) => return,
+                Err(e) => {
+                    eprintln!("orchestrator: warning: {e}");
+                    return;
+                }
+            };
+            if let Err(why) = self.begin_swap(&request) {
+                self.progress(request.request_id, SwapOutcome::Failed, &why);
+            }
+        }
+    }
+
+    /// Checks a request and starts the new instance; an error refuses it with nothing started.
+    fn begin_swap(&mut self, request: &SwapRequest) -> Result<(), String> {
+        let name = request.service.as_str();
+        let checkpoint = PathBuf::from(request.checkpoint.as_str());
+        let Some(i) = self.services.iter().position(|s| s.spec.name == name) else {
+            return Err(format!(
+                "refused: station {} has no service {name:?}",
+                self.station.path.display()
+            ));
+        };
+        let Some(policy) = &self.services[i].spec.policy else {
+            return Err(format!(
+                "refused: service {name} has no [service.policy] table, only a policy can be swapped"
+            ));
+        };
+        if let Some(swap) = &self.swap {
+            return Err(format!(
+                "refused: a swap of {name} to {} (instance {}) is already running ({})",
+                swap.checkpoint.display(),
+                swap.instance,
+                swap.phase.label()
+            ));
+        }
+        let old_instance = self.live_instance;
+        check_checkpoint(&checkpoint)
+            .map_err(|e| format!("refused: {e}; {name} instance {old_instance} stays live"))?;
+        let budget = policy.chunk_budget;
+        let instance = self.highest_instance + 1;
+        let process = process_name(name, instance);
+        let open_err = |e: station_ipc::IpcError| format!("{process}: {e}");
+        // Every port is open before the process exists, so nothing it says is missed.
+        let heartbeat = self
+            .ipc
+            .subscriber(&station_msgs::heartbeat(&process))
+            .map_err(open_err)?;
+        let chunks = match request.shadow_pairs {
+            0 => None,
+            _ => Some(
+                self.ipc
+                    .subscriber(&station_msgs::policy_chunk())
+                    .map_err(open_err)?,
+            ),
+        };
+        let executor = self
+            .ipc
+            .subscriber(&station_msgs::executor_status())
+            .map_err(open_err)?;
+        let stderr_tail = StderrTail::default();
+        let spec = self.services[i].spec.clone();
+        let child = spawn_process(
+            &self.station.path,
+            &spec,
+            instance,
+            Some(&checkpoint),
+            &stderr_tail,
+        )
+        .map_err(|e| format!("{process}: {e:#}"))?;
+        self.highest_instance = instance;
+        let timeout = match request.timeout_ms {
+            0 => self.station.ready_timeout,
+            ms => Duration::from_millis(ms),
+        };
+        let now = Instant::now();
+        let pid = child.id();
+        self.swap = Some(Swap {
+            request_id: request.request_id,
+            service: i,
+            checkpoint: checkpoint.clone(),
+            instance,
+            old_instance,
+            child: Some(child),
+            pid,
+            stderr_tail,
+            heartbeat: Some(heartbeat),
+            last_beat: None,
+            last_beat_at: None,
+            phase: SwapPhase::Starting,
+            timeout,
+            phase_started: now,
+            spawned_at: now,
+            shadow_wanted: request.shadow_pairs,
+            chunks,
+            pairs: ShadowPairs::default(),
+            executor: Some(executor),
+            stopping: Vec::new(),
+            outcome: None,
+        });
+        self.progress(
+            request.request_id,
+            SwapOutcome::Progress,
+            &format!(
+                "started {process} (pid {pid}) from {}; waiting up to {} ms for it to load and warm up (chunk budget {} ms); instance {old_instance} stays live",
+                checkpoint.display(),
+                timeout.as_millis(),
+                budget.as_millis()
+            ),
+        );
+        Ok(())
+    }
+
+    fn tick_swap(&mut self, now: Instant) {
+        let Some(mut swap) = self.swap.take() else {
+            return;
+        };
+        if self.step_swap(&mut swap, now) {
+            self.swap = Some(swap);
+        }
+    }
+
+    /// Advances the swap by what happened since the last look; false once it is over.
+    fn step_swap(&mut self, swap: &mut Swap, now: Instant) -> bool {
+        if swap.outcome.is_some() {
+            reap(&mut swap.stopping, now);
+            if !swap.stopping.is_empty() {
+                return true;
+            }
+            let (outcome, text) = swap
+                .outcome
+                .take()
+                .unwrap_or((SwapOutcome::Failed, String::new()));
+            self.progress(swap.request_id, outcome, &text);
+            return false;
+        }
+        let name = self.services[swap.service].spec.name.clone();
+        let process = process_name(&name, swap.instance);
+        if let Some(heartbeat) = &swap.heartbeat {
+            while let Ok(Some(beat)) = heartbeat.receive() {
+                if beat.pid == swap.pid {
+                    swap.last_beat = Some(*beat);
+                    swap.last_beat_at = Some(now);
+                }
+            }
+        }
+        if let Some(Ok(Some(status))) = swap.child.as_mut().map(|c| c.try_wait()) {
+            swap.child = None;
+            let said = swap
+                .stderr_tail
+                .last()
+                .map_or(String::new(), |l| format!(": {l}"));
+            let why = format!("{process} {}{said}", describe_exit(status).0);
+            self.fail_swap(swap, why, now);
+            return true;
+        }
+        let waited = now - swap.phase_started;
+        let silent = swap.last_beat_at.map_or(Duration::ZERO, |t| now - t);
+        if swap.phase != SwapPhase::Starting && silent > self.station.heartbeat_timeout {
+            let why = format!("{process} sent no heartbeat for {} ms", silent.as_millis());
+            self.fail_swap(swap, why, now);
+            return true;
+        }
+        match swap.phase {
+            SwapPhase::Starting => {
+                let Some(beat) = swap
+                    .last_beat
+                    .filter(|b| b.state == ServiceState::Ready as u32)
+                else {
+                    if waited > swap.timeout {
+                        let why = format!(
+                            "{process} did not report ready within {} ms",
+                            swap.timeout.as_millis()
+                        );
+                        self.fail_swap(swap, why, now);
+                    }
+                    return true;
+                };
+                // The policy records its warm-up inferences just before it reports ready, so the
+                // Ready heartbeat carries them. The median must fit: the first, cold inference
+                // may be slower than any that follows.
+                let budget = self.services[swap.service]
+                    .spec
+                    .policy
+                    .as_ref()
+                    .map_or(Duration::MAX, |p| p.chunk_budget);
+                let warm = format!(
+                    "warm-up inference p50 {} p99 {} max {} (chunk budget {} ms)",
+                    human_ns(beat.latency_p50_ns),
+                    human_ns(beat.latency_p99_ns),
+                    human_ns(beat.latency_max_ns),
+                    budget.as_millis()
+                );
+                if beat.latency_p50_ns == 0 {
+                    let why = format!("{process} reported ready without warm-up latencies");
+                    self.fail_swap(swap, why, now);
+                    return true;
+                }
+                if Duration::from_nanos(beat.latency_p50_ns) > budget {
+                    let why = format!("{process} is too slow: {warm}");
+                    self.fail_swap(swap, why, now);
+                    return true;
+                }
+                let took = human_ns((now - swap.spawned_at).as_nanos() as u64);
+                self.progress(
+                    swap.request_id,
+                    SwapOutcome::Progress,
+                    &format!("{process} ready after {took}; {warm}"),
+                );
+                if swap.shadow_wanted > 0 {
+                    swap.phase = SwapPhase::Shadow;
+                    swap.phase_started = now;
+                    self.progress(
+                        swap.request_id,
+                        SwapOutcome::Progress,
+                        &format!(
+                            "shadow: comparing {} pairs of chunks (same request) of instances {} and {}",
+                            swap.shadow_wanted, swap.old_instance, swap.instance
+                        ),
+                    );
+                } else {
+                    self.switch_to(swap, now);
+                }
+            }
+            SwapPhase::Shadow => {
+                if let Some(chunks) = &swap.chunks {
+                    while let Ok(Some(chunk)) = chunks.receive() {
+                        swap.pairs.see(&chunk, swap.old_instance, swap.instance);
+                    }
+                }
+                if swap.pairs.divergence.pairs >= swap.shadow_wanted {
+                    swap.chunks = None;
+                    for line in swap.pairs.divergence.lines() {
+                        self.progress(swap.request_id, SwapOutcome::Progress, &line);
+                    }
+                    self.switch_to(swap, now);
+                } else if waited > swap.timeout {
+                    let why = format!(
+                        "shadow: only {} of {} pairs of chunks within {} ms (is the executor asking for chunks?)",
+                        swap.pairs.divergence.pairs,
+                        swap.shadow_wanted,
+                        swap.timeout.as_millis()
+                    );
+                    self.fail_swap(swap, why, now);
+                }
+            }
+            SwapPhase::Switching => {
+                let mut switched = None;
+                if let Some(executor) = &swap.executor {
+                    while let Ok(Some(st)) = executor.receive() {
+                        // An executor that plays nothing (hold, teleop) switches on receipt.
+                        let playing = st.playing_policy_instance == swap.instance
+                            || st.mode != ExecutorMode::Policy as u32;
+                        if st.live_policy_instance == swap.instance && playing {
+                            switched = Some(*st);
+                        }
+                    }
+                }
+                if let Some(st) = switched {
+                    let mode = ExecutorMode::from_code(st.mode).map_or("?", |m| m.label());
+                    let what = if st.playing_policy_instance == swap.instance {
+                        format!(
+                            "executor plays instance {} (chunk seq {})",
+                            swap.instance, st.playing_chunk_seq
+                        )
+                    } else {
+                        format!("executor ({mode}) takes instance {}", swap.instance)
+                    };
+                    self.progress(swap.request_id, SwapOutcome::Progress, &what);
+                    self.take_over(swap, now);
+                } else if waited > swap.timeout {
+                    let why = format!(
+                        "the executor did not switch to instance {} within {} ms",
+                        swap.instance,
+                        swap.timeout.as_millis()
+                    );
+                    self.fail_swap(swap, why, now);
+                }
+            }
+            SwapPhase::Idle | SwapPhase::StoppingOld => {}
+        }
+        true
+    }
+
+    /// The candidate is ready (and compared): make it live, from the executor's next chunk on.
+    fn switch_to(&mut self, swap: &mut Swap, now: Instant) {
+        swap.phase = SwapPhase::Switching;
+        swap.phase_started = now;
+        self.set_live_instance(swap.instance);
+        self.progress(
+            swap.request_id,
+            SwapOutcome::Progress,
+            &format!(
+                "instance {} is live; waiting for the executor to play it",
+                swap.instance
+            ),
+        );
+    }
+
+    /// The executor plays the new instance: it becomes the service's supervised process and the
+    /// old one is told to stop.
+    fn take_over(&mut self, swap: &mut Swap, now: Instant) {
+        let stop_timeout = self.station.stop_timeout;
+        let svc = &mut self.services[swap.service];
+        let old_name = process_name(&svc.spec.name, svc.instance);
+        let old_instance = svc.instance;
+        let old_checkpoint = svc.checkpoint.clone();
+        let old_child = svc.child.take();
+        let (Some(child), Some(heartbeat)) = (swap.child.take(), swap.heartbeat.take()) else {
+            return;
+        };
+        svc.child = Some(child);
+        svc.pid = swap.pid;
+        svc.heartbeat = heartbeat;
+        svc.instance = swap.instance;
+        svc.checkpoint = Some(swap.checkpoint.clone());
+        svc.stderr_tail = swap.stderr_tail.clone();
+        svc.last_beat = swap.last_beat;
+        svc.last_beat_at = swap.last_beat_at;
+        svc.state = SupervisedState::Ready;
+        svc.was_ready = true;
+        svc.started = Some(swap.spawned_at);
+        svc.started_ns = monotonic_ns().saturating_sub((now - swap.spawned_at).as_nanos() as u64);
+        svc.restart_at = None;
+        svc.consecutive_failures = 0;
+        svc.last_error.clear();
+        let name = svc.spec.name.clone();
+        if let Some(old) = old_child {
+            let _ = kill(Pid::from_raw(old.id() as i32), Signal::SIGTERM);
+            swap.stopping
+                .push((old_name.clone(), old, now + stop_timeout));
+        }
+        swap.executor = None;
+        swap.phase = SwapPhase::StoppingOld;
+        swap.phase_started = now;
+        swap.outcome = Some((
+            SwapOutcome::Succeeded,
+            format!(
+                "{name} swapped: instance {} ({}) is live, instance {old_instance} ({}) stopped",
+                swap.instance,
+                swap.checkpoint.display(),
+                old_checkpoint.map_or("-".into(), |c| c.display().to_string())
+            ),
+        ));
+        println!(
+            "orchestrator: {name} is now {} (pid {}); stopping {old_name}",
+            process_name(&name, swap.instance),
+            swap.pid
+        );
+    }
+
+    /// The candidate failed: the old instance stays (or becomes again) live and the candidate is
+    /// stopped; the client hears why once it is gone.
+    fn fail_swap(&mut self, swap: &mut Swap, why: String, now: Instant) {
+        let name = self.services[swap.service].spec.name.clone();
+        // Only the switch phase published the candidate; the executor keeps playing its current
+        // chunk, so going back loses nothing.
+        if self.live_instance == swap.instance {
+            self.set_live_instance(swap.old_instance);
+        }
+        if let Some(child) = swap.child.take() {
+            let _ = kill(Pid::from_raw(child.id() as i32), Signal::SIGTERM);
+            let process = process_name(&name, swap.instance);
+            swap.stopping
+                .push((process, child, now + self.station.stop_timeout));
+        }
+        swap.heartbeat = None;
+        swap.chunks = None;
+        swap.executor = None;
+        swap.outcome = Some((
+            SwapOutcome::Failed,
+            format!(
+                "swap failed: {why}; {name} instance {} stays live",
+                swap.old_instance
+            ),
+        ));
+    }
+
+    /// On the way down: end a running swap now, waiting for its processes.
+    fn abort_swap(&mut self, why: &str) {
+        let Some(mut swap) = self.swap.take() else {
+            return;
+        };
+        if swap.outcome.is_none() {
+            self.fail_swap(&mut swap, why.to_string(), Instant::now());
+        }
+        while !swap.stopping.is_empty() {
+            reap(&mut swap.stopping, Instant::now());
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        if let Some((outcome, text)) = swap.outcome.take() {
+            self.progress(swap.request_id, outcome, &text);
+        }
+    }
+
+    fn policy_status(&self) -> PolicyStatus {
+        let Some(i) = self.policy else {
+            return PolicyStatus::default();
+        };
+        let svc = &self.services[i];
+        let mut status = PolicyStatus {
+            service: FixedStr::new(&svc.spec.name),
+            live_instance: self.live_instance,
+            live_pid: svc.pid,
+            ..Default::default()
+        };
+        let checkpoint = |p: Option<&Path>| p.map_or(String::new(), |c| c.display().to_string());
+        status
+            .checkpoint
+            .set(&checkpoint(svc.checkpoint.as_deref()));
+        if let Some(swap) = self
+            .swap
+            .as_ref()
+            .filter(|s| s.outcome.is_none() || s.phase == SwapPhase::StoppingOld)
+        {
+            status.swap_phase = swap.phase as u32;
+            status.swap_instance = swap.instance;
+            status.swap_pid = swap.pid;
+            status
+                .swap_checkpoint
+                .set(&checkpoint(Some(&swap.checkpoint)));
+            // While the executor is being switched the candidate is already the live one.
+            if swap.phase == SwapPhase::Switching {
+                status.live_pid = swap.pid;
+                status.checkpoint = status.swap_checkpoint;
+            }
+        }
+        status
+    }
+}
+
+/// Waits on processes told to stop; SIGKILL past their deadline.
+fn reap(stopping: &mut Vec<(String, Child, Instant)>, now: Instant) {
+    stopping.retain_mut(|(name, child, deadline)| match child.try_wait() {
+        Ok(Some(status)) => {
+            println!("orchestrator: stopped {name} ({})", describe_exit(status).0);
+            false
+        }
+        Ok(None) if now < *deadline => true,
+        _ => {
+            eprintln!("orchestrator: {name} ignored SIGTERM, killing it");
+            let _ = child.kill();
+            let _ = child.wait();
+            false
+        }
+    });
+}
+
+/// Starts one process of a service: `--station <file> --service <name>`, for a policy service
+/// `--checkpoint <dir> --instance <N>`, then the station file's own arguments.
+fn spawn_process(
+    station_path: &Path,
+    spec: &ServiceSpec,
+    instance: u64,
+    checkpoint: Option<&Path>,
+    stderr_tail: &StderrTail,
+) -> anyhow::Result<Child> {
+    let mut cmd = Command::new(&spec.binary);
+    cmd.arg("--station")
+        .arg(station_path)
+        .arg("--service")
+        .arg(&spec.name);
+    if let Some(checkpoint) = checkpoint {
+        cmd.arg("--checkpoint")
+            .arg(checkpoint)
+            .arg("--instance")
+            .arg(instance.to_string());
+    }
+    cmd.args(&spec.args)
+        .envs(&spec.env)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        // Its own process group: Ctrl-C reaches the orchestrator only, which then stops the
+        // services in order instead of all at once.
+        .process_group(0);
+    let parent = std::process::id();
+    // SAFETY: runs between fork and exec; prctl and getppid are async-signal-safe syscalls and
+    // nothing here allocates.
+    unsafe {
+        cmd.pre_exec(move || {
+            // If the orchestrator dies (even by SIGKILL) its services get SIGTERM and stop
+            // cleanly instead of running unsupervised.
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+            if libc::getppid() as u32 != parent {
+                libc::_exit(1);
+            }
+            Ok(())
+        });
+    }
+    let mut child = cmd
+        .spawn()
+        .with_context(|| format!("cannot start {}", spec.binary.display()))?;
+    forward_output(&process_name(&spec.name, instance), &mut child, stderr_tail);
+    Ok(child)
 }
 
 /// `initial * 2^failures`, capped.
@@ -651,25 +1304,27 @@ fn describe_exit(status: ExitStatus) -> (String, bool) {
     }
 }
 
-/// Prefixes each line a service prints with its name, so the orchestrator's terminal reads as
-/// one log of the station.
-fn forward_output(name: &str, child: &mut Child) {
-    fn pump(name: String, reader: impl std::io::Read + Send + 'static, to_stderr: bool) {
+/// Prefixes each line a service prints with its process name, so the orchestrator's terminal reads as
+/// one log of the station. The last stderr lines are kept in `tail`.
+fn forward_output(name: &str, child: &mut Child, tail: &StderrTail) {
+    fn pump(name: String, reader: impl std::io::Read + Send + 'static, tail: Option<StderrTail>) {
         std::thread::spawn(move || {
             for line in BufReader::new(reader).lines().map_while(Result::ok) {
-                if to_stderr {
-                    eprintln!("[{name}] {line}");
-                } else {
-                    println!("[{name}] {line}");
+                match &tail {
+                    Some(tail) => {
+                        eprintln!("[{name}] {line}");
+                        tail.push(&line);
+                    }
+                    None => println!("[{name}] {line}"),
                 }
             }
         });
     }
     if let Some(out) = child.stdout.take() {
-        pump(name.to_string(), out, false);
+        pump(name.to_string(), out, None);
     }
     if let Some(err) = child.stderr.take() {
-        pump(name.to_string(), err, true);
+        pump(name.to_string(), err, Some(tail.clone()));
     }
 }
 

@@ -14,7 +14,7 @@ use std::time::Duration;
 use serde::Deserialize;
 use toml::Spanned;
 
-use raw::{RawCamera, RawFile, RawRestart, RawService, RawStation};
+use raw::{RawCamera, RawFile, RawPolicy, RawRestart, RawService, RawStation};
 
 /// A validated station file. Paths are absolute.
 #[derive(Debug, Clone, PartialEq)]
@@ -53,7 +53,24 @@ pub struct ServiceSpec {
     pub restart: RestartSpec,
     /// Present: this service is a camera grabber.
     pub camera: Option<CameraSpec>,
+    /// Present: this service is a policy server, started with `--checkpoint <dir> --instance <N>`
+    /// and hot-swappable (`orchestrator swap`). At most one service of a station has one: the
+    /// executor follows one live instance on one chunk topic.
+    pub policy: Option<PolicySpec>,
 }
+
+/// The `[service.policy]` table.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PolicySpec {
+    /// The checkpoint directory the station starts with; absolute, existed when loaded.
+    pub checkpoint: PathBuf,
+    /// Longest inference (one chunk) a new instance may show at warm-up to be swapped in.
+    pub chunk_budget: Duration,
+}
+
+/// 10 actions at 15 Hz: the executor asks for the next chunk after action 10, so an answer
+/// slower than this arrives after the previous chunk's overlap has begun to run out.
+pub const DEFAULT_CHUNK_BUDGET_MS: u64 = 667;
 
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct RestartSpec {
@@ -393,6 +410,15 @@ impl Cx<'_> {
                     msg,
                 ));
             }
+            if let (Some(_), Some(raw_policy)) = (&spec.policy, &s.get_ref().policy)
+                && let Some(other) = services.iter().find(|o| o.policy.is_some())
+            {
+                let msg = format!(
+                    "service `{}` is already the station's policy: one live policy instance is played",
+                    other.name
+                );
+                return Err(self.err(raw_policy.span(), format!("service[{i}].policy"), msg));
+            }
             services.push(spec);
         }
         let start_order = self.start_order(&raw.service, &services)?;
@@ -463,6 +489,10 @@ impl Cx<'_> {
             Some(c) => Some(self.camera(i, c.get_ref())?),
             None => None,
         };
+        let policy = match &s.policy {
+            Some(p) => Some(self.policy(i, p.get_ref())?),
+            None => None,
+        };
         let depends_on = s.depends_on.as_ref().map_or_else(Vec::new, |d| {
             d.get_ref().iter().map(|n| n.get_ref().clone()).collect()
         });
@@ -478,6 +508,34 @@ impl Cx<'_> {
             rt_priority,
             restart,
             camera,
+            policy,
+        })
+    }
+
+    fn policy(&self, i: usize, p: &RawPolicy) -> Res<PolicySpec> {
+        let f = |k: &str| format!("service[{i}].policy.{k}");
+        let raw = &p.checkpoint;
+        if raw.get_ref().is_empty() {
+            return Err(self.err(raw.span(), f("checkpoint"), "must name a directory"));
+        }
+        let checkpoint = self.relative(raw.get_ref());
+        if !checkpoint.is_dir() {
+            let why = if checkpoint.exists() {
+                "is not a directory"
+            } else {
+                "does not exist"
+            };
+            let msg = format!("checkpoint {} {why}", checkpoint.display());
+            return Err(self.err(raw.span(), f("checkpoint"), msg));
+        }
+        let chunk_budget = self.millis(
+            &p.chunk_budget_ms,
+            &f("chunk_budget_ms"),
+            DEFAULT_CHUNK_BUDGET_MS,
+        )?;
+        Ok(PolicySpec {
+            checkpoint,
+            chunk_budget,
         })
     }
 

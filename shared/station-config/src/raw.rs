@@ -45,6 +45,14 @@ pub(crate) struct RawService {
     pub rt_priority: Option<Spanned<i64>>,
     pub restart: Option<Spanned<RawRestart>>,
     pub camera: Option<Spanned<RawCamera>>,
+    pub policy: Option<Spanned<RawPolicy>>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(crate) struct RawPolicy {
+    pub checkpoint: Spanned<String>,
+    pub chunk_budget_ms: Option<Spanned<i64>>,
 }
 
 #[derive(Deserialize)]

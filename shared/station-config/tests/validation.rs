@@ -598,7 +598,7 @@ fn max_restarts_zero_allowed_with_never() {
 #[test]
 fn default_station_file_parses() {
     let fx = Fixture::new();
-    for service_binary in ["bin/sim", "bin/arm", "bin/hand"] {
+    for service_binary in ["bin/sim", "bin/arm", "bin/hand", "bin/policy", "bin/executor"] {
         fx.executable(service_binary);
     }
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/station.toml");
@@ -659,4 +659,109 @@ fn a_v4l2_camera_names_its_device() {
     let (_, cam) = station.cameras().next().unwrap();
     assert_eq!(cam.source, CameraSource::V4l2);
     assert_eq!(cam.device.as_deref(), Some(Path::new("/dev/video2")));
+}
+
+/// Service `p` (lines 5-7 under `station`) with a policy table on lines 8-9 (+ `extra`).
+fn policy_svc(name: &str, checkpoint: &str, extra: &str) -> String {
+    format!(
+        "[[service]]\nname = \"{name}\"\nbinary = \"camera\"\n[service.policy]\ncheckpoint = \"{checkpoint}\"\n{extra}"
+    )
+}
+
+#[test]
+fn a_policy_table_resolves_its_checkpoint_against_the_station_file() {
+    let fx = Fixture::new();
+    std::fs::create_dir_all(fx.dir.join("policies/a")).unwrap();
+    let st = fx
+        .load(&station(&policy_svc("policy", "policies/a", "")))
+        .unwrap_or_else(|e| panic!("{e}"));
+    let p = st.services[0].policy.as_ref().expect("policy table");
+    assert_eq!(p.checkpoint, fx.dir.join("policies/a"));
+    assert_eq!(p.chunk_budget, Duration::from_millis(667));
+    let st = fx
+        .load(&station(&policy_svc(
+            "policy",
+            "policies/a",
+            "chunk_budget_ms = 400\n",
+        )))
+        .unwrap();
+    assert_eq!(
+        st.services[0].policy.as_ref().unwrap().chunk_budget,
+        Duration::from_millis(400)
+    );
+    assert!(
+        fx.load(&station(&svc("a", ""))).unwrap().services[0]
+            .policy
+            .is_none()
+    );
+}
+
+#[test]
+fn bad_policy_tables_name_line_and_field() {
+    let fx = Fixture::new();
+    std::fs::create_dir_all(fx.dir.join("policies/a")).unwrap();
+    std::fs::write(fx.dir.join("policies/file"), "").unwrap();
+    let cases: Vec<(&str, String, usize, &str, String)> = vec![
+        (
+            "missing checkpoint directory",
+            station(&policy_svc("policy", "policies/nope", "")),
+            9,
+            "service[0].policy.checkpoint",
+            format!(
+                "checkpoint {} does not exist",
+                fx.dir.join("policies/nope").display()
+            ),
+        ),
+        (
+            "checkpoint is a file",
+            station(&policy_svc("policy", "policies/file", "")),
+            9,
+            "service[0].policy.checkpoint",
+            "is not a directory".into(),
+        ),
+        (
+            "zero budget",
+            station(&policy_svc("policy", "policies/a", "chunk_budget_ms = 0\n")),
+            10,
+            "service[0].policy.chunk_budget_ms",
+            "must be > 0".into(),
+        ),
+        (
+            "unknown field",
+            station(&policy_svc("policy", "policies/a", "budget = 3\n")),
+            10,
+            "service[0].policy.budget",
+            "unknown field".into(),
+        ),
+        (
+            "no checkpoint",
+            station("[[service]]\nname = \"p\"\nbinary = \"camera\"\n[service.policy]\n"),
+            8,
+            "service[0].policy.checkpoint",
+            "missing field".into(),
+        ),
+        (
+            "two policy services",
+            station(&format!(
+                "{}{}",
+                policy_svc("one", "policies/a", ""),
+                policy_svc("two", "policies/a", "")
+            )),
+            13,
+            "service[1].policy",
+            "service `one` is already the station's policy".into(),
+        ),
+    ];
+    for (what, text, line, field, message) in cases {
+        let e = fx.load(&text).expect_err(what);
+        assert_eq!((e.line, e.field.as_str()), (line, field), "{what}: {e}");
+        assert!(e.message.contains(&message), "{what}: {e}");
+        assert!(
+            e.to_string().starts_with(&format!(
+                "{}:{line}:",
+                fx.dir.join("station.toml").display()
+            )),
+            "{what}: {e}"
+        );
+    }
 }

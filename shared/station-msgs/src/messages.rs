@@ -670,11 +670,90 @@ pub struct ServiceStatus {
     pub last_error: FixedStr<128>,
 }
 
+/// Where a hot swap (`orchestrator swap`) stands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum SwapPhase {
+    /// No swap runs.
+    Idle = 0,
+    /// The new instance loads its checkpoint and warms up.
+    Starting = 1,
+    /// The new instance answers the live one's requests; its chunks are compared, not played.
+    Shadow = 2,
+    /// The new instance is live; waiting for the executor to play its first chunk.
+    Switching = 3,
+    /// The old instance is told to stop and drains.
+    StoppingOld = 4,
+}
+
+impl SwapPhase {
+    pub const fn from_code(code: u32) -> Option<Self> {
+        use SwapPhase::*;
+        Some(match code {
+            0 => Idle,
+            1 => Starting,
+            2 => Shadow,
+            3 => Switching,
+            4 => StoppingOld,
+            _ => return None,
+        })
+    }
+
+    pub const fn label(self) -> &'static str {
+        use SwapPhase::*;
+        match self {
+            Idle => "idle",
+            Starting => "starting",
+            Shadow => "shadow",
+            Switching => "switching",
+            StoppingOld => "stopping old",
+        }
+    }
+}
+
+/// Longest checkpoint path a swap request or the status can carry.
+pub const MAX_PATH: usize = 256;
+
+/// The station's policy service as the orchestrator runs it: which instance is live, on which
+/// checkpoint, and the swap in progress. `service` is empty when the station has none.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+pub struct PolicyStatus {
+    pub service: FixedStr<48>,
+    /// The instance the executor is told to play (`ExecutorControl::live_policy_instance`).
+    pub live_instance: u64,
+    pub live_pid: u32,
+    /// A [`SwapPhase`] code.
+    pub swap_phase: u32,
+    pub checkpoint: FixedStr<MAX_PATH>,
+    /// The instance and checkpoint being swapped in (0 / empty when idle).
+    pub swap_instance: u64,
+    pub swap_pid: u32,
+    pub _pad: u32,
+    pub swap_checkpoint: FixedStr<MAX_PATH>,
+}
+
+impl Default for PolicyStatus {
+    fn default() -> Self {
+        Self {
+            service: FixedStr::empty(),
+            live_instance: 0,
+            live_pid: 0,
+            swap_phase: SwapPhase::Idle as u32,
+            checkpoint: FixedStr::empty(),
+            swap_instance: 0,
+            swap_pid: 0,
+            _pad: 0,
+            swap_checkpoint: FixedStr::empty(),
+        }
+    }
+}
+
 /// The orchestrator's view of the station, published at a few Hz with history 1 so that
 /// `orchestrator status` gets the latest table the moment it subscribes.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("station.OrchestratorStatus.v1")]
+#[type_name("station.OrchestratorStatus.v2")]
 pub struct OrchestratorStatus {
     pub seq: u64,
     pub stamp_ns: u64,
@@ -685,7 +764,80 @@ pub struct OrchestratorStatus {
     /// Sum of the sizes of every shared-memory file of this station.
     pub shm_total_bytes: u64,
     pub services: [ServiceStatus; MAX_SERVICES],
+    pub policy: PolicyStatus,
 }
+
+/// `orchestrator swap <service> <checkpoint>`: asks the running orchestrator to hot-swap a policy
+/// service to another checkpoint. Answered on the progress topic under the same `request_id`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("station.SwapRequest.v1")]
+pub struct SwapRequest {
+    pub seq: u64,
+    pub stamp_ns: u64,
+    /// Chosen by the client (its pid in the high half): tells its answers from another client's.
+    pub request_id: u64,
+    /// Pairs of chunks (same `request_seq`) to compare in shadow before switching; 0: no shadow.
+    pub shadow_pairs: u32,
+    pub _pad: u32,
+    /// Limit of each wait (ready, shadow, executor switch); 0: the station's ready timeout.
+    pub timeout_ms: u64,
+    pub service: FixedStr<48>,
+    /// Absolute path of the checkpoint directory.
+    pub checkpoint: FixedStr<MAX_PATH>,
+}
+
+/// What a [`SwapProgress`] line is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum SwapOutcome {
+    /// A step of the swap, more follow.
+    Progress = 0,
+    /// The last line: the new instance is live and the old one is gone.
+    Succeeded = 1,
+    /// The last line: refused or failed, the old instance stays live; `text` says why.
+    Failed = 2,
+}
+
+impl SwapOutcome {
+    pub const fn from_code(code: u32) -> Option<Self> {
+        Some(match code {
+            0 => SwapOutcome::Progress,
+            1 => SwapOutcome::Succeeded,
+            2 => SwapOutcome::Failed,
+            _ => return None,
+        })
+    }
+}
+
+/// One line of a swap's progress, for the client that asked (`request_id`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("station.SwapProgress.v1")]
+pub struct SwapProgress {
+    pub seq: u64,
+    pub stamp_ns: u64,
+    pub request_id: u64,
+    /// A [`SwapOutcome`] code.
+    pub outcome: u32,
+    pub _pad: u32,
+    pub text: FixedStr<256>,
+}
+
+impl Default for SwapProgress {
+    fn default() -> Self {
+        Self {
+            seq: 0,
+            stamp_ns: 0,
+            request_id: 0,
+            outcome: SwapOutcome::Progress as u32,
+            _pad: 0,
+            text: FixedStr::empty(),
+        }
+    }
+}
+
+stamped!(SwapRequest, SwapProgress);
 
 impl Default for OrchestratorStatus {
     fn default() -> Self {
@@ -698,6 +850,7 @@ impl Default for OrchestratorStatus {
             station: FixedStr::empty(),
             shm_total_bytes: 0,
             services: [ServiceStatus::default(); MAX_SERVICES],
+            policy: PolicyStatus::default(),
         }
     }
 }
@@ -724,6 +877,12 @@ mod tests {
             assert_eq!(SupervisedState::from_code(c).map(|s| s as u32), Some(c));
         }
         assert_eq!(ServiceState::from_code(9), None);
+        for c in 0..5 {
+            assert_eq!(SwapPhase::from_code(c).map(|s| s as u32), Some(c));
+        }
+        for c in 0..3 {
+            assert_eq!(SwapOutcome::from_code(c).map(|s| s as u32), Some(c));
+        }
     }
 
     #[test]

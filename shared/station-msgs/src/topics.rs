@@ -90,10 +90,39 @@ pub fn heartbeat(service: &str) -> Topic<Heartbeat> {
 /// station cannot start.
 pub fn orchestrator_status() -> Topic<OrchestratorStatus> {
     Topic::new(
-        "orchestrator/status/v1".to_string(),
+        "orchestrator/status/v2".to_string(),
         Qos {
             history: 1,
             buffer: 2,
+            max_subscribers: 8,
+            max_publishers: 1,
+        },
+    )
+}
+
+/// Swap requests to the running orchestrator. No history: a request is meant for the orchestrator
+/// running when it is sent, never for a later one. A few clients may ask at once (all but one are
+/// refused).
+pub fn swap_request() -> Topic<SwapRequest> {
+    Topic::new(
+        "orchestrator/swap/request/v1".to_string(),
+        Qos {
+            history: 0,
+            buffer: 8,
+            max_subscribers: 2,
+            max_publishers: 4,
+        },
+    )
+}
+
+/// The orchestrator's answers to swap requests, one line at a time, each tagged with its request.
+/// The buffer holds a whole swap's lines for a client that polls slowly.
+pub fn swap_progress() -> Topic<SwapProgress> {
+    Topic::new(
+        "orchestrator/swap/progress/v1".to_string(),
+        Qos {
+            history: 0,
+            buffer: 64,
             max_subscribers: 8,
             max_publishers: 1,
         },
@@ -218,6 +247,8 @@ mod tests {
             camera_frame("wrist_top", 4).name().to_string(),
             heartbeat("camera_wrist_top").name().to_string(),
             orchestrator_status().name().to_string(),
+            swap_request().name().to_string(),
+            swap_progress().name().to_string(),
             arm_state().name().to_string(),
             arm_target().name().to_string(),
             hand_state().name().to_string(),

@@ -1,9 +1,10 @@
 //! The lifecycle every station process shares (copper-rs style: one way to start, one heartbeat,
 //! one way to stop):
 //!
-//! 1. [`start`] reads `--station <file> --service <name>`, loads and validates the station file,
-//!    installs the SIGINT/SIGTERM shutdown path, applies the service's real-time settings and
-//!    creates its iceoryx2 node and heartbeat publisher;
+//! 1. [`start`] reads `--station <file> --service <name> [--instance <N>]`, loads and validates
+//!    the station file, installs the SIGINT/SIGTERM shutdown path, applies the service's real-time
+//!    settings and creates its iceoryx2 node and heartbeat publisher, both named
+//!    [`process_name`]`(service, instance)`;
 //! 2. the service opens its topics and calls [`Health::ready`] — the orchestrator waits for it;
 //! 3. its loop records each iteration in [`Health`] (no allocation) and calls [`Health::tick`],
 //!    which publishes the heartbeat at 10 Hz;
@@ -22,7 +23,7 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum ServiceError {
     #[error(
-        "usage: {program} --station <station.toml> --service <name> [service args...]: {problem}"
+        "usage: {program} --station <station.toml> --service <name> [--instance <N>] [service args...]: {problem}"
     )]
     Usage { program: String, problem: String },
     #[error(transparent)]
@@ -38,13 +39,40 @@ pub enum ServiceError {
     },
 }
 
-/// The two arguments every service gets from the orchestrator, and whatever the station file
-/// adds after them.
+/// The arguments every service gets from the orchestrator, and whatever the station file (or the
+/// orchestrator, for a policy: `--checkpoint`) adds after them.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ServiceArgs {
     pub station_file: PathBuf,
     pub service: String,
+    /// Which process of the service this is: 1 for the first, N+1 for the one a hot swap starts
+    /// beside instance N. Names the node and the heartbeat ([`process_name`]).
+    pub instance: u64,
     pub extra: Vec<String>,
+}
+
+/// The node and heartbeat name of one process of a service: `<service>` for instance 1 (so a
+/// service that is never swapped looks as it always did), `<service>#<N>` otherwise. Service
+/// names use only `[a-z0-9_]`, so the `#` cannot be part of one.
+pub fn process_name(service: &str, instance: u64) -> String {
+    if instance <= 1 {
+        service.to_string()
+    } else {
+        format!("{service}#{instance}")
+    }
+}
+
+/// The inverse of [`process_name`]: `("policy", 2)` from `policy#2`, `("arm", 1)` from `arm`.
+/// `None` when the suffix is not a number above 1.
+pub fn split_process_name(name: &str) -> Option<(&str, u64)> {
+    match name.split_once('#') {
+        None => Some((name, 1)),
+        Some((service, n)) => n
+            .parse::<u64>()
+            .ok()
+            .filter(|&n| n > 1)
+            .map(|n| (service, n)),
+    }
 }
 
 impl ServiceArgs {
@@ -54,7 +82,7 @@ impl ServiceArgs {
             program: program.clone(),
             problem: problem.into(),
         };
-        let (mut station_file, mut service, mut extra) = (None, None, Vec::new());
+        let (mut station_file, mut service, mut instance, mut extra) = (None, None, 1, Vec::new());
         while let Some(arg) = args.next() {
             match arg.as_str() {
                 "--station" => {
@@ -69,12 +97,25 @@ impl ServiceArgs {
                             .ok_or_else(|| usage("--service needs a value"))?,
                     )
                 }
+                "--instance" => {
+                    let value = args
+                        .next()
+                        .ok_or_else(|| usage("--instance needs a value"))?;
+                    instance = value
+                        .parse::<u64>()
+                        .ok()
+                        .filter(|&n| n >= 1)
+                        .ok_or_else(|| {
+                            usage(&format!("--instance must be a number >= 1, got {value:?}"))
+                        })?;
+                }
                 _ => extra.push(arg),
             }
         }
         Ok(Self {
             station_file: station_file.ok_or_else(|| usage("--station is missing"))?,
             service: service.ok_or_else(|| usage("--service is missing"))?,
+            instance,
             extra,
         })
     }
@@ -128,6 +169,8 @@ pub fn with_tool_node<T, E: From<station_ipc::IpcError>>(
 /// A started service: its station, its own entry, its node and its heartbeat.
 pub struct ServiceContext {
     pub args: ServiceArgs,
+    /// [`process_name`] of this process: its node's and its heartbeat's name.
+    pub process_name: String,
     pub station: Station,
     pub spec: ServiceSpec,
     pub health: Health,
@@ -163,17 +206,18 @@ pub fn start_with(args: ServiceArgs) -> Result<ServiceContext, ServiceError> {
             lock_memory: spec.rt_priority > 0,
         },
     );
-    let ipc =
-        Ipc::new(&spec.name, &ipc_settings(&station)).map_err(|source| ServiceError::Ipc {
-            service: spec.name.clone(),
-            source,
-        })?;
-    let health = Health::new(&ipc, &spec.name).map_err(|source| ServiceError::Ipc {
-        service: spec.name.clone(),
+    let process = process_name(&spec.name, args.instance);
+    let ipc = Ipc::new(&process, &ipc_settings(&station)).map_err(|source| ServiceError::Ipc {
+        service: process.clone(),
+        source,
+    })?;
+    let health = Health::new(&ipc, &process).map_err(|source| ServiceError::Ipc {
+        service: process.clone(),
         source,
     })?;
     Ok(ServiceContext {
         args,
+        process_name: process,
         station,
         spec,
         health,
@@ -203,6 +247,37 @@ mod tests {
         assert_eq!(a.station_file, PathBuf::from("s.toml"));
         assert_eq!(a.service, "cam");
         assert_eq!(a.extra, vec!["--verbose".to_string()]);
+        assert_eq!(a.instance, 1);
+    }
+
+    #[test]
+    fn instance_is_parsed_and_names_the_process() {
+        let a = args(&[
+            "policy",
+            "--station",
+            "s.toml",
+            "--service",
+            "policy",
+            "--checkpoint",
+            "/c",
+            "--instance",
+            "3",
+        ])
+        .unwrap();
+        assert_eq!(a.instance, 3);
+        assert_eq!(a.extra, ["--checkpoint", "/c"]);
+        for bad in ["0", "x", "-1"] {
+            let e = args(&["p", "--station", "s", "--service", "p", "--instance", bad])
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("--instance must be a number >= 1"), "{e}");
+        }
+        assert_eq!(process_name("policy", 1), "policy");
+        assert_eq!(process_name("policy", 2), "policy#2");
+        assert_eq!(split_process_name("policy#2"), Some(("policy", 2)));
+        assert_eq!(split_process_name("arm"), Some(("arm", 1)));
+        assert_eq!(split_process_name("arm#1"), None);
+        assert_eq!(split_process_name("arm#x"), None);
     }
 
     #[test]
