@@ -301,8 +301,9 @@ impl DiffusionPolicy {
         self.sample(&emb, state, noise)
     }
 
-    /// Runs `rounds` (at least one) full inferences on fixed inputs: grey images, the state at
-    /// the middle of its range, seeded noise. Refuses a model whose chunk holds NaN or infinity.
+    /// Runs `rounds` (at least one) full inferences on fixed inputs: images at the normalisation
+    /// mean (zeros), the state at the middle of its range, seeded noise. Refuses a model whose
+    /// chunk holds NaN or infinity.
     pub fn warm_up(&self, rounds: usize) -> Result<WarmUp, PolicyError> {
         let c = &self.config;
         let s = c.vision.image_size;
