@@ -17,6 +17,8 @@ Outputs:
 - embeddings.safetensors: pooled output (post_layernorm of the CLS token) of CLIPVisionModel for the
   batch [a_224x224@224, b_224x224@224, small_160x120@224] of preprocessed.safetensors, with hidden_act
   quick_gelu (the config's) and with gelu.
+- gradients.safetensors: d/dparameter of sum(pooled_quick_gelu * loss_weight), every parameter by
+  its weights.safetensors name.
 
 Preprocessing, the definition the Rust code matches:
 1. x = frame / 255 as float32, CHW;
@@ -145,6 +147,12 @@ def main(out_dir: str) -> None:
         {"pooled_quick_gelu": pooled.contiguous(), "pooled_gelu": pooled_gelu.contiguous()},
         out / "embeddings.safetensors",
     )
+    # Gradients of a fixed linear function of the pooled output, for training through the encoder.
+    weight = torch.randn(pooled.shape, generator=gen)
+    model.zero_grad()
+    (model(pixel_values=pixels).pooler_output * weight).sum().backward()
+    grads = {f"vision_model.{k}": p.grad.contiguous() for k, p in model.named_parameters()}
+    save_file({"loss_weight": weight, **grads}, out / "gradients.safetensors")
     n_params = sum(p.numel() for p in model.parameters())
     print(f"wrote {out}: {len(state)} tensors ({n_params} parameters), pooled {tuple(pooled.shape)}")
 
