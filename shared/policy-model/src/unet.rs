@@ -198,7 +198,7 @@ pub fn expected_tensors(
 
 /// A Conv1d as im2col + one matmul; `weight` is `[C_out, C_in*K + 1]`, bias in the last column.
 struct Conv {
-    weight: Tensor,
+    weight: Weight,
     kernel: usize,
     stride: usize,
     pad: usize,
@@ -217,7 +217,7 @@ impl Conv {
             .get((c_out, c_in, kernel), "weight")?
             .reshape((c_out, c_in * kernel))?;
         let b = vb.get(c_out, "bias")?.reshape((c_out, 1))?;
-        let weight = Tensor::cat(&[w, b], 1)?.contiguous()?;
+        let weight = Weight::new(Tensor::cat(&[w, b], 1)?)?;
         Ok(Self {
             weight,
             kernel,
@@ -229,17 +229,207 @@ impl Conv {
     /// `x`: `[C_in, B, T]` contiguous -> `[C_out, B, T_out]`.
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let (_, b, _) = x.dims3()?;
-        let cols = im2col(x, self.kernel, self.stride, self.pad)?;
+        let cols = im2col(x, self.kernel, self.stride, self.pad, true)?;
         let t_out = cols.dim(1)? / b;
         let y = self.weight.matmul(&cols)?;
-        y.reshape((self.weight.dim(0)?, b, t_out))
+        y.reshape((self.weight.rows, b, t_out))
+    }
+}
+
+/// A matmul's constant left operand `[M, K]`. f32 on CPU is packed at load time into panels of
+/// `PANEL` rows (`[M/PANEL][K][PANEL]`, zero-padded) for [`PanelMatmul`]: the UNet's products
+/// have 12 to 48 columns, where a general GEMM spends more time packing the weight at every call
+/// than multiplying.
+struct Weight {
+    dense: Option<Tensor>,
+    packed: Option<Vec<f32>>,
+    rows: usize,
+    inner: usize,
+}
+
+const PANEL: usize = 8;
+
+impl Weight {
+    fn new(w: Tensor) -> Result<Self> {
+        let (rows, inner) = w.dims2()?;
+        if w.device().is_cpu() && w.dtype() == DType::F32 {
+            let v = w.to_vec2::<f32>()?;
+            let panels = rows.div_ceil(PANEL);
+            let mut packed = vec![0f32; panels * PANEL * inner];
+            for (r, row) in v.iter().enumerate() {
+                let (p, l) = (r / PANEL, r % PANEL);
+                for (k, &x) in row.iter().enumerate() {
+                    packed[(p * inner + k) * PANEL + l] = x;
+                }
+            }
+            return Ok(Self {
+                dense: None,
+                packed: Some(packed),
+                rows,
+                inner,
+            });
+        }
+        Ok(Self {
+            dense: Some(w.contiguous()?),
+            packed: None,
+            rows,
+            inner,
+        })
+    }
+
+    /// `self @ rhs`, `rhs` `[K, N]`.
+    fn matmul(&self, rhs: &Tensor) -> Result<Tensor> {
+        match (&self.packed, &self.dense) {
+            (Some(w), _) if rhs.dtype() == DType::F32 && rhs.device().is_cpu() => {
+                rhs.contiguous()?.apply_op1_no_bwd(&PanelMatmul {
+                    w,
+                    rows: self.rows,
+                    inner: self.inner,
+                })
+            }
+            (_, Some(d)) => d.matmul(&rhs.contiguous()?),
+            _ => candle_core::bail!("packed f32 weight used with a {:?} operand", rhs.dtype()),
+        }
+    }
+}
+
+struct PanelMatmul<'a> {
+    w: &'a [f32],
+    rows: usize,
+    inner: usize,
+}
+
+impl CustomOp1 for PanelMatmul<'_> {
+    fn name(&self) -> &'static str {
+        "unet-panel-matmul"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let (k, n) = l.shape().dims2()?;
+        if k != self.inner {
+            candle_core::bail!("panel matmul: inner dims {} and {k}", self.inner);
+        }
+        let rhs = contiguous_slice::<f32>(s, l, "panel matmul")?;
+        let mut out = vec![0f32; self.rows * n];
+        let panels = self.rows.div_ceil(PANEL);
+        // Splitting over panels; small products stay on one thread (a spawn costs ~20 us).
+        let flops = 2 * self.rows * k * n;
+        let threads = if flops < 4_000_000 {
+            1
+        } else {
+            candle_core::utils::get_num_threads().clamp(1, panels)
+        };
+        let per = panels.div_ceil(threads);
+        let run = |p0: usize, out: &mut [f32]| {
+            let np = out.len().div_ceil(PANEL * n);
+            panel_rows(
+                &self.w[p0 * PANEL * k..(p0 + np) * PANEL * k],
+                rhs,
+                k,
+                n,
+                out,
+            );
+        };
+        std::thread::scope(|sc| {
+            let mut rest = out.as_mut_slice();
+            let mut p0 = 0;
+            let mut mine = None;
+            while !rest.is_empty() {
+                let take = (per * PANEL * n).min(rest.len());
+                let (chunk, r) = rest.split_at_mut(take);
+                rest = r;
+                if mine.is_none() {
+                    mine = Some((p0, chunk));
+                } else {
+                    let start = p0;
+                    sc.spawn(move || run(start, chunk));
+                }
+                p0 += per;
+            }
+            if let Some((p, chunk)) = mine {
+                run(p, chunk);
+            }
+        });
+        Ok((CpuStorage::F32(out), Shape::from((self.rows, n))))
+    }
+}
+
+/// Rows of `out` (`[rows, n]`, a multiple of PANEL rows except at the end) from their panels.
+fn panel_rows(w: &[f32], rhs: &[f32], k: usize, n: usize, out: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU has the features the function is compiled for.
+            unsafe { panel_rows_avx2(w, rhs, k, n, out) };
+            return;
+        }
+    }
+    panel_rows_impl::<false>(w, rhs, k, n, out);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn panel_rows_avx2(w: &[f32], rhs: &[f32], k: usize, n: usize, out: &mut [f32]) {
+    panel_rows_impl::<true>(w, rhs, k, n, out);
+}
+
+#[inline(always)]
+fn panel_rows_impl<const FMA: bool>(w: &[f32], rhs: &[f32], k: usize, n: usize, out: &mut [f32]) {
+    for (p, out_p) in out.chunks_mut(PANEL * n).enumerate() {
+        let wp = &w[p * PANEL * k..(p + 1) * PANEL * k];
+        let mut j0 = 0;
+        while j0 + 12 <= n {
+            tile::<FMA, 12>(wp, rhs, n, j0, out_p);
+            j0 += 12;
+        }
+        while j0 + 4 <= n {
+            tile::<FMA, 4>(wp, rhs, n, j0, out_p);
+            j0 += 4;
+        }
+        while j0 < n {
+            tile::<FMA, 1>(wp, rhs, n, j0, out_p);
+            j0 += 1;
+        }
+    }
+}
+
+/// `out[l, j0 + j] = sum_k w[k][l] * rhs[k, j0 + j]` for one panel and NJ columns, the
+/// accumulators (PANEL x NJ) held in registers across the whole inner dimension.
+#[inline(always)]
+fn tile<const FMA: bool, const NJ: usize>(
+    wp: &[f32],
+    rhs: &[f32],
+    n: usize,
+    j0: usize,
+    out_p: &mut [f32],
+) {
+    let mut acc = [[0f32; PANEL]; NJ];
+    for (wk, rk) in wp.chunks_exact(PANEL).zip(rhs.chunks_exact(n)) {
+        let wv: &[f32; PANEL] = wk.try_into().expect("chunks_exact gives PANEL");
+        let rv: &[f32; NJ] = rk[j0..j0 + NJ].try_into().expect("NJ columns");
+        for j in 0..NJ {
+            let c = rv[j];
+            for l in 0..PANEL {
+                acc[j][l] = if FMA {
+                    wv[l].mul_add(c, acc[j][l])
+                } else {
+                    acc[j][l] + wv[l] * c
+                };
+            }
+        }
+    }
+    let rows = out_p.len() / n;
+    for l in 0..rows {
+        for j in 0..NJ {
+            out_p[l * n + j0 + j] = acc[j][l];
+        }
     }
 }
 
 /// ConvTranspose1d(C, C, 4, stride 2, padding 1) as matmul + col2im.
 struct ConvTranspose {
     /// `[C_out*K, C_in]`: row `co*K + k`, column `ci` = torch weight `[ci, co, k]`.
-    weight: Tensor,
+    weight: Weight,
     bias: Tensor,
     kernel: usize,
     stride: usize,
@@ -250,10 +440,7 @@ impl ConvTranspose {
     fn load(vb: &VarBuilder, c: usize) -> Result<Self> {
         let (kernel, stride, pad) = (4, 2, 1);
         let w = vb.get((c, c, kernel), "weight")?;
-        let weight = w
-            .permute((1, 2, 0))?
-            .reshape((c * kernel, c))?
-            .contiguous()?;
+        let weight = Weight::new(w.permute((1, 2, 0))?.reshape((c * kernel, c))?)?;
         let bias = vb.get(c, "bias")?.contiguous()?;
         Ok(Self {
             weight,
@@ -267,7 +454,16 @@ impl ConvTranspose {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let (c_in, b, t) = x.dims3()?;
         let y = self.weight.matmul(&x.reshape((c_in, b * t))?)?;
-        col2im(&y, &self.bias, b, t, self.kernel, self.stride, self.pad)
+        col2im(
+            &y,
+            &self.bias,
+            b,
+            t,
+            self.kernel,
+            self.stride,
+            self.pad,
+            true,
+        )
     }
 }
 
@@ -622,7 +818,7 @@ fn mish(x: &Tensor, cpu: bool) -> Result<Tensor> {
     }
     let e = x.clamp(f64::NEG_INFINITY, 20.0)?.exp()?;
     let n = (&e * (&e + 2.0)?)?;
-    x * (&n / (&n + 2.0)?)?
+    (x * &n)? / (&n + 2.0)?
 }
 
 /// `[C, B, T]` -> `[C*K + 1, B*T_out]`, row `c*K + k` holding the input shifted by `k - pad`
@@ -683,13 +879,14 @@ impl CustomOp1 for Im2Col {
     }
 }
 
-fn im2col(x: &Tensor, kernel: usize, stride: usize, pad: usize) -> Result<Tensor> {
+/// `fused` false forces the stock-candle path (it is what other devices run).
+fn im2col(x: &Tensor, kernel: usize, stride: usize, pad: usize, fused: bool) -> Result<Tensor> {
     let op = Im2Col {
         kernel,
         stride,
         pad,
     };
-    if x.device().is_cpu() {
+    if fused && x.device().is_cpu() {
         return x.apply_op1_no_bwd(&op);
     }
     let (c, b, t) = x.dims3()?;
@@ -705,7 +902,7 @@ fn im2col(x: &Tensor, kernel: usize, stride: usize, pad: usize) -> Result<Tensor
                 stride as u32,
                 x.device(),
             )?;
-            s.index_select(&idx, 2)?
+            s.contiguous()?.index_select(&idx, 2)?
         } else {
             s
         };
@@ -795,6 +992,7 @@ fn col2im(
     kernel: usize,
     stride: usize,
     pad: usize,
+    fused: bool,
 ) -> Result<Tensor> {
     let op = Col2Im {
         b,
@@ -803,7 +1001,7 @@ fn col2im(
         stride,
         pad,
     };
-    if y.device().is_cpu() {
+    if fused && y.device().is_cpu() {
         return y.apply_op2_no_bwd(bias, &op);
     }
     let c = y.dim(0)? / kernel;
@@ -1009,4 +1207,118 @@ fn norm_mish(
         Extra::Residual(r) => y = (y + r.to_dtype(DType::F32)?)?,
     }
     y.to_dtype(dtype)
+}
+
+#[cfg(test)]
+mod tests {
+    //! The fused CPU kernels against the stock-candle path that other devices run.
+    use super::*;
+
+    fn rand(shape: &[usize], seed: u64) -> Tensor {
+        // Small LCG: deterministic, no rand dependency.
+        let n: usize = shape.iter().product();
+        let mut s = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        let v: Vec<f32> = (0..n)
+            .map(|_| {
+                s = s
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                ((s >> 40) as f32 / (1u64 << 24) as f32) * 4.0 - 2.0
+            })
+            .collect();
+        Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
+    }
+
+    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+        assert_eq!(a.dims(), b.dims());
+        (a - b)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .max(0)
+            .unwrap()
+            .to_scalar()
+            .unwrap()
+    }
+
+    #[test]
+    fn im2col_fused_equals_stock() {
+        let x = rand(&[6, 2, 12], 1);
+        for (k, s, p) in [(5, 1, 2), (3, 2, 1), (1, 1, 0)] {
+            let a = im2col(&x, k, s, p, true).unwrap();
+            let b = im2col(&x, k, s, p, false).unwrap();
+            assert_eq!(max_diff(&a, &b), 0.0, "k {k} s {s} p {p}");
+        }
+    }
+
+    #[test]
+    fn col2im_fused_equals_stock() {
+        let y = rand(&[4 * 4, 2 * 6], 2);
+        let bias = rand(&[4], 3);
+        let a = col2im(&y, &bias, 2, 6, 4, 2, 1, true).unwrap();
+        let b = col2im(&y, &bias, 2, 6, 4, 2, 1, false).unwrap();
+        assert_eq!(a.dims(), &[4, 2, 12]);
+        assert!(max_diff(&a, &b) < 1e-6);
+    }
+
+    #[test]
+    fn norm_mish_fused_equals_stock() {
+        let x = rand(&[16, 2, 10], 4);
+        let params = rand(&[2, 16], 5);
+        let film_all = rand(&[2, 40], 6);
+        let film = film_all.narrow(1, 4, 32).unwrap();
+        let res = rand(&[16, 2, 10], 7);
+        for (name, extra) in [
+            ("none", Extra::None),
+            ("film", Extra::Film(&film)),
+            ("residual", Extra::Residual(&res)),
+        ] {
+            let e2 = match &extra {
+                Extra::None => Extra::None,
+                Extra::Film(f) => Extra::Film(f),
+                Extra::Residual(r) => Extra::Residual(r),
+            };
+            let a = norm_mish(&x, &params, 4, extra, true).unwrap();
+            let b = norm_mish(&x, &params, 4, e2, false).unwrap();
+            assert!(max_diff(&a, &b) < 1e-5, "{name}");
+        }
+    }
+
+    #[test]
+    fn mish_matches_its_definition() {
+        let x = (rand(&[1000], 8) * 15.0).unwrap();
+        let a = mish(&x, true).unwrap();
+        let sp = (x.exp().unwrap() + 1.0).unwrap().log().unwrap();
+        let b = (&x * sp.tanh().unwrap()).unwrap();
+        assert!(max_diff(&a, &b) < 1e-5);
+        assert!(max_diff(&mish(&x, false).unwrap(), &a) < 1e-5);
+    }
+
+    #[test]
+    fn panel_matmul_equals_dense() {
+        // Rows not a multiple of the panel, columns over several tile widths, big enough to split
+        // over threads.
+        for (m, k, n) in [(13, 7, 17), (300, 257, 48), (25, 1281, 12)] {
+            let w = rand(&[m, k], 9);
+            let x = rand(&[k, n], 10);
+            let packed = Weight::new(w.clone()).unwrap();
+            assert!(packed.packed.is_some());
+            let a = packed.matmul(&x).unwrap();
+            let b = w.matmul(&x).unwrap();
+            let scale = b
+                .abs()
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .max(0)
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap();
+            assert!(max_diff(&a, &b) < 1e-5 * scale, "{m}x{k}x{n}");
+        }
+    }
 }
