@@ -28,6 +28,7 @@ const GROUP_NORM_EPS: f32 = 1e-5;
 
 /// Shape of the UNet; the action and global-condition sizes come from the policy config.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct UnetConfig {
     pub down_dims: Vec<usize>,
     pub kernel_size: usize,

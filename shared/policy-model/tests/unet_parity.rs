@@ -233,3 +233,12 @@ fn bf16_forward_is_close() {
 fn f16_forward_is_close() {
     check_half(DType::F16);
 }
+
+#[test]
+fn config_serde_round_trip_and_defaults() {
+    let c = UnetConfig::tiny();
+    let back: UnetConfig = serde_json::from_str(&serde_json::to_string(&c).unwrap()).unwrap();
+    assert_eq!(back, c);
+    let partial: UnetConfig = serde_json::from_str(r#"{"down_dims": [32, 64]}"#).unwrap();
+    assert_eq!(partial, UnetConfig::tiny());
+}
