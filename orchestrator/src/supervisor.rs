@@ -314,6 +314,8 @@ struct Swap {
     old_instance: u64,
     child: Option<Child>,
     pid: u32,
+    /// How and when the candidate exited, while its last stderr lines come in.
+    exited: Option<(String, Instant)>,
     stderr_tail: StderrTail,
     heartbeat: Option<Subscriber<Heartbeat>>,
     last_beat: Option<Heartbeat>,
@@ -333,30 +335,42 @@ struct Swap {
     outcome: Option<(SwapOutcome, String)>,
 }
 
-/// The last lines a process wrote to stderr.
+/// The last lines a process wrote to stderr, and whether its stderr has closed.
 #[derive(Clone, Default)]
-struct StderrTail(Arc<Mutex<VecDeque<String>>>);
+struct StderrTail(Arc<Mutex<(VecDeque<String>, bool)>>);
 
 const STDERR_TAIL_LINES: usize = 4;
+const STDERR_GRACE: Duration = Duration::from_millis(500);
 
 impl StderrTail {
     fn push(&self, line: &str) {
-        let Ok(mut lines) = self.0.lock() else { return };
-        if lines.len() == STDERR_TAIL_LINES {
-            lines.pop_front();
+        let Ok(mut tail) = self.0.lock() else { return };
+        if tail.0.len() == STDERR_TAIL_LINES {
+            tail.0.pop_front();
         }
-        lines.push_back(line.to_string());
+        tail.0.push_back(line.to_string());
+    }
+
+    fn close(&self) {
+        if let Ok(mut tail) = self.0.lock() {
+            tail.1 = true;
+        }
+    }
+
+    /// True once the process's stderr reached its end: every line is in.
+    fn closed(&self) -> bool {
+        self.0.lock().map_or(true, |t| t.1)
     }
 
     /// The last non-empty line, which is where our binaries put their final error.
     fn last(&self) -> Option<String> {
-        let lines = self.0.lock().ok()?;
-        lines.iter().rev().find(|l| !l.trim().is_empty()).cloned()
+        let tail = self.0.lock().ok()?;
+        tail.0.iter().rev().find(|l| !l.trim().is_empty()).cloned()
     }
 
     fn clear(&self) {
-        if let Ok(mut lines) = self.0.lock() {
-            lines.clear();
+        if let Ok(mut tail) = self.0.lock() {
+            *tail = Default::default();
         }
     }
 }
@@ -873,6 +887,7 @@ impl Supervisor<'_> {
             old_instance,
             child: Some(child),
             pid,
+            exited: None,
             stderr_tail,
             heartbeat: Some(heartbeat),
             last_beat: None,
@@ -936,11 +951,18 @@ impl Supervisor<'_> {
         }
         if let Some(Ok(Some(status))) = swap.child.as_mut().map(|c| c.try_wait()) {
             swap.child = None;
+            swap.exited = Some((describe_exit(status).0, now));
+        }
+        // Its last words may still be in the pipe when the exit is seen: give them a moment.
+        if let Some((how, at)) = &swap.exited {
+            if !swap.stderr_tail.closed() && now - *at < STDERR_GRACE {
+                return true;
+            }
             let said = swap
                 .stderr_tail
                 .last()
                 .map_or(String::new(), |l| format!(": {l}"));
-            let why = format!("{process} {}{said}", describe_exit(status).0);
+            let why = format!("{process} {how}{said}");
             self.fail_swap(swap, why, now);
             return true;
         }
@@ -1160,7 +1182,7 @@ impl Supervisor<'_> {
         swap.outcome = Some((
             SwapOutcome::Failed,
             format!(
-                "swap failed: {why}; {name} instance {} stays live",
+                "swap failed, {name} instance {} stays live: {why}",
                 swap.old_instance
             ),
         ));
@@ -1317,6 +1339,9 @@ fn forward_output(name: &str, child: &mut Child, tail: &StderrTail) {
                     }
                     None => println!("[{name}] {line}"),
                 }
+            }
+            if let Some(tail) = tail {
+                tail.close();
             }
         });
     }

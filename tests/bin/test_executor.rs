@@ -1,6 +1,7 @@
 //! A stand-in executor for the swap tests: it follows `executor/control` as the real one does
 //! (the live instance changes at the next chunk: the next chunk of the new instance is played),
-//! asks for a chunk every 200 ms and publishes `executor/status` at 15 Hz, in policy mode.
+//! asks for a chunk every 200 ms and publishes `executor/status` at 15 Hz, in policy mode (or,
+//! with `--mode hold`, playing nothing and asking for nothing).
 
 use station_ipc::shutdown;
 use station_msgs::{ExecutorControl, ExecutorMode, ExecutorStatus, PolicyRequest, monotonic_ns};
@@ -15,8 +16,14 @@ fn run() -> anyhow::Result<()> {
     let chunks = ctx.ipc.subscriber(&station_msgs::policy_chunk())?;
     let requests = ctx.ipc.publisher(&station_msgs::policy_request())?;
     let status_pub = ctx.ipc.publisher(&station_msgs::executor_status())?;
+    let mode = match ctx.args.extra.iter().position(|a| a == "--mode") {
+        Some(k) if ctx.args.extra.get(k + 1).map(String::as_str) == Some("hold") => {
+            ExecutorMode::Hold
+        }
+        _ => ExecutorMode::Policy,
+    };
     let mut status = ExecutorStatus {
-        mode: ExecutorMode::Policy as u32,
+        mode: mode as u32,
         ..Default::default()
     };
     let mut control_stamp = 0;
@@ -36,7 +43,8 @@ fn run() -> anyhow::Result<()> {
         }
         while let Some(chunk) = chunks.receive()? {
             status.chunks_received += 1;
-            if chunk.policy_instance == status.live_policy_instance {
+            if mode == ExecutorMode::Policy && chunk.policy_instance == status.live_policy_instance
+            {
                 status.playing_policy_instance = chunk.policy_instance;
                 status.playing_chunk_seq = chunk.seq;
                 status.playing_action = 0;
@@ -44,7 +52,7 @@ fn run() -> anyhow::Result<()> {
                 status.chunks_ignored += 1;
             }
         }
-        if started >= next_request {
+        if mode == ExecutorMode::Policy && started >= next_request {
             request.seq += 1;
             request.stamp_ns = monotonic_ns();
             request.first_action_ns = request.stamp_ns + 200_000_000;

@@ -813,7 +813,7 @@ impl SwapOutcome {
 /// One line of a swap's progress, for the client that asked (`request_id`).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("station.SwapProgress.v1")]
+#[type_name("station.SwapProgress.v2")]
 pub struct SwapProgress {
     pub seq: u64,
     pub stamp_ns: u64,
@@ -821,7 +821,8 @@ pub struct SwapProgress {
     /// A [`SwapOutcome`] code.
     pub outcome: u32,
     pub _pad: u32,
-    pub text: FixedStr<256>,
+    /// Long enough for a failed process's last error line, which names files and tensors.
+    pub text: FixedStr<1024>,
 }
 
 impl Default for SwapProgress {

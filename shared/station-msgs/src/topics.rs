@@ -119,7 +119,7 @@ pub fn swap_request() -> Topic<SwapRequest> {
 /// The buffer holds a whole swap's lines for a client that polls slowly.
 pub fn swap_progress() -> Topic<SwapProgress> {
     Topic::new(
-        "orchestrator/swap/progress/v1".to_string(),
+        "orchestrator/swap/progress/v2".to_string(),
         Qos {
             history: 0,
             buffer: 64,
