@@ -517,8 +517,9 @@ pub struct ConditionalUnet1d {
     step_fc2: (Tensor, Tensor),
     /// `[step_dim, N]`: the step-embedding columns of all cond encoders, transposed.
     film_step_t: Tensor,
-    /// `[G, N]`: the global-condition columns, transposed.
-    film_global_t: Tensor,
+    /// `[N, G]`: the global-condition columns (read once per sample: 67 M weights for mimic-one,
+    /// so it goes through the streaming panel matmul on CPU).
+    film_global: Weight,
     /// `[1, N]`.
     film_bias: Tensor,
     down: Vec<(ResBlock, ResBlock, Option<Conv>)>,
@@ -620,7 +621,7 @@ impl ConditionalUnet1d {
         drop(res_block);
         let film_w = Tensor::cat(&film_w, 0)?;
         let film_step_t = film_w.narrow(1, 0, d)?.t()?.contiguous()?;
-        let film_global_t = film_w.narrow(1, d, global_cond_dim)?.t()?.contiguous()?;
+        let film_global = Weight::new(film_w.narrow(1, d, global_cond_dim)?)?;
         drop(film_w);
         let film_bias = Tensor::cat(&film_b, 0)?.reshape((1, offset))?;
 
@@ -632,7 +633,7 @@ impl ConditionalUnet1d {
             step_fc1,
             step_fc2,
             film_step_t,
-            film_global_t,
+            film_global,
             film_bias,
             down,
             mid,
@@ -672,8 +673,12 @@ impl ConditionalUnet1d {
                 &global_cond.to_dtype(self.dtype)?.contiguous()?,
                 self.is_cpu(),
             )?;
-            m.matmul(&self.film_global_t)?
+            // [N, G] @ [G, B] -> [B, N]
+            self.film_global
+                .matmul(&m.t()?.contiguous()?)?
+                .t()?
                 .broadcast_add(&self.film_bias)?
+                .contiguous()?
         };
         Ok(GlobalCond { film })
     }
