@@ -46,7 +46,8 @@ pub struct ServiceArgs {
     pub station_file: PathBuf,
     pub service: String,
     /// Which process of the service this is: 1 for the first, N+1 for the one a hot swap starts
-    /// beside instance N. Names the node and the heartbeat ([`process_name`]).
+    /// beside instance N. Names the node and the heartbeat ([`process_name`]). `--instance N`
+    /// stays in `extra` too.
     pub instance: u64,
     pub extra: Vec<String>,
 }
@@ -108,6 +109,8 @@ impl ServiceArgs {
                         .ok_or_else(|| {
                             usage(&format!("--instance must be a number >= 1, got {value:?}"))
                         })?;
+                    // Also left for a service that reads its own arguments.
+                    extra.extend([arg, value]);
                 }
                 _ => extra.push(arg),
             }
@@ -265,7 +268,7 @@ mod tests {
         ])
         .unwrap();
         assert_eq!(a.instance, 3);
-        assert_eq!(a.extra, ["--checkpoint", "/c"]);
+        assert_eq!(a.extra, ["--checkpoint", "/c", "--instance", "3"]);
         for bad in ["0", "x", "-1"] {
             let e = args(&["p", "--station", "s", "--service", "p", "--instance", bad])
                 .unwrap_err()
