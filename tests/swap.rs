@@ -182,6 +182,20 @@ fn a_good_swap_compares_in_shadow_switches_the_executor_and_stops_the_old_instan
         "{table}"
     );
 
+    // The topic monitor watches the live instance's heartbeat.
+    let out = Command::new(bin("orchestrator"))
+        .args(["status", "--topics", "--window", "0.5"])
+        .arg(&station.file)
+        .output()
+        .unwrap();
+    let topics = String::from_utf8_lossy(&out.stdout);
+    let line = topics
+        .lines()
+        .find(|l| l.starts_with("health/policy#2/v1"))
+        .unwrap_or_else(|| panic!("{}", text(&out)));
+    let samples: u64 = line.split_whitespace().nth(1).unwrap().parse().unwrap();
+    assert!(samples > 0, "{line}");
+
     // The new instance is the supervised one now: a crash restarts it on its own checkpoint and
     // instance, and the executor keeps playing instance 2.
     kill(Pid::from_raw(new_pid as i32), Signal::SIGKILL).unwrap();

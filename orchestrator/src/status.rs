@@ -6,6 +6,7 @@ use anyhow::bail;
 use station_config::Station;
 use station_ipc::Ipc;
 use station_msgs::{OrchestratorStatus, Stamped, SupervisedState, SwapPhase, monotonic_ns};
+use station_service::process_name;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -166,10 +167,18 @@ pub fn watch_topics(
             TopicTally::default(),
         ));
     }
+    // A swapped policy beats under its instance's name (`policy#3`).
+    let live = fetch_status(ipc, station, Duration::from_millis(500))
+        .ok()
+        .map(|s| s.policy)
+        .filter(|p| !p.service.as_str().is_empty());
     let mut beats = Vec::new();
     for svc in &station.services {
+        let instance = live
+            .filter(|p| p.service.as_str() == svc.name)
+            .map_or(1, |p| p.live_instance);
         beats.push((
-            ipc.subscriber(&station_msgs::heartbeat(&svc.name))?,
+            ipc.subscriber(&station_msgs::heartbeat(&process_name(&svc.name, instance)))?,
             TopicTally::default(),
         ));
     }
