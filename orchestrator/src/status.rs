@@ -146,12 +146,38 @@ impl TopicTally {
         r.payload_bytes = bytes;
         match self.last_seq {
             Some(prev) if seq > prev + 1 => r.gaps += seq - prev - 1,
-            Some(prev) if seq <= prev => r.restarts += 1,
+            // The orchestrator re-sends the latest executor control unchanged (same seq).
+            Some(prev) if seq == prev => {}
+            Some(prev) if seq < prev => r.restarts += 1,
             _ => {}
         }
         self.last_seq = Some(seq);
         self.last_stamp_ns = self.last_stamp_ns.max(stamp_ns);
     }
+}
+
+/// One fixed-size topic being watched: its subscriber lives in `poll`.
+struct Flow {
+    topic: String,
+    tally: TopicTally,
+    poll: Box<dyn FnMut(&mut TopicTally) -> anyhow::Result<()>>,
+}
+
+fn flow<T>(ipc: &Ipc, topic: &station_msgs::Topic<T>) -> anyhow::Result<Flow>
+where
+    T: Stamped + core::fmt::Debug + station_ipc::iceoryx2::prelude::ZeroCopySend + 'static,
+{
+    let sub = ipc.subscriber(topic)?;
+    Ok(Flow {
+        topic: topic.name().to_string(),
+        tally: TopicTally::default(),
+        poll: Box::new(move |tally| {
+            while let Some(s) = sub.receive()? {
+                tally.see(s.seq(), s.stamp_ns(), size_of_val(&*s));
+            }
+            Ok(())
+        }),
+    })
 }
 
 /// Watches every topic of the station for `window`.
@@ -184,6 +210,18 @@ pub fn watch_topics(
     }
     let status = ipc.subscriber(&station_msgs::orchestrator_status())?;
     let mut status_tally = TopicTally::default();
+    // The fixed-size topics of the data flow (DESIGN section 2), read in place like the rest.
+    let mut flows = vec![
+        flow(ipc, &station_msgs::arm_state())?,
+        flow(ipc, &station_msgs::arm_target())?,
+        flow(ipc, &station_msgs::hand_state())?,
+        flow(ipc, &station_msgs::hand_target())?,
+        flow(ipc, &station_msgs::teleop_command())?,
+        flow(ipc, &station_msgs::policy_request())?,
+        flow(ipc, &station_msgs::policy_chunk())?,
+        flow(ipc, &station_msgs::executor_control())?,
+        flow(ipc, &station_msgs::executor_status())?,
+    ];
 
     // The first receive may deliver history from before the window: skip it in the rate.
     let start = Instant::now();
@@ -202,6 +240,9 @@ pub fn watch_topics(
         while let Some(s) = status.receive()? {
             status_tally.see(s.seq(), s.stamp_ns(), size_of_val(&*s));
         }
+        for f in &mut flows {
+            (f.poll)(&mut f.tally)?;
+        }
         std::thread::sleep(Duration::from_millis(2));
     }
     let elapsed = start.elapsed().as_secs_f64();
@@ -211,6 +252,7 @@ pub fn watch_topics(
         .iter()
         .map(|(s, t)| (s.topic().to_string(), t))
         .chain(beats.iter().map(|(s, t)| (s.topic().to_string(), t)))
+        .chain(flows.iter().map(|f| (f.topic.clone(), &f.tally)))
         .chain(std::iter::once((status.topic().to_string(), &status_tally)));
     for (topic, tally) in names {
         let mut r = tally.report.clone();
@@ -255,10 +297,10 @@ mod tests {
     #[test]
     fn tally_counts_gaps_and_restarts() {
         let mut t = TopicTally::default();
-        for seq in [1, 2, 5, 6, 0, 1] {
+        for seq in [1, 2, 5, 6, 6, 0, 1] {
             t.see(seq, 10 + seq, 4);
         }
-        assert_eq!(t.report.samples, 6);
+        assert_eq!(t.report.samples, 7);
         assert_eq!(t.report.gaps, 2);
         assert_eq!(t.report.restarts, 1);
     }
