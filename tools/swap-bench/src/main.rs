@@ -60,15 +60,20 @@ fn station_text(lockstep: bool) -> String {
         r#"["--scene", "bread", "--seed", "3"]"#
     };
     // Priorities and CPUs as configs/station.toml: the 1 kHz loops and the executor on CPU 0,
-    // cameras and policy on CPU 1.
+    // cameras and policy on CPU 1. In lock-step the sim is unpaced (it steps as soon as the arm
+    // answers), so sim and arm at SCHED_FIFO would keep CPU 0 busy and starve the executor:
+    // normal scheduling and no pinning there, as in tests/policy_station.rs.
+    let rt = |prio: u32| if lockstep { 0 } else { prio };
+    let cpu0 = if lockstep { "[0, 1]" } else { "[0]" };
+    let (sim_prio, executor_prio) = (rt(80), rt(70));
     let mut text = format!(
         "\n[[service]]\nname = \"sim\"\nbinary = \"sim\"\nargs = {sim_args}\n\
-         critical = true\ncpu_affinity = [0]\nrt_priority = 80\nrestart = {{ policy = \"never\", max_restarts = 0 }}\n"
+         critical = true\ncpu_affinity = {cpu0}\nrt_priority = {sim_prio}\nrestart = {{ policy = \"never\", max_restarts = 0 }}\n"
     );
-    for (name, prio) in [("arm", 80), ("hand", 79)] {
+    for (name, prio) in [("arm", rt(80)), ("hand", rt(79))] {
         text += &format!(
             "\n[[service]]\nname = \"{name}\"\nbinary = \"{name}\"\nargs = [\"--backend\", \"sim\"]\n\
-             depends_on = [\"sim\"]\ncpu_affinity = [0]\nrt_priority = {prio}\n\
+             depends_on = [\"sim\"]\ncpu_affinity = {cpu0}\nrt_priority = {prio}\n\
              restart = {{ policy = \"always\", backoff_initial_ms = 20, backoff_max_ms = 500, max_restarts = 100 }}\n"
         );
     }
@@ -87,7 +92,7 @@ fn station_text(lockstep: bool) -> String {
          restart = {{ policy = \"always\", backoff_initial_ms = 200, backoff_max_ms = 5000, max_restarts = 20 }}\n\
          [service.policy]\ncheckpoint = \"{}\"\n\
          \n[[service]]\nname = \"executor\"\nbinary = \"executor\"\nargs = [\"--mode\", \"policy\"]\n\
-         depends_on = [\"arm\", \"hand\"]\ncpu_affinity = [0]\nrt_priority = 70\n\
+         depends_on = [\"arm\", \"hand\"]\ncpu_affinity = {cpu0}\nrt_priority = {executor_prio}\n\
          restart = {{ policy = \"always\", backoff_initial_ms = 20, backoff_max_ms = 500, max_restarts = 100 }}\n",
         checkpoint.display()
     );
@@ -659,6 +664,9 @@ impl Report<'_> {
             self.commands
         );
         s += "### Gaps between consecutive arm setpoints (sim/arm/command stamps; 1 period = 1 ms)\n\n";
+        if a.lockstep {
+            s += "Lock-step: the sim is unpaced (it steps when the arm answers), so wall-clock gaps are not control periods; the state-seq column (1 = no tick lost) is the measure.\n\n";
+        }
         s += "| window | s | gaps | p50 ms | p99 ms | max ms | max periods (stamps) | max periods (state seq) | gaps > 1.1 periods | sim missed ticks |\n";
         s += "|---|---|---|---|---|---|---|---|---|---|\n";
         for w in self.windows {
