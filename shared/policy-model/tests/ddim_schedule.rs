@@ -1,41 +1,18 @@
 //! DDPM schedule and DDIM sampler against diffusers (tools/reference/unet_reference.py fixtures).
 
-use std::collections::HashMap;
-use std::path::PathBuf;
-
-use candle_core::{DType, Device, Tensor};
+use candle_core::{DType, Device};
 use candle_nn::VarBuilder;
 use policy_model::schedule::{DdimSampler, DdpmSchedule, DiffusionConfig};
 use policy_model::unet::{ConditionalUnet1d, UnetConfig};
 
-fn fixtures() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tools/reference/fixtures/unet")
-}
+mod common;
+use common::*;
 
 fn schedule_json() -> serde_json::Value {
     serde_json::from_str(
-        &std::fs::read_to_string(fixtures().join("schedule.json")).expect("schedule.json"),
+        &std::fs::read_to_string(fixture_dir("unet").join("schedule.json")).expect("schedule.json"),
     )
     .expect("json")
-}
-
-fn load(name: &str) -> HashMap<String, Tensor> {
-    candle_core::safetensors::load(fixtures().join(name), &Device::Cpu)
-        .expect("fixture safetensors")
-}
-
-fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
-    assert_eq!(a.dims(), b.dims());
-    (a - b)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .max(0)
-        .unwrap()
-        .to_scalar::<f32>()
-        .unwrap()
 }
 
 #[test]
@@ -92,7 +69,7 @@ fn ddpm_betas_and_alphas_cumprod_match_diffusers() {
 #[test]
 fn add_noise_matches_diffusers() {
     let s = DdpmSchedule::new(&DiffusionConfig::default()).unwrap();
-    let f = load("add_noise.safetensors");
+    let f = load_fixture("unet", "add_noise.safetensors");
     let t: Vec<usize> = schedule_json()["add_noise_timesteps"]
         .as_array()
         .unwrap()
@@ -107,7 +84,7 @@ fn add_noise_matches_diffusers() {
 #[test]
 fn ddim_step_matches_diffusers_given_its_noise_predictions() {
     let s = DdimSampler::new(&DiffusionConfig::default()).unwrap();
-    let io = load("tiny_io.safetensors");
+    let io = load_fixture("unet", "tiny_io.safetensors");
     for (i, &t) in s.timesteps().iter().enumerate() {
         let x = s
             .step(&io[&format!("traj_eps{i}")], t, &io[&format!("traj_x{i}")])
@@ -119,10 +96,8 @@ fn ddim_step_matches_diffusers_given_its_noise_predictions() {
 
 #[test]
 fn full_trajectory_with_the_candle_unet_matches_pytorch() {
-    let dir = fixtures();
-    let weights =
-        candle_core::safetensors::load(dir.join("tiny_weights.safetensors"), &Device::Cpu).unwrap();
-    let io = load("tiny_io.safetensors");
+    let weights = load_fixture("unet", "tiny_weights.safetensors");
+    let io = load_fixture("unet", "tiny_io.safetensors");
     let vb = VarBuilder::from_tensors(weights, DType::F32, &Device::Cpu);
     let unet = ConditionalUnet1d::new(vb, &UnetConfig::tiny(), 5, 12).unwrap();
     let cond = unet.prepare(&io["global_cond"]).unwrap();

@@ -1,19 +1,16 @@
 //! The whole pipeline against the PyTorch reference (tools/reference/policy_reference.py):
 //! images -> embeddings -> global conditioning -> 16 DDIM steps -> de-normalised chunk.
 
-use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor};
 use policy_model::{DiffusionPolicy, PolicyConfig};
 
+mod common;
+use common::*;
+
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
-fn fixture(name: &str) -> HashMap<String, Tensor> {
-    let path = repo().join("tools/reference/fixtures/policy").join(name);
-    candle_core::safetensors::load(&path, &Device::Cpu).expect("fixture readable")
 }
 
 /// The model input the reference computed: (frames / 255 - mean) / std, CHW, f32.
@@ -34,22 +31,9 @@ fn pixels(frames: &Tensor, cfg: &PolicyConfig) -> Tensor {
         .unwrap()
 }
 
-fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
-    assert_eq!(a.dims(), b.dims());
-    let d = (a.to_dtype(DType::F32).unwrap() - b.to_dtype(DType::F32).unwrap()).unwrap();
-    d.abs()
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .max(0)
-        .unwrap()
-        .to_scalar::<f32>()
-        .unwrap()
-}
-
 fn check_case(dir: &Path, io: &str) -> DiffusionPolicy {
     let policy = DiffusionPolicy::load(dir, &Device::Cpu, DType::F32).expect("checkpoint loads");
-    let io = fixture(io);
+    let io = load_fixture("policy", io);
     let cfg = policy.config().clone();
     let px = pixels(&io["frames"], &cfg);
     let emb = policy.encode_images(&px).unwrap();
@@ -121,7 +105,7 @@ fn warm_up_reports_every_round() {
 fn wrong_input_shapes_name_the_input() {
     let dir = repo().join("configs/policies/tiny-untrained");
     let policy = DiffusionPolicy::load(&dir, &Device::Cpu, DType::F32).unwrap();
-    let io = fixture("tiny_io.safetensors");
+    let io = load_fixture("policy", "tiny_io.safetensors");
     let emb = io["embeddings"].clone();
     let short_state = io["state"].narrow(1, 0, 24).unwrap();
     let err = policy
@@ -152,7 +136,7 @@ fn half_precision_weights_follow_f32() {
     // f32 reference. Measured 0.046 (f16) and 0.11 (bf16, 8 mantissa bits through 16 DDIM steps)
     // at most, on entries of range up to 1.6; a wrong weight or layout is off by about 1.
     let dir = repo().join("configs/policies/tiny-untrained");
-    let io = fixture("tiny_io.safetensors");
+    let io = load_fixture("policy", "tiny_io.safetensors");
     for (dtype, bound) in [(DType::F16, 0.1), (DType::BF16, 0.25)] {
         let policy = DiffusionPolicy::load(&dir, &Device::Cpu, dtype).unwrap();
         let px = pixels(&io["frames"], policy.config());

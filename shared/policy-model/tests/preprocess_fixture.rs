@@ -1,31 +1,21 @@
 //! Frame preprocessing against tools/reference/clip_reference.py (torch interpolate, bilinear,
 //! antialiased; centre crop; CLIP mean/std).
 
-use std::collections::HashMap;
-use std::path::PathBuf;
-
-use candle_core::{Device, Tensor};
 use policy_model::preprocess::{CLIP_MEAN, CLIP_STD, ImagePreprocess, PreprocessError};
 use station_msgs::PixelFormat;
 
-fn fixture(name: &str) -> HashMap<String, Tensor> {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../tools/reference/fixtures/clip")
-        .join(name);
-    // A missing fixture is a broken checkout: panicking with the path is the useful failure.
-    candle_core::safetensors::load(&path, &Device::Cpu)
-        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-}
+mod common;
+use common::*;
 
 /// (HWC RGB bytes, width, height) of a fixture frame.
 fn frame(name: &str) -> (Vec<u8>, usize, usize) {
-    let t = &fixture("frames.safetensors")[name];
+    let t = &load_fixture("clip", "frames.safetensors")[name];
     let (h, w, _) = t.dims3().unwrap();
     (t.flatten_all().unwrap().to_vec1::<u8>().unwrap(), w, h)
 }
 
 fn reference(key: &str) -> Vec<f32> {
-    fixture("preprocessed.safetensors")[key]
+    load_fixture("clip", "preprocessed.safetensors")[key]
         .flatten_all()
         .unwrap()
         .to_vec1::<f32>()

@@ -1,15 +1,13 @@
 //! The candle UNet against the PyTorch reference (tools/reference/unet_reference.py fixtures).
 
 use std::collections::HashMap;
-use std::path::PathBuf;
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
 use policy_model::unet::{ConditionalUnet1d, UnetConfig, expected_tensors};
 
-fn fixtures() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tools/reference/fixtures/unet")
-}
+mod common;
+use common::*;
 
 struct Case {
     cfg: UnetConfig,
@@ -22,7 +20,7 @@ struct Case {
 }
 
 fn case(name: &str) -> Case {
-    let dir = fixtures();
+    let dir = fixture_dir("unet");
     let meta: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(dir.join(format!("{name}.json"))).expect("fixture json"),
     )
@@ -63,39 +61,6 @@ fn case(name: &str) -> Case {
 fn build(c: &Case, dtype: DType) -> ConditionalUnet1d {
     let vb = VarBuilder::from_tensors(c.weights.clone(), dtype, &Device::Cpu);
     ConditionalUnet1d::new(vb, &c.cfg, c.action_dim, c.global_cond_dim).expect("build UNet")
-}
-
-fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
-    assert_eq!(a.dims(), b.dims());
-    let a = a
-        .to_dtype(DType::F32)
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .to_vec1::<f32>()
-        .unwrap();
-    let b = b
-        .to_dtype(DType::F32)
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .to_vec1::<f32>()
-        .unwrap();
-    a.iter()
-        .zip(&b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f32::max)
-}
-
-fn max_abs(a: &Tensor) -> f32 {
-    a.abs()
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .max(0)
-        .unwrap()
-        .to_scalar::<f32>()
-        .unwrap()
 }
 
 fn check_outputs(name: &str) {

@@ -2,24 +2,17 @@
 //! tools/reference/clip_reference.py: a tiny random tower, VisionConfig::tiny()).
 
 use std::collections::HashMap;
-use std::path::PathBuf;
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
 use policy_model::vision::{VisionActivation, VisionConfig, VisionEncoder, expected_tensors};
 
-fn fixture(name: &str) -> HashMap<String, Tensor> {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../tools/reference/fixtures/clip")
-        .join(name);
-    // A missing fixture is a broken checkout: panicking with the path is the useful failure.
-    candle_core::safetensors::load(&path, &Device::Cpu)
-        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-}
+mod common;
+use common::*;
 
 /// The batch the reference embedded: [a@224, b@224, small@224].
 fn pixels() -> Tensor {
-    let pre = fixture("preprocessed.safetensors");
+    let pre = load_fixture("clip", "preprocessed.safetensors");
     let imgs: Vec<&Tensor> = ["a_224x224@224", "b_224x224@224", "small_160x120@224"]
         .iter()
         .map(|k| &pre[*k])
@@ -35,24 +28,9 @@ fn encoder(
     VisionEncoder::new(VarBuilder::from_tensors(weights, dtype, &Device::Cpu), cfg)
 }
 
-fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
-    let a = a.to_dtype(DType::F32).unwrap();
-    let b = b.to_dtype(DType::F32).unwrap();
-    (a - b)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .flatten_all()
-        .unwrap()
-        .max(0)
-        .unwrap()
-        .to_scalar::<f32>()
-        .unwrap()
-}
-
 #[test]
 fn pooled_embedding_matches_transformers_in_f32() {
-    let expected = fixture("embeddings.safetensors");
+    let expected = load_fixture("clip", "embeddings.safetensors");
     for (act, key) in [
         (VisionActivation::QuickGelu, "pooled_quick_gelu"),
         (VisionActivation::Gelu, "pooled_gelu"),
@@ -61,7 +39,12 @@ fn pooled_embedding_matches_transformers_in_f32() {
             hidden_act: act,
             ..VisionConfig::tiny()
         };
-        let enc = encoder(fixture("weights.safetensors"), &cfg, DType::F32).unwrap();
+        let enc = encoder(
+            load_fixture("clip", "weights.safetensors"),
+            &cfg,
+            DType::F32,
+        )
+        .unwrap();
         let got = enc.forward(&pixels()).unwrap();
         assert_eq!(got.dims(), &[3, 64]);
         assert_eq!(got.dtype(), DType::F32);
@@ -75,7 +58,7 @@ fn pooled_embedding_matches_transformers_in_f32() {
 #[test]
 fn one_image_equals_its_row_of_the_batch() {
     let enc = encoder(
-        fixture("weights.safetensors"),
+        load_fixture("clip", "weights.safetensors"),
         &VisionConfig::tiny(),
         DType::F32,
     )
@@ -87,10 +70,15 @@ fn one_image_equals_its_row_of_the_batch() {
 
 #[test]
 fn half_precision_weights_stay_close_to_f32() {
-    let expected = &fixture("embeddings.safetensors")["pooled_quick_gelu"];
+    let expected = &load_fixture("clip", "embeddings.safetensors")["pooled_quick_gelu"];
     // Outputs are LayerNorm'd (order 1); bf16 keeps 8 mantissa bits, f16 11.
     for (dtype, tol) in [(DType::BF16, 0.06), (DType::F16, 0.01)] {
-        let enc = encoder(fixture("weights.safetensors"), &VisionConfig::tiny(), dtype).unwrap();
+        let enc = encoder(
+            load_fixture("clip", "weights.safetensors"),
+            &VisionConfig::tiny(),
+            dtype,
+        )
+        .unwrap();
         assert_eq!(enc.dtype(), dtype);
         let got = enc.forward(&pixels()).unwrap();
         assert_eq!(got.dtype(), dtype);
@@ -101,7 +89,7 @@ fn half_precision_weights_stay_close_to_f32() {
 
 #[test]
 fn expected_tensors_is_the_file_layout() {
-    let file = fixture("weights.safetensors");
+    let file = load_fixture("clip", "weights.safetensors");
     let listed = expected_tensors(&VisionConfig::tiny());
     assert_eq!(listed.len(), file.len());
     for (name, shape) in &listed {
@@ -119,7 +107,7 @@ fn a_missing_tensor_is_named() {
         "vision_model.encoder.layers.1.self_attn.v_proj.bias",
         "vision_model.post_layernorm.weight",
     ] {
-        let mut weights = fixture("weights.safetensors");
+        let mut weights = load_fixture("clip", "weights.safetensors");
         weights.remove(name);
         let err = encoder(weights, &VisionConfig::tiny(), DType::F32)
             .unwrap_err()
@@ -144,7 +132,7 @@ fn a_misshaped_tensor_is_named() {
             vec![64, 65],
         ),
     ] {
-        let mut weights = fixture("weights.safetensors");
+        let mut weights = load_fixture("clip", "weights.safetensors");
         weights.insert(
             name.to_string(),
             Tensor::zeros(shape, DType::F32, &Device::Cpu).unwrap(),
@@ -159,7 +147,7 @@ fn a_misshaped_tensor_is_named() {
 #[test]
 fn pixels_of_the_wrong_size_are_refused() {
     let enc = encoder(
-        fixture("weights.safetensors"),
+        load_fixture("clip", "weights.safetensors"),
         &VisionConfig::tiny(),
         DType::F32,
     )

@@ -2,24 +2,17 @@
 //! (tools/reference/clip_reference.py, gradients.safetensors).
 
 use std::collections::HashMap;
-use std::path::PathBuf;
 
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::VarBuilder;
 use policy_model::vision::{VisionConfig, VisionEncoder};
 
-fn fixture(name: &str) -> HashMap<String, Tensor> {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../tools/reference/fixtures/clip")
-        .join(name);
-    // A missing fixture is a broken checkout: panicking with the path is the useful failure.
-    candle_core::safetensors::load(&path, &Device::Cpu)
-        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-}
+mod common;
+use common::*;
 
 #[test]
 fn every_parameter_gradient_matches_pytorch() {
-    let vars: HashMap<String, Var> = fixture("weights.safetensors")
+    let vars: HashMap<String, Var> = load_fixture("clip", "weights.safetensors")
         .into_iter()
         .map(|(k, t)| (k, Var::from_tensor(&t).unwrap()))
         .collect();
@@ -32,7 +25,7 @@ fn every_parameter_gradient_matches_pytorch() {
         &VisionConfig::tiny(),
     )
     .unwrap();
-    let pre = fixture("preprocessed.safetensors");
+    let pre = load_fixture("clip", "preprocessed.safetensors");
     let pixels = Tensor::stack(
         &[
             &pre["a_224x224@224"],
@@ -42,7 +35,7 @@ fn every_parameter_gradient_matches_pytorch() {
         0,
     )
     .unwrap();
-    let expected = fixture("gradients.safetensors");
+    let expected = load_fixture("clip", "gradients.safetensors");
     let loss = (enc.forward(&pixels).unwrap() * &expected["loss_weight"])
         .unwrap()
         .sum_all()
@@ -53,25 +46,8 @@ fn every_parameter_gradient_matches_pytorch() {
             .get(var.as_tensor())
             .unwrap_or_else(|| panic!("no gradient for {name}"));
         let want = &expected[name];
-        let scale = want
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap();
-        let err = (got - want)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap();
+        let scale = max_abs(want);
+        let err = max_abs_diff(got, want);
         assert!(scale > 0.0, "{name}: the reference gradient is zero");
         assert!(
             err <= 1e-4 * scale.max(1.0),
