@@ -17,7 +17,7 @@ impl Bins {
         let dir = std::env::temp_dir().join(format!("control-bench-{tag}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
-        for name in ["sim", "arm", "hand", "camera"] {
+        for name in ["sim", "arm", "hand", "camera", "policy", "executor"] {
             let p = dir.join(name);
             std::fs::write(&p, "#!/bin/sh\n").unwrap();
             std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o755)).unwrap();
@@ -51,6 +51,12 @@ fn simulated_station_validates() {
     assert_eq!(arm.args, ["--backend", "sim"]);
     assert_eq!(arm.depends_on, ["sim"]);
     assert!(!arm.critical);
+    // The policy is live from the start on the committed tiny checkpoint.
+    let policy = st.service("policy").expect("policy");
+    let checkpoint = &policy.policy.as_ref().expect("[service.policy]").checkpoint;
+    assert!(checkpoint.join("model.safetensors").is_file(), "{}", checkpoint.display());
+    let executor = st.service("executor").expect("executor");
+    assert_eq!(executor.args, ["--mode", "policy"]);
     assert_eq!(arm.restart.policy, RestartPolicy::Always);
     if let Some(hand) = st.service("hand") {
         assert_eq!(hand.args, ["--backend", "sim"]);
