@@ -54,7 +54,8 @@ impl Executor {
         Ok(Self {
             scheduler: Scheduler::new(config)?,
             control: ipc.subscriber(&station_msgs::executor_control())?,
-            chunks: ipc.subscriber(&station_msgs::policy_chunk())?,
+            // Woken by a chunk between ticks: it is played at once ([`Executor::between_ticks`]).
+            chunks: ipc.waiting_subscriber(&station_msgs::policy_chunk())?,
             arm_state: ipc.subscriber(&station_msgs::arm_state())?,
             hand_state: ipc.subscriber(&station_msgs::hand_state())?,
             teleop: ipc.subscriber(&station_msgs::teleop_command())?,
@@ -72,6 +73,50 @@ impl Executor {
 
     pub fn last_output(&self) -> Option<&TickOutput> {
         self.last_output.as_ref()
+    }
+
+    /// Takes in the chunks that arrived, for play from the slot at `slot_ns` on; true when one
+    /// of the live instance was taken.
+    fn take_chunks(&mut self, slot_ns: u64, health: &mut Health) -> Result<bool, ExecutorError> {
+        let mut taken = false;
+        while let Some(chunk) = self.chunks.receive()? {
+            match self.scheduler.on_chunk(&chunk, slot_ns) {
+                ChunkOutcome::Taken { .. } => taken = true,
+                ChunkOutcome::Rejected(why) => health.error_fmt(format_args!(
+                    "chunk {} of policy instance {} refused: {why:?}",
+                    chunk.seq, chunk.policy_instance
+                )),
+                ChunkOutcome::AllPassed => health.error_fmt(format_args!(
+                    "chunk {} of policy instance {} came after all its actions' times",
+                    chunk.seq, chunk.policy_instance
+                )),
+                _ => {}
+            }
+        }
+        Ok(taken)
+    }
+
+    /// Between ticks: a chunk that arrives is taken for the slot in effect (`slot_ns`, the tick
+    /// played last) and its action for that slot is published at once.
+    pub fn between_ticks(
+        &mut self,
+        slot_ns: u64,
+        health: &mut Health,
+    ) -> Result<(), ExecutorError> {
+        if !self.take_chunks(slot_ns, health)? {
+            return Ok(());
+        }
+        if let Some(out) = self.scheduler.retarget(slot_ns, monotonic_ns()) {
+            if let Some(t) = &out.arm {
+                let _ = self.arm_target.send(t);
+            }
+            if let Some(t) = &out.hand {
+                let _ = self.hand_target.send(t);
+            }
+            let _ = self.status.send(&out.status);
+            self.last_output = Some(out);
+        }
+        Ok(())
     }
 
     /// One tick at the grid time `tick_ns`: take in what arrived, play, publish.
@@ -100,19 +145,7 @@ impl Executor {
         while let Some(c) = self.teleop.receive()? {
             self.scheduler.on_teleop(&c);
         }
-        while let Some(chunk) = self.chunks.receive()? {
-            match self.scheduler.on_chunk(&chunk, tick_ns) {
-                ChunkOutcome::Rejected(why) => health.error_fmt(format_args!(
-                    "chunk {} of policy instance {} refused: {why:?}",
-                    chunk.seq, chunk.policy_instance
-                )),
-                ChunkOutcome::AllPassed => health.error_fmt(format_args!(
-                    "chunk {} of policy instance {} came after all its actions' times",
-                    chunk.seq, chunk.policy_instance
-                )),
-                _ => {}
-            }
-        }
+        self.take_chunks(tick_ns, health)?;
         let out = self.scheduler.tick(tick_ns);
         // Failed sends are counted by the publishers and reported in the heartbeat.
         if let Some(t) = &out.arm {
@@ -158,7 +191,25 @@ pub fn run_loop(
     health.set_target_rate_hz(1e9 / period.as_nanos() as f64);
     let mut timer = PeriodicTimer::new(period);
     let mut ticks = 0;
+    // The grid time of the tick played last: the slot a chunk arriving before the next is for.
+    let mut slot_ns: Option<u64> = None;
     while !shutdown::requested() && max_ticks.is_none_or(|m| ticks < m) {
+        // Sleep until the next deadline, woken by chunks on the way.
+        let deadline_ns = timer.next_deadline_ns();
+        loop {
+            let now = monotonic_ns();
+            if now >= deadline_ns || shutdown::requested() {
+                break;
+            }
+            let woke = executor
+                .chunks
+                .wait(Duration::from_nanos(deadline_ns - now));
+            if woke == station_ipc::WaitOutcome::Notified
+                && let Some(slot) = slot_ns
+            {
+                executor.between_ticks(slot, health)?;
+            }
+        }
         let Tick {
             deadline_ns,
             lateness_ns,
@@ -169,7 +220,9 @@ pub fn run_loop(
             continue;
         }
         let started = monotonic_ns();
-        executor.step(deadline_ns + skipped * timer.period_ns(), health)?;
+        let tick_ns = deadline_ns + skipped * timer.period_ns();
+        executor.step(tick_ns, health)?;
+        slot_ns = Some(tick_ns);
         let done = monotonic_ns();
         health.record_iteration(done - started, lateness_ns);
         health.record_deadline_misses(skipped);

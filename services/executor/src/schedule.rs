@@ -489,13 +489,63 @@ impl Scheduler {
                 self.last_hand.or(self.observed_hand),
             ),
         };
-        self.last_arm = arm;
-        self.last_hand = hand;
         let starvation_began = starved && !self.starved;
-        self.starved = starved;
         if starved {
             self.status.starved_ticks += 1;
         }
+        self.output(
+            arm,
+            hand,
+            t_ns,
+            starved,
+            playing,
+            request,
+            source,
+            starvation_began,
+        )
+    }
+
+    /// A chunk taken between ticks (with `on_chunk(chunk, slot_ns)`): the target of the slot in
+    /// effect (`slot_ns`, the tick played last) again, with that chunk folded in, published at
+    /// `now_ns`. So a fresh chunk reaches the arm when it arrives, not up to a period later at the
+    /// next tick. Counts no action played and sends no request. `None` outside policy mode or
+    /// when no chunk has an action for the slot.
+    pub fn retarget(&mut self, slot_ns: u64, now_ns: u64) -> Option<TickOutput> {
+        if self.mode != ExecutorMode::Policy {
+            return None;
+        }
+        let (arm, hand, newest) = self.fold(slot_ns)?;
+        let chunk = &self.chunks[newest];
+        let index = chunk.index_at(slot_ns).unwrap_or(0);
+        let playing = (chunk.instance, chunk.seq, index as u32);
+        Some(self.output(
+            Some(arm),
+            Some(hand),
+            now_ns,
+            false,
+            playing,
+            None,
+            Source::Chunk,
+            false,
+        ))
+    }
+
+    /// The targets and the status of one tick (or retarget) at `t_ns`.
+    #[allow(clippy::too_many_arguments)]
+    fn output(
+        &mut self,
+        arm: Option<Isometry3<f64>>,
+        hand: Option<[f64; HAND_ACTUATED]>,
+        t_ns: u64,
+        starved: bool,
+        playing: (u64, u64, u32),
+        request: Option<PolicyRequest>,
+        source: Source,
+        starvation_began: bool,
+    ) -> TickOutput {
+        self.last_arm = arm;
+        self.last_hand = hand;
+        self.starved = starved;
         let arm = arm.map(|pose| {
             self.arm_seq += 1;
             ArmTarget {

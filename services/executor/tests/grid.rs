@@ -151,23 +151,29 @@ fn the_executor_plays_the_live_policy_on_the_grid() {
     }
 
     assert_eq!(ticks, TICKS);
-    assert_eq!(got.len() as u64, TICKS, "one arm target per tick");
-    assert_eq!(status_seen, TICKS, "one status per tick");
+    // One target per tick on the grid, plus one each time a live chunk lands between ticks
+    // (its action for the slot in effect, published at once).
     let first = got[0].stamp_ns;
+    let on_grid = |t: &station_msgs::ArmTarget| (t.stamp_ns - first) % period_ns == 0;
+    let grid_targets = got.iter().filter(|t| on_grid(t)).count() as u64;
+    let retargets = got.len() as u64 - grid_targets;
+    assert_eq!(grid_targets, TICKS, "one arm target per tick");
+    assert_eq!(status_seen, TICKS + retargets, "one status per target");
     let (mut held, mut followed) = (0, 0);
     for (k, t) in got.iter().enumerate() {
-        assert_eq!(
-            (t.stamp_ns - first) % period_ns,
-            0,
-            "target {k} off the grid"
-        );
         if k > 0 {
             assert!(t.stamp_ns > got[k - 1].stamp_ns && t.seq == got[k - 1].seq + 1);
         }
+        // A re-target is for the slot of the tick before it.
+        let slot = first + (t.stamp_ns - first) / period_ns * period_ns;
         let pose = isometry_from_pose(&t.ee_target_in_base).unwrap();
-        let want = planned(t_ref, t.stamp_ns);
+        let want = planned(t_ref, slot);
         let on_plan = (pose.translation.vector - want.translation.vector).norm() < 1e-5
             && pose.rotation.angle_to(&want.rotation) < 1e-5;
+        if !on_grid(t) {
+            assert!(on_plan, "re-target {k} is off the plan");
+            continue;
+        }
         let holding = (pose.translation.vector - observed().translation.vector).norm() < 1e-9;
         // Before the first chunk the executor holds the observed pose; afterwards it is on the
         // live plan (never on the shadow's, 0.3 m away).
@@ -201,7 +207,11 @@ fn the_executor_plays_the_live_policy_on_the_grid() {
         s.chunks_received,
         "every shadow ignored: {s:?}"
     );
-    // 100 ms of inference: each chunk arrives after its first action's time.
-    assert!(s.actions_dropped >= s.chunks_received / 2, "{s:?}");
+    // 100 ms of inference: each chunk arrives after its first action's time, between two ticks,
+    // and that action goes out at once instead of being dropped at the next tick.
+    assert!(
+        retargets >= 2,
+        "chunks played on arrival: {retargets} ({s:?})"
+    );
     assert_eq!(s.actions_played as usize, followed);
 }

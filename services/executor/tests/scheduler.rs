@@ -509,3 +509,53 @@ fn leaving_policy_mode_drops_the_chunks() {
     assert_eq!(out.source, Source::Hold, "the old chunk is not resumed");
     assert_eq!(out.request.map(|r| r.first_action_ns), Some(at(4)));
 }
+
+#[test]
+fn a_chunk_arriving_between_ticks_is_played_at_once_for_the_slot_in_effect() {
+    let mut s = started(Blend::None);
+    let first = chunk(1, 1, at(1), Isometry3::identity(), |i| {
+        (at_x(i as f64 * 0.01), [0.0; 16])
+    });
+    assert!(matches!(
+        s.on_chunk(&first, at(1)),
+        ChunkOutcome::Taken { .. }
+    ));
+    for k in 1..=4 {
+        s.tick(at(k));
+    }
+    let played = s.status().actions_played;
+    // A second chunk (requested for slot 4) lands 20 ms after tick 4: its action for slot 4 goes
+    // out now, stamped now, without waiting for tick 5 and without counting an action.
+    let second = chunk(1, 2, at(4), Isometry3::identity(), |i| {
+        (at_x(1.0 + i as f64 * 0.01), [0.5; 16])
+    });
+    assert_eq!(
+        s.on_chunk(&second, at(4)),
+        ChunkOutcome::Taken { dropped: 0 }
+    );
+    let now = at(4) + 20_000_000;
+    let out = s
+        .retarget(at(4), now)
+        .expect("a target for the slot in effect");
+    assert!((x_of(&out) - 1.0).abs() < 1e-6, "the new chunk's action 0");
+    assert_eq!(out.arm.unwrap().stamp_ns, now);
+    assert_eq!(out.status.stamp_ns, now);
+    assert_eq!(
+        (out.status.playing_chunk_seq, out.status.playing_action),
+        (2, 0)
+    );
+    assert!(out.request.is_none());
+    assert_eq!(s.status().actions_played, played);
+    // The grid goes on with the new chunk's next action.
+    let out = s.tick(at(5));
+    assert!((x_of(&out) - 1.01).abs() < 1e-6);
+    // Outside policy mode nothing is re-targeted.
+    s.on_control(&ExecutorControl {
+        seq: 1,
+        stamp_ns: at(5),
+        mode: ExecutorMode::Hold as u32,
+        live_policy_instance: ExecutorControl::KEEP_INSTANCE,
+        ..Default::default()
+    });
+    assert!(s.retarget(at(5), at(5) + 1).is_none());
+}
