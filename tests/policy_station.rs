@@ -11,7 +11,7 @@
 
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
-use station_msgs::{ExecutorStatus, Heartbeat};
+use station_msgs::ExecutorStatus;
 use station_tests::*;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -69,29 +69,9 @@ fn swap(station: &TestStation, checkpoint: &Path, shadow: u32) -> Output {
         .expect("orchestrator swap runs")
 }
 
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
-
 fn new_checkpoint(station: &TestStation, seed: u64) -> PathBuf {
     let dir = station.dir.join(format!("checkpoint-{seed}"));
-    let out = Command::new(bin("policy-checkpoint"))
-        .args([
-            "init",
-            "--config",
-            "tiny",
-            "--seed",
-            &seed.to_string(),
-            "--out",
-        ])
-        .arg(&dir)
-        .output()
-        .expect("policy-checkpoint runs");
-    assert!(out.status.success(), "{}", text(&out));
+    init_tiny_checkpoint(&bin("policy-checkpoint"), &dir, seed).unwrap_or_else(|e| panic!("{e}"));
     dir
 }
 
@@ -210,22 +190,6 @@ impl Drop for SetpointWatch {
     }
 }
 
-fn sim_misses(ipc: &station_ipc::Ipc) -> u64 {
-    let sub = ipc.subscriber(&station_msgs::heartbeat("sim")).unwrap();
-    let deadline = Instant::now() + Duration::from_secs(2);
-    let mut beat: Option<Heartbeat> = None;
-    while Instant::now() < deadline {
-        if let Ok(Some(b)) = sub.latest() {
-            beat = Some(*b.payload());
-        }
-        if beat.is_some() {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    beat.expect("sim heartbeat").deadline_misses
-}
-
 #[test]
 fn three_hot_swaps_keep_every_arm_tick_and_bad_checkpoints_are_refused() {
     for b in [
@@ -248,7 +212,7 @@ fn three_hot_swaps_keep_every_arm_tick_and_bad_checkpoints_are_refused() {
     exec.wait(Duration::from_secs(30), "played instance 1", |s| {
         s.playing_policy_instance == 1 && s.actions_played > 20
     });
-    let misses_before = sim_misses(&ipc);
+    let misses_before = sim_deadline_misses(&ipc).expect("sim heartbeat");
 
     for (i, seed) in [11u64, 12, 13].into_iter().enumerate() {
         let checkpoint = new_checkpoint(&station, seed);
@@ -257,7 +221,7 @@ fn three_hot_swaps_keep_every_arm_tick_and_bad_checkpoints_are_refused() {
         assert!(
             out.status.success(),
             "swap {i}: {}\n{}",
-            text(&out),
+            output_text(&out),
             orch.log()
         );
         let instance = i as u64 + 2;
@@ -279,13 +243,21 @@ fn three_hot_swaps_keep_every_arm_tick_and_bad_checkpoints_are_refused() {
     assert!(
         !out.status.success(),
         "a corrupt checkpoint was taken: {}",
-        text(&out)
+        output_text(&out)
     );
-    assert!(text(&out).contains("model.safetensors"), "{}", text(&out));
+    assert!(
+        output_text(&out).contains("model.safetensors"),
+        "{}",
+        output_text(&out)
+    );
     let missing = station.dir.join("no-such-checkpoint");
     let out = swap(&station, &missing, 0);
     assert!(!out.status.success());
-    assert!(text(&out).contains("no-such-checkpoint"), "{}", text(&out));
+    assert!(
+        output_text(&out).contains("no-such-checkpoint"),
+        "{}",
+        output_text(&out)
+    );
     let played = exec.now().actions_played;
     exec.wait(Duration::from_secs(10), "kept playing instance 4", |s| {
         s.live_policy_instance == 4
@@ -293,7 +265,7 @@ fn three_hot_swaps_keep_every_arm_tick_and_bad_checkpoints_are_refused() {
             && s.actions_played > played + 10
     });
 
-    let misses = sim_misses(&ipc) - misses_before;
+    let misses = sim_deadline_misses(&ipc).expect("sim heartbeat") - misses_before;
     let gap = setpoints.largest_gap.load(Ordering::Relaxed);
     let commands = setpoints.commands.load(Ordering::Relaxed);
     eprintln!(

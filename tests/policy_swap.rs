@@ -14,28 +14,8 @@ use std::time::{Duration, Instant};
 
 const START: Duration = Duration::from_secs(60);
 
-fn text(o: &Output) -> String {
-    format!(
-        "stdout:\n{}\nstderr:\n{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
-
 fn init_checkpoint(dir: &Path, seed: u64) -> PathBuf {
-    let out = Command::new(bin("policy-checkpoint"))
-        .args([
-            "init",
-            "--config",
-            "tiny",
-            "--seed",
-            &seed.to_string(),
-            "--out",
-        ])
-        .arg(dir)
-        .output()
-        .expect("policy-checkpoint runs");
-    assert!(out.status.success(), "{}", text(&out));
+    init_tiny_checkpoint(&bin("policy-checkpoint"), dir, seed).unwrap_or_else(|e| panic!("{e}"));
     dir.to_path_buf()
 }
 
@@ -87,23 +67,23 @@ fn the_real_policy_swaps_to_a_new_checkpoint_and_refuses_a_corrupt_one() {
     let bytes = std::fs::read(&weights).unwrap();
     std::fs::write(&weights, &bytes[..bytes.len() / 2]).unwrap();
     let out = swap(&station, &corrupt);
-    assert!(!out.status.success(), "{}", text(&out));
+    assert!(!out.status.success(), "{}", output_text(&out));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
         err.contains("swap failed, policy instance 1 stays live: policy#2 exited with code"),
         "{}",
-        text(&out)
+        output_text(&out)
     );
     // The policy's own reason reaches the client.
     assert!(
         err.contains("model.safetensors") || err.contains(&corrupt.display().to_string()),
         "{}",
-        text(&out)
+        output_text(&out)
     );
     assert!(
         err.contains("policy instance 1 stays live"),
         "{}",
-        text(&out)
+        output_text(&out)
     );
     let after = wait_status(&ipc, Duration::from_secs(2), |_| true).unwrap();
     assert_eq!(service_pid(&after, "policy"), Some(old_pid));
@@ -127,7 +107,12 @@ fn the_real_policy_swaps_to_a_new_checkpoint_and_refuses_a_corrupt_one() {
     // A good one (seed 7) is swapped in.
     let good = init_checkpoint(&station.dir.join("good"), 7);
     let out = swap(&station, &good);
-    assert!(out.status.success(), "{}\n{}", text(&out), orch.log());
+    assert!(
+        out.status.success(),
+        "{}\n{}",
+        output_text(&out),
+        orch.log()
+    );
     let said = String::from_utf8_lossy(&out.stdout);
     assert!(said.contains("policy#3 ready after"), "{said}");
     assert!(said.contains("warm-up inference p50"), "{said}");

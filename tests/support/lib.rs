@@ -293,3 +293,47 @@ pub fn service_pid(status: &OrchestratorStatus, service: &str) -> Option<u32> {
         .map(|s| s.pid)
         .filter(|&p| p > 0)
 }
+
+/// A finished command's stdout and stderr, for assertion messages and error reports.
+pub fn output_text(o: &std::process::Output) -> String {
+    format!(
+        "stdout:\n{}\nstderr:\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+/// Writes an untrained tiny policy checkpoint into `dir` with `policy-checkpoint init` (the
+/// binary at `program`); the error is the tool's output.
+pub fn init_tiny_checkpoint(program: &Path, dir: &Path, seed: u64) -> Result<(), String> {
+    let out = Command::new(program)
+        .args([
+            "init",
+            "--config",
+            "tiny",
+            "--seed",
+            &seed.to_string(),
+            "--out",
+        ])
+        .arg(dir)
+        .output()
+        .map_err(|e| format!("{}: {e}", program.display()))?;
+    if out.status.success() {
+        Ok(())
+    } else {
+        Err(format!("policy-checkpoint init: {}", output_text(&out)))
+    }
+}
+
+/// The sim's deadline misses so far, from its heartbeat (`None` if none comes within 2 s).
+pub fn sim_deadline_misses(ipc: &Ipc) -> Option<u64> {
+    let sub = ipc.subscriber(&station_msgs::heartbeat("sim")).ok()?;
+    let deadline = Instant::now() + Duration::from_secs(2);
+    while Instant::now() < deadline {
+        if let Ok(Some(b)) = sub.latest() {
+            return Some(b.deadline_misses);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    None
+}

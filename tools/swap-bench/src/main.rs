@@ -293,37 +293,13 @@ impl Watch {
 }
 
 fn sim_misses(ipc: &station_ipc::Ipc) -> anyhow::Result<u64> {
-    let sub = ipc.subscriber(&station_msgs::heartbeat("sim"))?;
-    let deadline = Instant::now() + Duration::from_secs(2);
-    while Instant::now() < deadline {
-        if let Some(b) = sub.latest()? {
-            return Ok(b.deadline_misses);
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    bail!("no heartbeat from the sim")
+    station_tests::sim_deadline_misses(ipc).context("no heartbeat from the sim")
 }
 
 fn checkpoint(bin_dir: &Path, station: &TestStation, seed: u64) -> anyhow::Result<PathBuf> {
     let dir = station.dir.join(format!("checkpoint-{seed}"));
-    let out = Command::new(bin_dir.join("policy-checkpoint"))
-        .args([
-            "init",
-            "--config",
-            "tiny",
-            "--seed",
-            &seed.to_string(),
-            "--out",
-        ])
-        .arg(&dir)
-        .output()
-        .context("policy-checkpoint")?;
-    if !out.status.success() {
-        bail!(
-            "policy-checkpoint: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-    }
+    station_tests::init_tiny_checkpoint(&bin_dir.join("policy-checkpoint"), &dir, seed)
+        .map_err(anyhow::Error::msg)?;
     Ok(dir)
 }
 
