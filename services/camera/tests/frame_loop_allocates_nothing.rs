@@ -98,13 +98,11 @@ fn grabbing_and_heartbeats_allocate_nothing_after_start() {
             health.heartbeats_sent() > beats_before,
             "no heartbeat was published in the window"
         );
+        assert!(samples > 300, "only {samples} samples were published");
         assert_eq!(
-            allocations, samples,
-            "{allocations} allocations for {samples} published samples"
-        );
-        assert!(
-            LARGEST.load(Ordering::SeqCst) <= 64,
-            "an allocation of {} bytes",
+            allocations,
+            0,
+            "{allocations} allocations (the largest {} bytes) for {samples} published samples",
             LARGEST.load(Ordering::SeqCst)
         );
         assert_eq!(live_after, live_before, "the loop kept heap memory");

@@ -1,10 +1,8 @@
-//! The per-step path allocates nothing of its own:
+//! The per-step path allocates nothing:
 //! - the world (commands in, the brake, `mj_step`, states out) makes no allocation in 1000 steps;
-//! - the whole service loop run for 100 and for 1100 steps differs by exactly one allocation per
-//!   sample it published. That one is iceoryx2 0.10's: `Publisher::loan_uninit` boxes a 48-byte
-//!   `Rc` (`ChunkMutSharedState`, `SingleThreaded` arc policy) per sample, freed on send; nothing
-//!   else in the loop allocates. (A probe also saw `Notifier::notify` allocate about once per call
-//!   while a listener is attached, as in lock-step, and `receive` not at all.)
+//! - the whole service loop run for 100 and for 1100 steps makes the same number of allocations
+//!   (those of opening its ports): the 1000 steps between, with every sample they publish, make
+//!   none. iceoryx2's per-loan bookkeeping lives in station-ipc's pool, not on the heap.
 
 #![allow(clippy::needless_range_loop)]
 
@@ -128,16 +126,17 @@ fn allocations_of_a_run(ipc: &Ipc, health: &mut Health, steps: u64) -> (u64, u64
 }
 
 #[test]
-fn the_service_loop_allocates_only_what_iceoryx2_loans_cost() {
+fn the_service_loop_allocates_nothing_per_step() {
     let domain = ScratchDomain::new("simalloc");
     let ipc = Ipc::new("sim_alloc", &domain.settings).unwrap();
     let mut health = Health::new(&ipc, "sim_alloc").unwrap();
     allocations_of_a_run(&ipc, &mut health, 50); // warm-up: first-time service creation
     let (short, short_samples) = allocations_of_a_run(&ipc, &mut health, 100);
     let (long, long_samples) = allocations_of_a_run(&ipc, &mut health, 1100);
+    assert!(long_samples - short_samples >= 2000, "the longer run published too little");
     assert_eq!(
-        long - short,
-        long_samples - short_samples,
+        long,
+        short,
         "1000 more steps: {} more allocations for {} more published samples",
         long as i64 - short as i64,
         long_samples - short_samples

@@ -11,7 +11,9 @@
 //!   dropping the [`Ipc`] removes the node cleanly.
 
 mod endpoint;
+pub mod loan_state_pool;
 pub mod resources;
+mod service;
 pub mod shutdown;
 
 pub use endpoint::{
@@ -23,7 +25,9 @@ pub use iceoryx2;
 use iceoryx2::prelude::*;
 use std::path::{Path as StdPath, PathBuf};
 
-pub type Service = iceoryx2::service::ipc::Service;
+/// The iceoryx2 service type of every station process: the stock `ipc` one whose loans allocate
+/// nothing (see [`service`]).
+pub type Service = service::StationService;
 
 #[derive(Debug, thiserror::Error)]
 pub enum IpcError {
@@ -120,6 +124,7 @@ impl Ipc {
 
     pub fn with_config(node_name: &str, config: &Config) -> Result<Self, IpcError> {
         init_logging();
+        loan_state_pool::reserve();
         let err = |message: String| IpcError::Node {
             node: node_name.to_string(),
             message,

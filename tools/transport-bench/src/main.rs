@@ -13,7 +13,8 @@ mod uds;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use iceoryx2::prelude::*;
-use station_ipc::{Ipc, IpcSettings, Service};
+use iceoryx2::service::ipc::Service;
+use station_ipc::{Ipc, IpcSettings};
 use std::path::{Path as StdPath, PathBuf};
 use std::process::ExitCode;
 

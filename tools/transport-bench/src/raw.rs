@@ -10,7 +10,8 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
-use station_ipc::Service;
+// The stock service type: its loans allocate, ours (the typed layer's) do not.
+use iceoryx2::service::ipc::Service;
 use station_rt::monotonic_ns;
 use std::sync::atomic::{Ordering, compiler_fence};
 
