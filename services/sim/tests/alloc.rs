@@ -11,45 +11,10 @@ use station_ipc::Ipc;
 use station_ipc::resources::ScratchDomain;
 use station_msgs::{ArmTorqueCommand, HandActuatorCommand, sim_arm_command, sim_hand_command};
 use station_service::Health;
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 
-struct Counting;
-
-// Per thread: the tests of this file run in parallel threads.
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
-}
-
-// SAFETY: forwards to the system allocator; only counts.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.with(|c| c.get()) {
-            ALLOCATIONS.with(|n| n.set(n.get() + 1));
-        }
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.with(|c| c.get()) {
-            ALLOCATIONS.with(|n| n.set(n.get() + 1));
-        }
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
-
+/// Allocations made on this thread while `f` runs (the tests of this file run in parallel threads).
 fn counted(f: impl FnOnce()) -> u64 {
-    ALLOCATIONS.with(|n| n.set(0));
-    COUNTING.with(|c| c.set(true));
-    f();
-    COUNTING.with(|c| c.set(false));
-    ALLOCATIONS.with(|n| n.get())
+    allocation_counter::measure(f).count_total
 }
 
 #[test]
@@ -133,7 +98,10 @@ fn the_service_loop_allocates_nothing_per_step() {
     allocations_of_a_run(&ipc, &mut health, 50); // warm-up: first-time service creation
     let (short, short_samples) = allocations_of_a_run(&ipc, &mut health, 100);
     let (long, long_samples) = allocations_of_a_run(&ipc, &mut health, 1100);
-    assert!(long_samples - short_samples >= 2000, "the longer run published too little");
+    assert!(
+        long_samples - short_samples >= 2000,
+        "the longer run published too little"
+    );
     assert_eq!(
         long,
         short,

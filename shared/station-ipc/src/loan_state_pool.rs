@@ -210,7 +210,9 @@ impl<T> Deref for PooledRc<T> {
 
 impl<T: Debug> Debug for PooledRc<T> {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.debug_tuple("PooledRc").field(&self.shared().value).finish()
+        f.debug_tuple("PooledRc")
+            .field(&self.shared().value)
+            .finish()
     }
 }
 

@@ -1,31 +1,10 @@
 //! Loaning, writing, sending and receiving through the typed layer allocate nothing once the
 //! ports are open: the per-loan bookkeeping of iceoryx2 lives in the station's pool
-//! (`loan_state_pool`), not on the heap. The test counts every allocation of the process.
+//! (`loan_state_pool`), not on the heap. The test counts every allocation
+//! its thread makes.
 
 use station_ipc::{Ipc, loan_state_pool};
 use station_msgs::{CameraFrameHeader, Qos, Topic};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicU64, Ordering};
-
-struct CountingAllocator;
-static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
-
-unsafe impl GlobalAlloc for CountingAllocator {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: CountingAllocator = CountingAllocator;
 
 const QOS: Qos = Qos {
     history: 1,
@@ -33,13 +12,6 @@ const QOS: Qos = Qos {
     max_subscribers: 2,
     max_publishers: 1,
 };
-
-/// Allocations made while `body` runs.
-fn allocations_during(body: impl FnOnce()) -> u64 {
-    let before = ALLOCATIONS.load(Ordering::SeqCst);
-    body();
-    ALLOCATIONS.load(Ordering::SeqCst) - before
-}
 
 #[test]
 fn fixed_and_slice_topics_loan_send_and_receive_without_allocating() {
@@ -62,7 +34,7 @@ fn fixed_and_slice_topics_loan_send_and_receive_without_allocating() {
 
         let pool_before = loan_state_pool::stats();
         let mut received = 0u64;
-        let allocations = allocations_during(|| {
+        let allocations = allocation_counter::measure(|| {
             for seq in 0..5000u64 {
                 state_out.send(&[seq as f64; 16]).unwrap();
                 let mut loan = frames_out.loan(64 * 1024).unwrap();
@@ -79,7 +51,8 @@ fn fixed_and_slice_topics_loan_send_and_receive_without_allocating() {
                     }
                 }
             }
-        });
+        })
+        .count_total;
         let pool_after = loan_state_pool::stats();
         assert_eq!(allocations, 0, "{allocations} allocations in 10,000 sends");
         assert!(received >= 5000, "only {received} samples were read back");

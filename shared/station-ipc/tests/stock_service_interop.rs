@@ -40,7 +40,10 @@ fn a_stock_iceoryx2_node_and_a_station_node_talk_both_ways() {
         let stock_out = service.publisher_builder().create().unwrap();
 
         station_out.send(&41).unwrap();
-        let got = stock_in.receive().unwrap().expect("the stock reader got the sample");
+        let got = stock_in
+            .receive()
+            .unwrap()
+            .expect("the stock reader got the sample");
         assert_eq!(*got.payload(), 41);
 
         stock_out.send_copy(42).unwrap();
