@@ -6,6 +6,7 @@ mod load;
 mod measure;
 mod report;
 mod station;
+mod steal;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};

@@ -10,6 +10,7 @@
 
 use crate::report::{self, HeartbeatStats, Phase, Series};
 use crate::station::{self, Running};
+use crate::steal::StealSampler;
 use crate::{Args, load};
 use anyhow::{Context, Result, bail};
 use control_bench::{load_station, with_node};
@@ -168,6 +169,8 @@ struct ReaderOut {
     non_tracking: u64,
     braked: u64,
     rt_applied: bool,
+    /// (arrival ns, inter-arrival ns) of each state more than a period late.
+    misses: Vec<(u64, u64)>,
 }
 
 fn measure(ipc: &Ipc, args: &Args, reader_prio: u8) -> Result<Phase> {
@@ -187,10 +190,12 @@ fn measure(ipc: &Ipc, args: &Args, reader_prio: u8) -> Result<Phase> {
     // iceoryx2 ports are single-threaded: the reader runs on this thread, at SCHED_FIFO for the
     // window only (children spawned later must not inherit it), and reads the heartbeats between
     // states.
+    let steal = StealSampler::start();
     let rt_applied = set_fifo(reader_prio);
     let result = reader(&states, &beats, start_at, end_at);
     set_fifo(0);
     let (mut r, hb) = result?;
+    let steal = steal.finish(&r.misses);
     r.rt_applied = rt_applied;
     let heartbeats = beats
         .iter()
@@ -214,6 +219,7 @@ fn measure(ipc: &Ipc, args: &Args, reader_prio: u8) -> Result<Phase> {
         reader_rt_applied: r.rt_applied,
         heartbeats,
         arrival_hist: r.arrival_hist,
+        steal,
     })
 }
 
@@ -251,6 +257,8 @@ fn reader(
     let (mut arrival_misses, mut stamp_misses) = (0u64, 0u64);
     let (mut gaps, mut non_tracking, mut braked, mut count) = (0u64, 0u64, 0u64, 0u64);
     let mut last: Option<(u64, u64, u64)> = None; // (seq, stamp, arrival)
+    // Reserved up front so the reader does not allocate while it measures.
+    let mut misses = Vec::with_capacity(100_000);
     while Instant::now() < end_at && !station_ipc::shutdown::requested() {
         if states.wait(Duration::from_millis(20)) == WaitOutcome::Interrupted
             && station_ipc::shutdown::requested()
@@ -268,7 +276,12 @@ fn reader(
                 let ds = s.stamp_ns.saturating_sub(stamp);
                 arrival_hist.record(da.abs_diff(PERIOD_NS));
                 stamp_hist.record(ds.abs_diff(PERIOD_NS));
-                arrival_misses += u64::from(da > 2 * PERIOD_NS);
+                if da > 2 * PERIOD_NS {
+                    arrival_misses += 1;
+                    if misses.len() < misses.capacity() {
+                        misses.push((now, da));
+                    }
+                }
                 stamp_misses += u64::from(ds > 2 * PERIOD_NS);
                 latency_hist.record(now.saturating_sub(s.stamp_ns));
                 if s.seq > seq + 1 {
@@ -310,6 +323,7 @@ fn reader(
         non_tracking,
         braked,
         rt_applied: false,
+        misses,
     };
     Ok((out, hb))
 }

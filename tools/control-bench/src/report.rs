@@ -133,6 +133,7 @@ pub struct Phase {
     pub heartbeats: Vec<HeartbeatStats>,
     #[serde(skip)]
     pub arrival_hist: LatencyHistogram,
+    pub steal: crate::steal::StealReport,
 }
 
 #[derive(Serialize)]
@@ -190,6 +191,26 @@ fn markdown(settings: &Settings, phases: &[Phase]) -> String {
     });
     row(&mut s, "arm/state seq gaps at the reader", &|p| {
         p.arm_state_gaps.to_string()
+    });
+    row(&mut s, "hypervisor steal per CPU %", &|p| {
+        if !p.steal.available {
+            return "n/a".into();
+        }
+        let cpus: Vec<String> = p
+            .steal
+            .steal_pct_per_cpu
+            .iter()
+            .map(|v| format!("{v:.2}"))
+            .collect();
+        cpus.join(" / ")
+    });
+    row(
+        &mut s,
+        "misses whose window saw steal (of all misses)",
+        &|p| format!("{} of {}", p.steal.misses_with_steal, p.steal.misses),
+    );
+    row(&mut s, "5 ms intervals that saw steal %", &|p| {
+        format!("{:.2}", p.steal.intervals_with_steal_pct)
     });
     row(&mut s, "braked states", &|p| p.braked_states.to_string());
     row(&mut s, "arm restarts", &|p| p.arm_restarts.to_string());

@@ -54,7 +54,11 @@ fn simulated_station_validates() {
     // The policy is live from the start on the committed tiny checkpoint.
     let policy = st.service("policy").expect("policy");
     let checkpoint = &policy.policy.as_ref().expect("[service.policy]").checkpoint;
-    assert!(checkpoint.join("model.safetensors").is_file(), "{}", checkpoint.display());
+    assert!(
+        checkpoint.join("model.safetensors").is_file(),
+        "{}",
+        checkpoint.display()
+    );
     let executor = st.service("executor").expect("executor");
     assert_eq!(executor.args, ["--mode", "policy"]);
     assert_eq!(arm.restart.policy, RestartPolicy::Always);
