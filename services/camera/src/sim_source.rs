@@ -1,7 +1,11 @@
 //! Source `"sim"`: frames rendered from the simulated world, one process per camera as for real
 //! cameras. The physics process (`sim`) never renders; it publishes its kinematic state on
-//! `sim/world/state/v1` ([`SimWorldState`], 100 Hz). This source loads the same scene (the `sim`
-//! crate's embedded model, the same seed for the fixtures), keeps its own `MjData`, and on each
+//! `sim/world/state/v1` ([`SimWorldState`], 100 Hz). This source builds the same world as the sim
+//! through the same code path (`sim::World::new`, i.e. `sim::model::build`): the state's seed
+//! gives the task config (table and floor colours, lighting, distractor bodies) and the fixtures,
+//! so the model, its `qpos` layout and its colours are the sim's. A state with another seed (a new
+//! episode) rebuilds that world; the renderer notices the new model and remakes its scene and GPU
+//! context by itself (mujoco-rs `sync_data`). It keeps its own `MjData`, and on each
 //! frame poses it from the newest state (`qpos`, then `mj_kinematics` + `mj_camlight`) and renders
 //! the model's camera named like the station's camera (`wrist_top`, `wrist_bottom`, `overhead`)
 //! with MuJoCo's offscreen renderer on EGL (Mesa llvmpipe on the CPU when there is no GPU). The
@@ -75,7 +79,9 @@ pub struct SimRenderer {
 }
 
 impl SimRenderer {
-    /// Loads `scene`, finds the MuJoCo camera named `camera`, and opens an offscreen renderer of
+    /// Loads `scene` (seed 0 until the first state brings the sim's seed), finds the MuJoCo
+    /// camera named `camera` (distractors add no cameras, so its id is the same for every
+    /// seed), and opens an offscreen renderer of
     /// `format.width` x `format.height` (at most the model's offscreen buffer, `<global
     /// offwidth offheight>`). Renders the start pose once, so that the first real frame does not
     /// pay for the shader compiles.
@@ -138,7 +144,8 @@ impl SimRenderer {
     }
 
     /// Poses the model as `state` says and renders it into `out` (`format().frame_bytes()`
-    /// bytes, every byte written, rows top to bottom). Allocates nothing.
+    /// bytes, every byte written, rows top to bottom). Allocates nothing, except on the first
+    /// state of a new seed, which rebuilds the world for that seed's task config.
     pub fn render(&mut self, state: &SimWorldState, out: &mut [u8]) -> Result<(), SourceError> {
         if let Err(e) = self.world.pose_from(state) {
             return Err(device_error(&self.camera, e.to_string()));

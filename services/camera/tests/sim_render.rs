@@ -90,6 +90,68 @@ fn every_camera_renders_a_real_picture_and_the_wrist_moves_with_the_arm() {
     }
 }
 
+/// The first seed (of 200) whose task config has the table colour `name`.
+fn seed_with_table(name: &str) -> u64 {
+    (0..200)
+        .find(|&s| sim::model::build(Scene::Bread, s).unwrap().1.table.name == name)
+        .unwrap_or_else(|| panic!("no {name} table among 200 seeds"))
+}
+
+fn mean(frame: &[u8]) -> f64 {
+    frame.iter().map(|&v| v as f64).sum::<f64>() / frame.len() as f64
+}
+
+#[test]
+fn the_task_config_shows_in_the_overhead_frame_and_a_seed_renders_alike() {
+    let format = FrameFormat::packed(160, 120, PixelFormat::Rgb8);
+    let (dark, light) = (seed_with_table("charcoal"), seed_with_table("oak"));
+    let (dark_state, light_state) = (
+        state(Scene::Bread, dark, None),
+        state(Scene::Bread, light, None),
+    );
+    // One renderer through both seeds (as a camera sees episodes change), and a fresh one.
+    let mut r = SimRenderer::new("overhead", Scene::Bread, format).unwrap();
+    let frame = |r: &mut SimRenderer, s: &SimWorldState| {
+        let mut out = vec![0u8; format.frame_bytes()];
+        r.render(s, &mut out).unwrap();
+        out
+    };
+    let a = frame(&mut r, &dark_state);
+    assert_eq!(r.world().config().seed, dark);
+    assert_eq!(
+        r.world().task_config(),
+        World::new(WorldConfig {
+            scene: Scene::Bread,
+            seed: dark
+        })
+        .unwrap()
+        .task_config()
+    );
+    let b = frame(&mut r, &light_state);
+    let a_again = frame(&mut r, &dark_state);
+    let mut fresh = SimRenderer::new("overhead", Scene::Bread, format).unwrap();
+    let a_fresh = frame(&mut fresh, &dark_state);
+    let diff = mean_abs_diff(&a, &b);
+    eprintln!(
+        "overhead: seed {dark} (charcoal table) mean {:.1}, seed {light} (oak table) mean {:.1},          mean abs diff {diff:.1}",
+        mean(&a),
+        mean(&b)
+    );
+    assert!(diff > 20.0, "table colours barely show ({diff:.1})");
+    assert!(
+        mean(&b) > mean(&a) + 20.0,
+        "the oak table should look lighter"
+    );
+    assert_eq!(
+        a, a_again,
+        "the same seed renders the same frame after another seed"
+    );
+    assert_eq!(
+        a, a_fresh,
+        "the same seed renders the same frame in another renderer"
+    );
+}
+
 #[test]
 fn rows_come_out_top_down_and_formats_agree() {
     // The overhead camera's image up is away from the robot (+x): the robot base (and the arm)

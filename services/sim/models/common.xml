@@ -44,9 +44,18 @@
       <geom contype="1" conaffinity="3" friction="1 0.005 0.0001" condim="4"/>
     </default>
   </default>
+  <!-- Every texture a task config may choose (sim::task), in every model, so that all seeds'
+       models share one texture layout and a renderer keeps its GPU textures across seeds. They
+       are light grey: the task config's material rgba tints them (the materials "table" and
+       "floor" live in the generated task.xml). -->
   <asset>
     <texture name="grid" type="2d" builtin="checker" width="256" height="256"
-             rgb1="0.3 0.32 0.35" rgb2="0.35 0.37 0.4"/>
-    <material name="floor" texture="grid" texrepeat="8 8"/>
+             rgb1="0.86 0.86 0.86" rgb2="1 1 1"/>
+    <texture name="tiles" type="2d" builtin="flat" width="256" height="256"
+             rgb1="1 1 1" mark="edge" markrgb="0.55 0.55 0.55"/>
+    <texture name="speckle" type="2d" builtin="flat" width="256" height="256"
+             rgb1="1 1 1" mark="random" random="0.08" markrgb="0.6 0.6 0.6"/>
+    <texture name="mat" type="2d" builtin="flat" width="256" height="256"
+             rgb1="1 1 1" mark="edge" markrgb="0.8 0.8 0.8"/>
   </asset>
 </mujoco>

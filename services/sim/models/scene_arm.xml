@@ -3,4 +3,5 @@
   <include file="common.xml"/>
   <include file="table.xml"/>
   <include file="panda.xml"/>
+  <include file="task.xml"/>
 </mujoco>

@@ -5,6 +5,9 @@
   <include file="table.xml"/>
   <include file="panda.xml"/>
   <include file="hand_io.xml"/>
+  <!-- The task config (sim::task): lighting, materials, distractors; after the robot and before
+       the task objects, so qpos holds the arm first and the task objects last. -->
+  <include file="task.xml"/>
   <worldbody>
     <body name="battery" pos="0.5 -0.1 0.0075">
       <freejoint name="battery_free"/>

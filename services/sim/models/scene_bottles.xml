@@ -5,6 +5,9 @@
   <include file="table.xml"/>
   <include file="panda.xml"/>
   <include file="hand_io.xml"/>
+  <!-- The task config (sim::task): lighting, materials, distractors; after the robot and before
+       the task objects, so qpos holds the arm first and the task objects last. -->
+  <include file="task.xml"/>
   <worldbody>
     <body name="bottle_a" pos="0.45 -0.15 0.1">
       <freejoint name="bottle_a_free"/>

@@ -4,8 +4,10 @@
 //! (`HandHardwareState`) and applies the newest `sim/arm/command/v1` (`ArmTorqueCommand`) and
 //! `sim/hand/command/v1` (`HandActuatorCommand`).
 //!
-//! - [`model`]: the embedded MJCF files and scenes; [`world`]: stepping, commands, the brake
-//!   reflex, states; [`service`]: arguments and the 1 kHz (or lock-step) loop over iceoryx2.
+//! - [`model`]: the embedded MJCF files and scenes, and the one builder of a seed's model;
+//!   [`task`]: the task config drawn from the seed (table, background, lighting, distractors);
+//!   [`world`]: stepping, commands, the brake reflex, states; [`service`]: arguments and the
+//!   1 kHz (or lock-step) loop over iceoryx2.
 
 // Joint arrays of the model, the messages and the gains run in parallel: index loops read best.
 #![allow(clippy::needless_range_loop)]
@@ -13,10 +15,12 @@
 pub mod model;
 pub mod rng;
 pub mod service;
+pub mod task;
 pub mod world;
 
 pub use model::Scene;
 pub use service::{SimArgs, run_loop};
+pub use task::TaskConfig;
 pub use world::{PoseMismatch, StepFault, World, WorldConfig};
 
 #[derive(Debug, thiserror::Error)]

@@ -19,6 +19,13 @@ fn run() -> anyhow::Result<()> {
     let mut ctx = station_service::start()?;
     let args = SimArgs::parse(&ctx.args.extra)?;
     let mut world = World::new(args.world_config())?;
+    // Once, so that a recording's log says what its episode looked like.
+    eprintln!(
+        "sim: scene {} seed {}: {}",
+        args.scene.name(),
+        args.seed,
+        world.task_config()
+    );
     let result = sim::run_loop(&ctx.ipc, &mut ctx.health, &mut world, &args);
     ctx.health.set_state(ServiceState::Stopping);
     result?;

@@ -1,7 +1,12 @@
 //! The MJCF files of the sim (embedded at build time, so the binary needs no model folder), the
 //! scenes they compose into, and the joint and actuator names the world is indexed by.
+//!
+//! [`build`] is the one path that compiles a scene for an episode seed (its [`TaskConfig`]
+//! included): the sim's world and every camera renderer's copy come from it, so a seed gives
+//! them bit-identical models.
 
 use crate::SimError;
+use crate::task::{TaskConfig, Workspace};
 use mujoco_rs::prelude::*;
 use mujoco_rs::wrappers::MjVfs;
 use std::sync::Once;
@@ -79,6 +84,16 @@ impl Scene {
         }
     }
 
+    /// Half-widths of the uniform noise the reset adds to each movable object: x, y (m), yaw
+    /// (rad). The loaf stays where a hand can reach it lengthwise; bottles stand close together.
+    pub fn object_noise(self) -> (f64, f64, f64) {
+        match self {
+            Scene::Bread => (0.06, 0.08, 0.6),
+            Scene::Bottles => (0.02, 0.02, std::f64::consts::PI),
+            _ => (0.04, 0.04, std::f64::consts::PI),
+        }
+    }
+
     pub(crate) fn fixtures(self) -> &'static [&'static str] {
         match self {
             Scene::Arm | Scene::Table => &[],
@@ -88,6 +103,9 @@ impl Scene {
         }
     }
 }
+
+/// Half-widths of the uniform noise the reset adds to each fixture's (mocap) x, y (m).
+pub const FIXTURE_NOISE_M: [f64; 2] = [0.04, 0.03];
 
 /// The MuJoCo cameras of every scene, named like the station's cameras (`[service.camera] name`).
 pub const CAMERA_NAMES: [&str; 3] = ["wrist_top", "wrist_bottom", "overhead"];
@@ -156,8 +174,24 @@ pub fn mujoco_warnings() -> u64 {
     MUJOCO_WARNINGS.load(Ordering::Relaxed)
 }
 
-/// Compiles a scene from the embedded MJCF files.
+/// Compiles `scene` for episode `seed`: draws its task config (table, background, lighting,
+/// distractors placed clear of the task) and compiles the model that shows it. Deterministic: a
+/// seed gives the same config and a bit-identical model on every call and machine.
+pub fn build(scene: Scene, seed: u64) -> Result<(MjModel, TaskConfig), SimError> {
+    // The distractors' room is measured on the scene without them.
+    let plain = compile(scene, &TaskConfig::plain())?;
+    let task = TaskConfig::draw(seed, &Workspace::of(scene, &plain)?);
+    let model = compile(scene, &task)?;
+    Ok((model, task))
+}
+
+/// Compiles a scene in its plain look ([`TaskConfig::plain`]: no randomisation, no distractors).
 pub fn load(scene: Scene) -> Result<MjModel, SimError> {
+    compile(scene, &TaskConfig::plain())
+}
+
+/// Compiles a scene from the embedded MJCF files and the task config's `task.xml`.
+fn compile(scene: Scene, task: &TaskConfig) -> Result<MjModel, SimError> {
     install_mujoco_log_handler();
     let err = |message: String| SimError::Model {
         scene: scene.name(),
@@ -170,6 +204,7 @@ pub fn load(scene: Scene) -> Result<MjModel, SimError> {
         (NO_HAND, NO_HAND_IO)
     };
     let scene_file = format!("scene_{}.xml", scene.name());
+    let task_xml = task.mjcf();
     for (name, text) in [
         ("common.xml", COMMON),
         ("table.xml", TABLE),
@@ -177,6 +212,7 @@ pub fn load(scene: Scene) -> Result<MjModel, SimError> {
         ("hand.xml", hand),
         ("hand_io.xml", hand_io),
         ("wrist_cameras.xml", WRIST_CAMERAS),
+        ("task.xml", task_xml.as_str()),
         (scene_file.as_str(), scene.xml()),
     ] {
         vfs.add_from_buffer(name, text.as_bytes())

@@ -8,6 +8,12 @@ impl Rng {
         Rng(seed)
     }
 
+    /// An independent stream `stream` of `seed` (the seed and the stream id mixed through one
+    /// SplitMix64 output), so that adding draws to one stream never shifts another's.
+    pub fn stream(seed: u64, stream: u64) -> Self {
+        Rng(Rng(seed ^ stream.rotate_left(32)).next_u64())
+    }
+
     pub fn next_u64(&mut self) -> u64 {
         self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
         let mut z = self.0;
@@ -40,5 +46,7 @@ mod tests {
             assert!((0.0..1.0).contains(&x));
         }
         assert_ne!(Rng::new(1).next_u64(), Rng::new(2).next_u64());
+        assert_ne!(Rng::stream(1, 9).next_u64(), Rng::new(1).next_u64());
+        assert_eq!(Rng::stream(1, 9).next_u64(), Rng::stream(1, 9).next_u64());
     }
 }

@@ -7,6 +7,7 @@
 use crate::SimError;
 use crate::model::{self, Scene};
 use crate::rng::Rng;
+use crate::task::TaskConfig;
 use mujoco_rs::prelude::*;
 use station_msgs::{
     ARM_JOINTS, ArmHardwareState, ArmTorqueCommand, ControlMode, HAND_ACTUATED, HAND_JOINTS,
@@ -151,6 +152,7 @@ struct HandIndex {
 /// The simulated world.
 pub struct World {
     config: WorldConfig,
+    task: TaskConfig,
     data: MjData<Arc<MjModel>>,
     model: Arc<MjModel>,
     arm_qadr: [usize; ARM_JOINTS],
@@ -171,8 +173,11 @@ fn id(model: &MjModel, scene: Scene, kind: MjtObjBase, name: &str) -> Result<usi
 }
 
 impl World {
+    /// Builds the world of `config.seed`: its task config, the model that shows it
+    /// ([`model::build`]), and the reset start pose.
     pub fn new(config: WorldConfig) -> Result<Self, SimError> {
-        let model = Arc::new(model::load(config.scene)?);
+        let (model, task) = model::build(config.scene, config.seed)?;
+        let model = Arc::new(model);
         let scene = config.scene;
         let nq = model.ffi().nq as usize;
         if nq > MAX_QPOS {
@@ -226,6 +231,7 @@ impl World {
         let data = MjData::new(model.clone());
         let mut world = World {
             config,
+            task,
             data,
             model,
             arm_qadr,
@@ -242,8 +248,16 @@ impl World {
     }
 
     /// Puts the world back to its start: robot start pose and object poses drawn from `seed`.
+    /// Another seed has another task config, so another model: the world is rebuilt (this
+    /// allocates; a reset to the same seed does not).
     pub fn reset(&mut self, seed: u64) -> Result<(), SimError> {
-        self.config.seed = seed;
+        if seed != self.config.seed {
+            *self = World::new(WorldConfig {
+                scene: self.config.scene,
+                seed,
+            })?;
+            return Ok(());
+        }
         self.data.reset();
         let mut rng = Rng::new(seed);
         let mut q0 = [0.0; ARM_JOINTS];
@@ -256,11 +270,7 @@ impl World {
         for name in scene.objects() {
             let j = id(&self.model, scene, MjtObjBase::mjOBJ_JOINT, name)?;
             let a = self.model.jnt_qposadr()[j] as usize;
-            let (dx, dy, dyaw) = match scene {
-                Scene::Bread => (0.06, 0.08, 0.6),
-                Scene::Bottles => (0.02, 0.02, std::f64::consts::PI),
-                _ => (0.04, 0.04, std::f64::consts::PI),
-            };
+            let (dx, dy, dyaw) = scene.object_noise();
             let yaw = rng.symmetric(dyaw);
             let qpos = self.data.qpos_mut();
             qpos[a] += rng.symmetric(dx);
@@ -278,8 +288,8 @@ impl World {
             let m = self.model.body_mocapid()[b];
             if m >= 0 {
                 let p = &mut self.data.mocap_pos_mut()[m as usize];
-                p[0] += rng.symmetric(0.04);
-                p[1] += rng.symmetric(0.03);
+                p[0] += rng.symmetric(model::FIXTURE_NOISE_M[0]);
+                p[1] += rng.symmetric(model::FIXTURE_NOISE_M[1]);
             }
         }
         self.data.forward();
@@ -303,6 +313,11 @@ impl World {
 
     pub fn config(&self) -> WorldConfig {
         self.config
+    }
+
+    /// The task config this world was built with (table, background, lighting, distractors).
+    pub fn task_config(&self) -> &TaskConfig {
+        &self.task
     }
 
     pub fn model(&self) -> &MjModel {
@@ -446,9 +461,10 @@ impl World {
         out.qpos[nq..].fill(0.0);
     }
 
-    /// Poses this world as `state` says (a renderer's copy of the sim's world): copies `qpos`,
-    /// re-places the fixtures if the seed changed, and computes the body, geom, camera and light
-    /// poses (`mj_kinematics` + `mj_camlight`; no dynamics). Errors name what does not match.
+    /// Poses this world as `state` says (a renderer's copy of the sim's world): rebuilds it for
+    /// the sim's seed if that changed (task config and fixtures come from the seed), copies
+    /// `qpos`, and computes the body, geom, camera and light poses (`mj_kinematics` +
+    /// `mj_camlight`; no dynamics). Errors name what does not match.
     pub fn pose_from(&mut self, state: &SimWorldState) -> Result<(), PoseMismatch> {
         let scene = self.config.scene;
         if state.scene.as_str() != scene.name() {
@@ -457,6 +473,12 @@ impl World {
                 theirs: state.scene,
             });
         }
+        if state.seed != self.config.seed {
+            // Rare: once per new episode seed. Its distractors change nq, so this comes first.
+            self.reset(state.seed).map_err(|_| PoseMismatch::Reset {
+                scene: scene.name(),
+            })?;
+        }
         let nq = self.data.qpos().len();
         if state.nq as usize != nq {
             return Err(PoseMismatch::Nq {
@@ -464,12 +486,6 @@ impl World {
                 ours: nq,
                 theirs: state.nq,
             });
-        }
-        if state.seed != self.config.seed {
-            // Fixture poses come from the seed (rare: once per new episode seed).
-            self.reset(state.seed).map_err(|_| PoseMismatch::Reset {
-                scene: scene.name(),
-            })?;
         }
         self.data.qpos_mut().copy_from_slice(state.qpos());
         self.data.kinematics();
