@@ -133,7 +133,7 @@ fn the_task_config_shows_in_the_overhead_frame_and_a_seed_renders_alike() {
     let a_fresh = frame(&mut fresh, &dark_state);
     let diff = mean_abs_diff(&a, &b);
     eprintln!(
-        "overhead: seed {dark} (charcoal table) mean {:.1}, seed {light} (oak table) mean {:.1},          mean abs diff {diff:.1}",
+        "overhead: seed {dark} (charcoal table) mean {:.1}, seed {light} (oak table) mean {:.1}, mean abs diff {diff:.1}",
         mean(&a),
         mean(&b)
     );

@@ -28,11 +28,13 @@ pub const MAX_DISTRACTORS: usize = 3;
 /// `qpos` entries of one free body (position, quaternion).
 const FREE_QPOS: usize = 7;
 
-/// Where distractors may stand: on the table, in the overhead camera's view (it sees about
-/// x -0.3..1.2, y -0.75..0.75 at the table top) and mostly within the Panda's reach (0.855 m).
-const PLACE_X: (f64, f64) = (0.15, 0.85);
-const PLACE_Y: (f64, f64) = (-0.6, 0.6);
-const PLACE_MAX_RADIUS_M: f64 = 0.85;
+/// Where distractors may stand (their centres): on the table (x -0.3..1.0, y -0.8..0.8), whole
+/// in the overhead camera's view (it sees about x -0.3..1.2, y -0.75..0.75 at the table top;
+/// the largest footprint radius is 8.5 cm), and not much beyond the Panda's reach (0.855 m):
+/// "in the workspace" (paper 1.2), though a distractor need not be reachable.
+const PLACE_X: (f64, f64) = (0.15, 0.9);
+const PLACE_Y: (f64, f64) = (-0.65, 0.65);
+const PLACE_MAX_RADIUS_M: f64 = 0.95;
 /// Free space kept between a distractor and anything it must not touch (task objects at their
 /// farthest randomised pose, the reach corridor, other distractors).
 const CLEARANCE_M: f64 = 0.03;
