@@ -234,3 +234,24 @@ fn clear_errors_for_a_wrong_camera_scene_or_size() {
         .render(&state(Scene::Arm, 0, None), &mut out)
         .unwrap();
 }
+
+#[test]
+fn rendering_a_moving_world_allocates_nothing_after_the_first_frame() {
+    let format = FrameFormat::packed(224, 224, PixelFormat::Rgb8);
+    let mut r = SimRenderer::new("overhead", Scene::Bread, format).unwrap();
+    let states: Vec<SimWorldState> = (0..20)
+        .map(|k| state(Scene::Bread, 0, Some((k % 7, 0.02 * k as f64))))
+        .collect();
+    let mut out = vec![0u8; format.frame_bytes()];
+    // The first frame sets up the renderer's scene and GL buffers.
+    r.render(&states[0], &mut out).unwrap();
+    let counted = allocation_counter::measure(|| {
+        for s in &states[1..] {
+            r.render(s, &mut out).unwrap();
+        }
+    });
+    assert_eq!(
+        counted.count_total, 0,
+        "{counted:?} in 19 frames (this thread; Mesa's own threads are not counted)"
+    );
+}
