@@ -1,28 +1,11 @@
-//! Bakes an rpath to the libmujoco folder into every binary and test of this crate, so nothing
-//! needs LD_LIBRARY_PATH. The folder comes from MUJOCO_DYNAMIC_LINK_DIR, which
-//! `.cargo/config.toml` sets (relative to the workspace) to where `tools/setup.sh` puts the library.
+//! The sim is MuJoCo. Its models are read at build time (`include_str!`): rebuild when one changes.
 
 fn main() {
-    println!("cargo::rerun-if-env-changed=MUJOCO_DYNAMIC_LINK_DIR");
     for model in std::fs::read_dir("models")
         .expect("services/sim/models exists")
         .flatten()
     {
         println!("cargo::rerun-if-changed={}", model.path().display());
     }
-    match std::env::var("MUJOCO_DYNAMIC_LINK_DIR") {
-        Ok(dir) => {
-            let dir = std::path::Path::new(&dir);
-            if !dir.join("libmujoco.so").exists() {
-                println!(
-                    "cargo::warning=MUJOCO_DYNAMIC_LINK_DIR={} holds no libmujoco.so: run tools/setup.sh",
-                    dir.display()
-                );
-            }
-            println!("cargo::rustc-link-arg=-Wl,-rpath,{}", dir.display());
-        }
-        Err(_) => println!(
-            "cargo::warning=MUJOCO_DYNAMIC_LINK_DIR is not set (see .cargo/config.toml): the sim binary will need LD_LIBRARY_PATH"
-        ),
-    }
+    mujoco_rpath::bake("sim", mujoco_rpath::Targets::All);
 }
