@@ -7,11 +7,13 @@
 //!   setpoints at most 1.1 control periods, the executor plays each new instance;
 //! - swaps to a corrupt and to a missing checkpoint are refused and the old policy stays live;
 //! - kill -9 of the policy: the executor holds, the orchestrator restarts the policy, chunks
-//!   flow again.
+//!   flow again;
+//! - a mode set by hand (`station-cmd mode hold`) survives a kill -9 of the executor: the
+//!   orchestrator remembers it and re-sends it.
 
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
-use station_msgs::ExecutorStatus;
+use station_msgs::{ExecutorMode, ExecutorStatus};
 use station_tests::*;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -311,4 +313,64 @@ fn a_killed_policy_makes_the_executor_hold_until_the_restarted_one_answers() {
             && s.chunks_received > held.chunks_received
             && s.actions_played > held.actions_played + 10
     });
+}
+
+#[test]
+fn a_mode_set_by_hand_survives_an_executor_restart() {
+    for b in [
+        "sim",
+        "arm",
+        "hand",
+        "camera",
+        "policy",
+        "executor",
+        "station-cmd",
+    ] {
+        let _ = bin(b);
+    }
+    let station = policy_station(200);
+    let orch = station.up();
+    let ipc = station.node("mode_memory_test");
+    let status = wait_status(&ipc, START, all_ready).unwrap_or_else(|| panic!("{}", orch.log()));
+    let exec = ExecutorWatch::start(&station);
+    exec.wait(Duration::from_secs(30), "played a chunk", |s| {
+        s.mode == ExecutorMode::Policy as u32 && s.actions_played > 5
+    });
+    let out = Command::new(bin("station-cmd"))
+        .args(["--station"])
+        .arg(&station.file)
+        .args(["mode", "hold"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "station-cmd mode hold: {}",
+        output_text(&out)
+    );
+    exec.wait(Duration::from_secs(5), "took hold", |s| {
+        s.mode == ExecutorMode::Hold as u32
+    });
+
+    // The executor's own station-file mode is policy; the restarted one must learn hold.
+    let before = exec.now();
+    let pid = service_pid(&status, "executor").unwrap();
+    kill(Pid::from_raw(pid as i32), Signal::SIGKILL).unwrap();
+    wait_status(&ipc, START, |st| {
+        service_pid(st, "executor").is_some_and(|p| p != pid) && all_ready(st)
+    })
+    .unwrap_or_else(|| panic!("executor not restarted: {}", orch.log()));
+    exec.wait(Duration::from_secs(10), "published as a new process", |s| {
+        s.seq < before.seq
+    });
+    // Controls are re-sent every 200 ms: within a second the new executor holds, and stays so.
+    std::thread::sleep(Duration::from_secs(1));
+    for _ in 0..10 {
+        let s = exec.now();
+        assert_eq!(
+            s.mode,
+            ExecutorMode::Hold as u32,
+            "the restarted executor left hold: {s:?}"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
 }

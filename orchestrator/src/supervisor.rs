@@ -129,9 +129,12 @@ pub fn up(station_path: &Path) -> anyhow::Result<()> {
     );
 
     let policy = services.iter().position(|s| s.spec.policy.is_some());
-    let control_pub = match policy {
-        Some(_) => Some(ipc.publisher(&station_msgs::executor_control())?),
-        None => None,
+    let (control_pub, control_sub) = match policy {
+        Some(_) => (
+            Some(ipc.publisher(&station_msgs::executor_control())?),
+            Some(ipc.subscriber(&station_msgs::executor_control())?),
+        ),
+        None => (None, None),
     };
     let swap_requests = ipc.subscriber(&station_msgs::swap_request())?;
     let swap_progress = ipc.publisher(&station_msgs::swap_progress())?;
@@ -148,7 +151,9 @@ pub fn up(station_path: &Path) -> anyhow::Result<()> {
         shm_total: 0,
         policy,
         control_pub,
+        control_sub,
         control: ExecutorControl::default(),
+        client_mode: None,
         live_instance: 1,
         highest_instance: 1,
         swap: None,
@@ -168,11 +173,18 @@ pub fn up(station_path: &Path) -> anyhow::Result<()> {
         status_pub,
         services,
         control_pub,
+        control_sub,
         swap_requests,
         swap_progress,
         ..
     } = sup;
-    drop((status_pub, control_pub, swap_requests, swap_progress));
+    drop((
+        status_pub,
+        control_pub,
+        control_sub,
+        swap_requests,
+        swap_progress,
+    ));
     drop(services);
     drop(ipc);
     finish_clean(&station, &config);
@@ -288,9 +300,15 @@ struct Supervisor<'a> {
     /// Index of the station's policy service (the one with a `[service.policy]` table).
     policy: Option<usize>,
     control_pub: Option<Publisher<ExecutorControl>>,
+    /// Controls others send (`station-cmd mode`), read to remember the mode they set.
+    control_sub: Option<Subscriber<ExecutorControl>>,
     /// The last control sent. iceoryx2 hands its history to a subscriber that connected since
     /// only when the publisher next sends, so it is sent again with the status.
     control: ExecutorControl,
+    /// The newest mode a client set, as it sent it (its own stamp). The client's publisher and
+    /// its history are gone once the client exits; re-sent with the live instance, it reaches
+    /// a restarted executor too. Its old stamp keeps it from undoing a newer command.
+    client_mode: Option<ExecutorControl>,
     /// The instance the executor is told to play.
     live_instance: u64,
     /// Highest instance number handed out: a new one is never reused, so a late chunk of a
@@ -398,6 +416,8 @@ impl Supervisor<'_> {
                 }
             }
             self.take_swap_requests();
+            // Every turn: a client's control is readable only while its publisher lives.
+            self.take_client_modes();
             self.tick_swap(Instant::now());
             if now >= next_resources {
                 self.check_resources();
@@ -763,12 +783,44 @@ impl Supervisor<'_> {
         self.resend_control();
     }
 
-    /// Sends the last control again, unchanged (same seq and stamp: not a new command).
-    fn resend_control(&self) {
-        if let Some(publisher) = &self.control_pub
-            && let Err(e) = publisher.send(&self.control)
-        {
-            eprintln!("orchestrator: warning: executor control not published: {e}");
+    /// Sends the last control again, unchanged (same seq and stamp: not a new command), and the
+    /// mode a client set last.
+    fn resend_control(&mut self) {
+        self.take_client_modes();
+        let Some(publisher) = &self.control_pub else {
+            return;
+        };
+        for control in std::iter::once(&self.control).chain(self.client_mode.as_ref()) {
+            if let Err(e) = publisher.send(control) {
+                eprintln!("orchestrator: warning: executor control not published: {e}");
+            }
+        }
+    }
+
+    /// Remembers the newest mode that another process (`station-cmd mode`) set.
+    fn take_client_modes(&mut self) {
+        let Some(subscriber) = &self.control_sub else {
+            return;
+        };
+        loop {
+            let control = match subscriber.receive() {
+                Ok(Some(sample)) => *sample,
+                Ok(None) => break,
+                Err(e) => {
+                    eprintln!("orchestrator: warning: executor controls not read: {e}");
+                    break;
+                }
+            };
+            let ours = control == self.control || Some(control) == self.client_mode;
+            let newer = self
+                .client_mode
+                .is_none_or(|m| control.stamp_ns >= m.stamp_ns);
+            if control.mode != ExecutorControl::KEEP_MODE && !ours && newer {
+                self.client_mode = Some(ExecutorControl {
+                    live_policy_instance: ExecutorControl::KEEP_INSTANCE,
+                    ..control
+                });
+            }
         }
     }
 

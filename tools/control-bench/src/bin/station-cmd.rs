@@ -362,7 +362,8 @@ fn set_mode(ipc: &Ipc, name: &str) -> anyhow::Result<()> {
     publisher
         .send(&msg)
         .map_err(|e| anyhow::anyhow!("executor control not sent: {e}"))?;
-    // The message stays in the topic's history only while this publisher lives: wait until the
+    // The message stays in the topic's history only while this publisher lives (the orchestrator
+    // keeps the mode and re-sends it, so a restarted executor gets it too): wait until the
     // executor shows it took the mode (or give up and say so).
     let start = Instant::now();
     while start.elapsed() < MODE_CONFIRM && !shutdown::requested() {
