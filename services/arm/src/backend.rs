@@ -4,7 +4,7 @@
 
 use arm_control::Vector7;
 use franka_fci::{ClientConfig, FciClient};
-use station_ipc::{Ipc, IpcError, Publisher, Subscriber, WaitOutcome};
+use station_ipc::{Ipc, IpcError, Publisher, Subscriber};
 use station_msgs::{ArmHardwareState, ArmTorqueCommand, ControlMode, monotonic_ns};
 use std::net::IpAddr;
 use std::time::Duration;
@@ -77,24 +77,9 @@ impl ArmBackend for SimBackend {
     }
 
     fn next_state(&mut self, timeout: Duration) -> Result<Option<HardwareState>, BackendError> {
-        let deadline_ns = monotonic_ns() + timeout.as_nanos() as u64;
-        loop {
-            let now_ns = monotonic_ns();
-            // The newest state only: answering an old one would command from a stale pose.
-            if let Some(sample) = self.state.latest()? {
-                return Ok(Some(from_sim(&sample)));
-            }
-            // Nothing had come by `now_ns` (read before looking), so the sim was silent that long.
-            if now_ns >= deadline_ns {
-                return Ok(None);
-            }
-            // A wake-up may come with no state: the event of a state already taken above (the
-            // loop was late) is still pending. Only the deadline means the sim fell silent.
-            let left = Duration::from_nanos(deadline_ns - now_ns);
-            if self.state.wait(left) == WaitOutcome::Interrupted {
-                return Ok(None);
-            }
-        }
+        // The newest state only: answering an old one would command from a stale pose. `None`
+        // means the sim was silent for the whole timeout, never a stale wake-up.
+        Ok(self.state.wait_latest(timeout)?.map(|s| from_sim(&s)))
     }
 
     fn send_torque(

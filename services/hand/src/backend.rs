@@ -1,7 +1,7 @@
 //! The hardware interface the hand controller talks to: the hardware paces the loop,
 //! `next_state` returns its 1 kHz state, the controller answers it with 16 motor torques.
 
-use station_ipc::{Ipc, IpcError, Publisher, Subscriber, WaitOutcome};
+use station_ipc::{Ipc, IpcError, Publisher, Subscriber};
 use station_msgs::{HAND_ACTUATED, HandActuatorCommand, HandHardwareState, monotonic_ns};
 use std::convert::Infallible;
 use std::time::Duration;
@@ -57,14 +57,9 @@ impl HandBackend for SimHandBackend {
     }
 
     fn next_state(&mut self, timeout: Duration) -> Result<Option<HandHardwareState>, BackendError> {
-        // The newest state only: answering an old one would command from a stale pose.
-        if let Some(sample) = self.state.latest()? {
-            return Ok(Some(*sample.payload()));
-        }
-        if self.state.wait(timeout) == WaitOutcome::Interrupted {
-            return Ok(None);
-        }
-        Ok(self.state.latest()?.map(|s| *s.payload()))
+        // The newest state only: answering an old one would command from a stale pose. `None`
+        // means the sim was silent for the whole timeout, never a stale wake-up.
+        Ok(self.state.wait_latest(timeout)?.map(|s| *s.payload()))
     }
 
     fn send(

@@ -44,7 +44,10 @@ fn main() {
     for v in [&mut plain, &mut after_join] {
         v.sort_by(f64::total_cmp);
     }
-    for (name, v) in [("plain send", &plain), ("first send after a join", &after_join)] {
+    for (name, v) in [
+        ("plain send", &plain),
+        ("first send after a join", &after_join),
+    ] {
         println!(
             "{name:>24}: p50 {:7.1} us  p99 {:7.1} us  max {:7.1} us  (n = {})",
             percentile(v, 0.5),

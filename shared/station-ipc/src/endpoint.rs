@@ -230,6 +230,31 @@ impl<T: Debug + ZeroCopySend + 'static> Subscriber<T> {
         wait_on(self.listener.as_ref(), timeout)
     }
 
+    /// The newest sample, waiting up to `timeout` for one; `None` only when nothing came for the
+    /// whole timeout (or a signal asks the process to stop). A wake-up may come with nothing to
+    /// read: the event of a sample already taken (a loop that fell behind took the newest of
+    /// several) stays pending, so a wake-up alone never ends the wait.
+    pub fn wait_latest(
+        &self,
+        timeout: Duration,
+    ) -> Result<Option<Sample<Service, T, ()>>, IpcError> {
+        let deadline_ns = station_msgs::monotonic_ns() + timeout.as_nanos() as u64;
+        loop {
+            let now_ns = station_msgs::monotonic_ns();
+            if let Some(sample) = self.latest()? {
+                return Ok(Some(sample));
+            }
+            // Nothing had come by `now_ns` (read before looking): silent for the whole timeout.
+            if now_ns >= deadline_ns {
+                return Ok(None);
+            }
+            let left = Duration::from_nanos(deadline_ns - now_ns);
+            if self.wait(left) == WaitOutcome::Interrupted && crate::shutdown::requested() {
+                return Ok(None);
+            }
+        }
+    }
+
     pub fn topic(&self) -> &str {
         &self.topic
     }
