@@ -507,7 +507,7 @@ impl Scheduler {
 
     /// A chunk taken between ticks (with `on_chunk(chunk, slot_ns)`): the target of the slot in
     /// effect (`slot_ns`, the tick played last) again, with that chunk folded in, published at
-    /// `now_ns`. So a fresh chunk reaches the arm when it arrives, not up to a period later at the
+    /// `now_ns` (stamped so, or just before the next tick if that has come). So a fresh chunk reaches the arm when it arrives, not up to a period later at the
     /// next tick. Counts no action played and sends no request. `None` outside policy mode or
     /// when no chunk has an action for the slot.
     pub fn retarget(&mut self, slot_ns: u64, now_ns: u64) -> Option<TickOutput> {
@@ -518,10 +518,14 @@ impl Scheduler {
         let chunk = &self.chunks[newest];
         let index = chunk.index_at(slot_ns).unwrap_or(0);
         let playing = (chunk.instance, chunk.seq, index as u32);
+        // Stamped when published, but always before the next tick's time: a chunk that lands in
+        // the microseconds around a deadline must not make the next tick's target older than
+        // this one (the controllers refuse targets out of stamp order).
+        let stamp_ns = now_ns.min(slot_ns + self.config.period_ns - 1);
         Some(self.output(
             Some(arm),
             Some(hand),
-            now_ns,
+            stamp_ns,
             false,
             playing,
             None,

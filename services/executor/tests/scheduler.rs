@@ -559,3 +559,26 @@ fn a_chunk_arriving_between_ticks_is_played_at_once_for_the_slot_in_effect() {
     });
     assert!(s.retarget(at(5), at(5) + 1).is_none());
 }
+
+#[test]
+fn a_retarget_after_the_next_ticks_time_is_stamped_before_that_tick() {
+    let mut s = started(Blend::None);
+    let first = chunk(1, 1, at(1), Isometry3::identity(), |i| {
+        (at_x(i as f64 * 0.01), [0.0; 16])
+    });
+    s.on_chunk(&first, at(1));
+    s.tick(at(1));
+    let second = chunk(1, 2, at(1), Isometry3::identity(), |i| {
+        (at_x(1.0 + i as f64 * 0.01), [0.5; 16])
+    });
+    s.on_chunk(&second, at(1));
+    // The chunk's wake-up came just before tick 2's deadline; it is played a few us after it.
+    let late = at(2) + 3_000;
+    let out = s.retarget(at(1), late).expect("a target for slot 1");
+    let retarget_stamp = out.hand.unwrap().stamp_ns;
+    assert_eq!(out.arm.unwrap().stamp_ns, retarget_stamp);
+    assert!(retarget_stamp < at(2), "stamped {retarget_stamp}, tick 2 is {}", at(2));
+    let next = s.tick(at(2));
+    assert!(next.hand.unwrap().stamp_ns > retarget_stamp);
+    assert!(next.arm.unwrap().stamp_ns > retarget_stamp);
+}
