@@ -154,7 +154,7 @@ fn the_executor_plays_the_live_policy_on_the_grid() {
     // One target per tick on the grid, plus one each time a live chunk lands between ticks
     // (its action for the slot in effect, published at once).
     let first = got[0].stamp_ns;
-    let on_grid = |t: &station_msgs::ArmTarget| (t.stamp_ns - first) % period_ns == 0;
+    let on_grid = |t: &station_msgs::ArmTarget| (t.stamp_ns - first).is_multiple_of(period_ns);
     let grid_targets = got.iter().filter(|t| on_grid(t)).count() as u64;
     let retargets = got.len() as u64 - grid_targets;
     assert_eq!(grid_targets, TICKS, "one arm target per tick");
