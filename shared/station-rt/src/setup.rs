@@ -17,6 +17,46 @@ pub enum RtError {
     Fifo { priority: u8, source: nix::Error },
     #[error("mlockall refused: {source} (needs CAP_IPC_LOCK or a memlock limit)")]
     Mlock { source: nix::Error },
+    #[error("{path}: cannot hold the CPU wake-up latency at {max_us} us: {source} (needs root)")]
+    CpuLatency {
+        path: &'static str,
+        max_us: u32,
+        source: std::io::Error,
+    },
+}
+
+/// The kernel's PM QoS file for the CPUs' wake-up latency (Documentation/power/pm_qos_interface).
+pub const CPU_DMA_LATENCY: &str = "/dev/cpu_dma_latency";
+
+/// Keeps every CPU out of idle states that take longer than the requested latency to wake from,
+/// for as long as it lives (the kernel drops the request when the file is closed). A halted CPU
+/// (or, in a VM, a halted virtual CPU the host has descheduled) wakes late for a loop's next
+/// period; cyclictest holds the same request for the same reason. It costs power: idle CPUs poll.
+#[derive(Debug)]
+pub struct CpuLatencyGuard {
+    _file: std::fs::File,
+    pub max_us: u32,
+}
+
+/// Asks the kernel to keep CPU wake-up latency at or below `max_us` while the guard lives.
+pub fn hold_cpu_wakeup_latency(max_us: u32) -> Result<CpuLatencyGuard, RtError> {
+    use std::io::Write;
+    let err = |source| RtError::CpuLatency {
+        path: CPU_DMA_LATENCY,
+        max_us,
+        source,
+    };
+    let mut file = std::fs::OpenOptions::new()
+        .write(true)
+        .open(CPU_DMA_LATENCY)
+        .map_err(err)?;
+    // The file takes the value as a native-endian 32-bit integer.
+    let value = i32::try_from(max_us).unwrap_or(i32::MAX);
+    file.write_all(&value.to_ne_bytes()).map_err(err)?;
+    Ok(CpuLatencyGuard {
+        _file: file,
+        max_us,
+    })
 }
 
 /// What a process asks of the scheduler, from its station-file entry.
@@ -28,6 +68,9 @@ pub struct RtSettings {
     pub rt_priority: u8,
     /// Lock current and future pages so a page fault never stalls a loop.
     pub lock_memory: bool,
+    /// Hold every CPU's wake-up latency at or below this many microseconds while the process
+    /// lives ([`hold_cpu_wakeup_latency`]); `None` = leave the idle states alone.
+    pub max_cpu_wakeup_latency_us: Option<u32>,
 }
 
 /// What `apply` achieved; a refused step is a fallback, not a failure.
@@ -36,22 +79,27 @@ pub struct RtReport {
     pub affinity: Option<Result<(), RtError>>,
     pub fifo: Option<Result<(), RtError>>,
     pub mlock: Option<Result<(), RtError>>,
+    /// Keep the guard: dropping it ends the latency request.
+    pub cpu_latency: Option<Result<CpuLatencyGuard, RtError>>,
 }
 
 impl RtReport {
     pub fn fully_applied(&self) -> bool {
-        [&self.affinity, &self.fifo, &self.mlock]
-            .iter()
-            .all(|r| !matches!(r, Some(Err(_))))
+        self.refusals().next().is_none()
     }
 
     pub fn refusals(&self) -> impl Iterator<Item = &RtError> {
+        let latency = match &self.cpu_latency {
+            Some(Err(e)) => Some(e),
+            _ => None,
+        };
         [&self.affinity, &self.fifo, &self.mlock]
             .into_iter()
             .filter_map(|r| match r {
                 Some(Err(e)) => Some(e),
                 _ => None,
             })
+            .chain(latency)
     }
 }
 
@@ -68,6 +116,9 @@ pub fn apply(who: &str, settings: &RtSettings) -> RtReport {
     }
     if settings.lock_memory {
         report.mlock = Some(lock_memory());
+    }
+    if let Some(max_us) = settings.max_cpu_wakeup_latency_us {
+        report.cpu_latency = Some(hold_cpu_wakeup_latency(max_us));
     }
     let refused: Vec<String> = report.refusals().map(|e| e.to_string()).collect();
     if !refused.is_empty() {
@@ -134,5 +185,27 @@ mod tests {
         let report = apply("test", &RtSettings::default());
         assert!(report.fully_applied());
         assert!(report.affinity.is_none() && report.fifo.is_none() && report.mlock.is_none());
+        assert!(report.cpu_latency.is_none());
+    }
+
+    #[test]
+    fn a_wake_up_latency_request_is_held_or_refused_naming_the_file() {
+        match hold_cpu_wakeup_latency(0) {
+            Ok(guard) => {
+                use std::io::Read;
+                assert_eq!(guard.max_us, 0);
+                // While the request is held, the kernel's effective target reads back as 0.
+                let mut value = [0u8; 4];
+                std::fs::File::open(CPU_DMA_LATENCY)
+                    .and_then(|mut f| f.read_exact(&mut value))
+                    .expect("the PM QoS file reads back");
+                assert_eq!(i32::from_ne_bytes(value), 0);
+                drop(guard);
+            }
+            Err(e) => {
+                let text = e.to_string();
+                assert!(text.contains(CPU_DMA_LATENCY), "{text}");
+            }
+        }
     }
 }

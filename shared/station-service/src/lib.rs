@@ -177,6 +177,8 @@ pub struct ServiceContext {
     pub station: Station,
     pub spec: ServiceSpec,
     pub health: Health,
+    /// The CPU wake-up latency request of a real-time service, held while the process lives.
+    _cpu_latency: Option<station_rt::CpuLatencyGuard>,
     // Dropped last: the node outlives every port opened on it.
     pub ipc: Ipc,
 }
@@ -200,13 +202,15 @@ pub fn start_with(args: ServiceArgs) -> Result<ServiceContext, ServiceError> {
                 file: args.station_file.clone(),
                 service: args.service.clone(),
             })?;
-    // Memory is locked only for real-time services: locking every camera's pages buys nothing.
-    station_rt::apply(
+    // Memory is locked, and the CPUs kept out of slow-waking idle states, only for real-time
+    // services: a camera buys nothing with either.
+    let rt = station_rt::apply(
         &spec.name,
         &RtSettings {
             cpu_affinity: spec.cpu_affinity.clone(),
             rt_priority: spec.rt_priority,
             lock_memory: spec.rt_priority > 0,
+            max_cpu_wakeup_latency_us: (spec.rt_priority > 0).then_some(0),
         },
     );
     let process = process_name(&spec.name, args.instance);
@@ -219,6 +223,7 @@ pub fn start_with(args: ServiceArgs) -> Result<ServiceContext, ServiceError> {
         source,
     })?;
     Ok(ServiceContext {
+        _cpu_latency: rt.cpu_latency.and_then(Result::ok),
         args,
         process_name: process,
         station,
