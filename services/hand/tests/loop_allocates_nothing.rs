@@ -51,7 +51,9 @@ fn a_controller_tick_allocates_nothing() {
     std::thread::sleep(Duration::from_millis(101));
     publish_state(2);
     targets.send(&target(1, 0.0)).unwrap();
-    controller.step(&mut health, Duration::from_millis(5)).unwrap();
+    controller
+        .step(&mut health, Duration::from_millis(5))
+        .unwrap();
     while hand_command.receive().unwrap().is_some() {}
     while hand_states.receive().unwrap().is_some() {}
 
@@ -65,7 +67,9 @@ fn a_controller_tick_allocates_nothing() {
                 let flex = 0.05 * ((k / 66) % 5) as f64;
                 targets.send(&target(k / 66 + 2, flex)).unwrap();
             }
-            controller.step(&mut health, Duration::from_millis(5)).unwrap();
+            controller
+                .step(&mut health, Duration::from_millis(5))
+                .unwrap();
             while hand_command.receive().unwrap().is_some() {
                 commands += 1;
             }
@@ -82,6 +86,9 @@ fn a_controller_tick_allocates_nothing() {
     assert_eq!(commands, ticks, "every state was answered");
     assert_eq!(states, ticks, "every tick published the hand state");
     assert_eq!(controller.rejected_targets(), 0, "every target was taken");
-    assert!(health.heartbeats_sent() >= 5, "heartbeats went out during the ticks");
+    assert!(
+        health.heartbeats_sent() >= 5,
+        "heartbeats went out during the ticks"
+    );
     assert_eq!(allocations, 0, "{allocations} allocations in {ticks} ticks");
 }
