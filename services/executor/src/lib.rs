@@ -107,16 +107,25 @@ impl Executor {
             return Ok(());
         }
         if let Some(out) = self.scheduler.retarget(slot_ns, monotonic_ns()) {
-            if let Some(t) = &out.arm {
-                let _ = self.arm_target.send(t);
-            }
-            if let Some(t) = &out.hand {
-                let _ = self.hand_target.send(t);
-            }
-            let _ = self.status.send(&out.status);
+            self.publish(&out);
             self.last_output = Some(out);
         }
         Ok(())
+    }
+
+    /// Sends what a tick or a retarget produced. Failed sends are counted by the publishers and
+    /// reported in the heartbeat.
+    fn publish(&self, out: &TickOutput) {
+        if let Some(t) = &out.arm {
+            let _ = self.arm_target.send(t);
+        }
+        if let Some(t) = &out.hand {
+            let _ = self.hand_target.send(t);
+        }
+        if let Some(r) = &out.request {
+            let _ = self.request.send(r);
+        }
+        let _ = self.status.send(&out.status);
     }
 
     /// One tick at the grid time `tick_ns`: take in what arrived, play, publish.
@@ -147,17 +156,7 @@ impl Executor {
         }
         self.take_chunks(tick_ns, health)?;
         let out = self.scheduler.tick(tick_ns);
-        // Failed sends are counted by the publishers and reported in the heartbeat.
-        if let Some(t) = &out.arm {
-            let _ = self.arm_target.send(t);
-        }
-        if let Some(t) = &out.hand {
-            let _ = self.hand_target.send(t);
-        }
-        if let Some(r) = &out.request {
-            let _ = self.request.send(r);
-        }
-        let _ = self.status.send(&out.status);
+        self.publish(&out);
         if out.starvation_began {
             health.error_fmt(format_args!(
                 "starved in {} mode: no fresh {} for the tick; holding the last target",

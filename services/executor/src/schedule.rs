@@ -507,9 +507,10 @@ impl Scheduler {
 
     /// A chunk taken between ticks (with `on_chunk(chunk, slot_ns)`): the target of the slot in
     /// effect (`slot_ns`, the tick played last) again, with that chunk folded in, published at
-    /// `now_ns` (stamped so, or just before the next tick if that has come). So a fresh chunk reaches the arm when it arrives, not up to a period later at the
-    /// next tick. Counts no action played and sends no request. `None` outside policy mode or
-    /// when no chunk has an action for the slot.
+    /// `now_ns` (stamped so, or just before the next tick if that has come). So a fresh chunk
+    /// reaches the arm when it arrives, not up to a period later at the next tick. Counts no
+    /// action played and sends no request. `None` outside policy mode or when no chunk has an
+    /// action for the slot.
     pub fn retarget(&mut self, slot_ns: u64, now_ns: u64) -> Option<TickOutput> {
         if self.mode != ExecutorMode::Policy {
             return None;

@@ -111,7 +111,10 @@ fn an_executor_tick_allocates_nothing() {
     let answered = answered.get() - answered_before;
     assert!(answered >= 8, "only {answered} requests were answered");
     assert!(targets.get() >= ticks, "{} arm targets", targets.get());
-    assert!(health.heartbeats_sent() > beats_before, "heartbeats went out");
+    assert!(
+        health.heartbeats_sent() > beats_before,
+        "heartbeats went out"
+    );
     let status = executor.last_output().unwrap().status;
     assert_eq!(status.mode, ExecutorMode::Policy as u32);
     assert_eq!(allocations, 0, "{allocations} allocations in {ticks} ticks");

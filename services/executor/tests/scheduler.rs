@@ -577,7 +577,11 @@ fn a_retarget_after_the_next_ticks_time_is_stamped_before_that_tick() {
     let out = s.retarget(at(1), late).expect("a target for slot 1");
     let retarget_stamp = out.hand.unwrap().stamp_ns;
     assert_eq!(out.arm.unwrap().stamp_ns, retarget_stamp);
-    assert!(retarget_stamp < at(2), "stamped {retarget_stamp}, tick 2 is {}", at(2));
+    assert!(
+        retarget_stamp < at(2),
+        "stamped {retarget_stamp}, tick 2 is {}",
+        at(2)
+    );
     let next = s.tick(at(2));
     assert!(next.hand.unwrap().stamp_ns > retarget_stamp);
     assert!(next.arm.unwrap().stamp_ns > retarget_stamp);
