@@ -156,11 +156,14 @@ impl TopicTally {
     }
 }
 
+/// Drains one topic's subscriber (captured inside) into its tally.
+type Poll = Box<dyn FnMut(&mut TopicTally) -> anyhow::Result<()>>;
+
 /// One fixed-size topic being watched: its subscriber lives in `poll`.
 struct Flow {
     topic: String,
     tally: TopicTally,
-    poll: Box<dyn FnMut(&mut TopicTally) -> anyhow::Result<()>>,
+    poll: Poll,
 }
 
 fn flow<T>(ipc: &Ipc, topic: &station_msgs::Topic<T>) -> anyhow::Result<Flow>

@@ -784,9 +784,8 @@ impl Supervisor<'_> {
     }
 
     /// Sends the last control again, unchanged (same seq and stamp: not a new command), and the
-    /// mode a client set last.
-    fn resend_control(&mut self) {
-        self.take_client_modes();
+    /// mode a client set last (read every turn of the loop, [`Self::take_client_modes`]).
+    fn resend_control(&self) {
         let Some(publisher) = &self.control_pub else {
             return;
         };
