@@ -1,6 +1,6 @@
 //! Source `"sim"`: frames rendered from the simulated world, one process per camera as for real
 //! cameras. The physics process (`sim`) never renders; it publishes its kinematic state on
-//! `sim/world/state/v1` ([`SimWorldState`], 100 Hz). This source builds the same world as the sim
+//! `sim/world/state/v2` ([`SimWorldState`], 100 Hz). This source builds the same world as the sim
 //! through the same code path (`sim::World::new`, i.e. `sim::model::build`): the state's seed
 //! gives the task config (table and floor colours, lighting, distractor bodies) and the fixtures,
 //! so the model, its `qpos` layout and its colours are the sim's. A state with another seed (a new
@@ -203,7 +203,7 @@ pub fn convert_rgb(rgb: &[u8], format: &FrameFormat, out: &mut [u8]) {
     }
 }
 
-/// The frame source: a [`SimRenderer`] fed by `sim/world/state/v1`.
+/// The frame source: a [`SimRenderer`] fed by `sim/world/state/v2`.
 pub struct SimCameraSource {
     renderer: SimRenderer,
     states: Subscriber<SimWorldState>,
@@ -266,7 +266,7 @@ impl FrameSource for SimCameraSource {
             return Err(device_error(
                 camera,
                 format!(
-                    "no sim world state yet on sim/world/state/v1 (is the sim running, scene {scene:?}?)"
+                    "no sim world state yet on sim/world/state/v2 (is the sim running, scene {scene:?}?)"
                 ),
             ));
         }

@@ -1,5 +1,5 @@
 //! The real `sim` and a real `camera` with `source = "sim"` on a private station file: the sim
-//! publishes `sim/world/state/v1`, the camera renders the wrist camera from it and publishes
+//! publishes `sim/world/state/v2`, the camera renders the wrist camera from it and publishes
 //! frames at its configured rate, with increasing exposure times that are the world states'
 //! stamps (in the past, never after the frame was published).
 //!
@@ -118,7 +118,7 @@ fn a_sim_camera_process_renders_the_running_sim_at_its_rate() {
     let s = *states
         .receive()
         .unwrap()
-        .expect("sim/world/state/v1 flows")
+        .expect("sim/world/state/v2 flows")
         .payload();
     assert_eq!((s.scene.as_str(), s.seed), ("table", 2));
     assert!(s.nq as usize >= 27 && s.qpos()[..7].iter().all(|q| q.is_finite()));

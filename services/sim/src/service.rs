@@ -104,7 +104,7 @@ impl SimArgs {
     }
 }
 
-/// `sim/world/state/v1` (for renderers) goes out every this many steps: 100 Hz, and with the
+/// `sim/world/state/v2` (for renderers) goes out every this many steps: 100 Hz, and with the
 /// state before the first step.
 pub const WORLD_STATE_EVERY_STEPS: u64 = 10;
 

@@ -93,16 +93,14 @@ fn distractors_appear_in_about_half_the_episodes_and_touch_only_the_table() {
     for scene in TASK_SCENES {
         let mut with = 0;
         let mut total = 0;
+        let mut most = 0;
         for seed in 0..200 {
             let w = world(scene, seed);
             let t = w.task_config();
             let m = w.model();
             assert_eq!(distractor_count(m), t.distractors.len());
             assert!(t.distractors.len() <= 3);
-            if scene == Scene::Bottles {
-                // 48 qpos of robot and bottles leave room for two free bodies in SimWorldState.
-                assert!(t.distractors.len() <= 2);
-            }
+            most = most.max(t.distractors.len());
             with += usize::from(!t.distractors.is_empty());
             total += t.distractors.len();
             let table = m.name_to_id(MjtObjBase::mjOBJ_GEOM, "table_top").unwrap();
@@ -136,6 +134,8 @@ fn distractors_appear_in_about_half_the_episodes_and_touch_only_the_table() {
                 }
             }
         }
+        // Every scene has room for the most distractors, in its table area and in SimWorldState.
+        assert_eq!(most, 3, "{scene:?}: never more than {most} distractors in 200 seeds");
         let fraction = with as f64 / 200.0;
         eprintln!(
             "{scene:?}: distractors in {with} of 200 episodes ({:.0} %), {total} in all",

@@ -532,16 +532,17 @@ pub struct HandActuatorCommand {
 }
 
 /// Most `qpos` entries a sim scene may have for [`SimWorldState`]: the largest scene (bottles:
-/// arm 7 + hand 20 + three free joints of 7) has 48; the sim refuses a model with more.
-pub const MAX_QPOS: usize = 64;
+/// arm 7 + hand 20 + three free joints of 7 = 48, plus up to three distractors of 7) has 69; the
+/// sim refuses a model with more.
+pub const MAX_QPOS: usize = 72;
 
-/// The simulated world's kinematic state, for renderers (`sim/world/state/v1`): enough for a
+/// The simulated world's kinematic state, for renderers (`sim/world/state/v2`): enough for a
 /// process that loaded the same scene with the same seed (which places the fixtures) to pose its
 /// own copy of the model. Published by the sim every few steps; `stamp_ns` is when the pose was
 /// true, so it is the exposure time of a frame rendered from it.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("station.SimWorldState.v1")]
+#[type_name("station.SimWorldState.v2")]
 pub struct SimWorldState {
     /// Steps since reset (the `seq` of the arm state of the same step).
     pub seq: u64,

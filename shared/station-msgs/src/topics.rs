@@ -227,7 +227,7 @@ pub fn sim_hand_command() -> Topic<HandActuatorCommand> {
 /// The simulated world's pose for renderers (sim cameras): about 100 Hz, newest wins.
 pub fn sim_world_state() -> Topic<SimWorldState> {
     Topic::new(
-        "sim/world/state/v1".into(),
+        "sim/world/state/v2".into(),
         Qos {
             history: 1,
             buffer: 2,
