@@ -64,7 +64,11 @@ mod tests {
         assert_eq!(ring.newest(), Some((60, 6)));
         assert_eq!(ring.nearest(0), Some((30, 3)));
         assert_eq!(ring.nearest(44), Some((40, 4)));
-        assert_eq!(ring.nearest(45), Some((50, 5)), "a tie goes to the newer state");
+        assert_eq!(
+            ring.nearest(45),
+            Some((50, 5)),
+            "a tie goes to the newer state"
+        );
         assert_eq!(ring.nearest(1000), Some((60, 6)));
     }
 }

@@ -69,7 +69,9 @@ fn parse_args(extra: &[String]) -> anyhow::Result<Args> {
                 }
             }
             "--warmup" => a.warmup = value("--warmup")?.parse().context("--warmup")?,
-            "--noise-seed" => a.noise_seed = value("--noise-seed")?.parse().context("--noise-seed")?,
+            "--noise-seed" => {
+                a.noise_seed = value("--noise-seed")?.parse().context("--noise-seed")?
+            }
             "--no-pre-encode" => a.pre_encode = false,
             "--max-frame-age-ms" => {
                 a.max_frame_age_ms = value("--max-frame-age-ms")?
@@ -106,7 +108,9 @@ fn run() -> anyhow::Result<()> {
         .checkpoint
         .clone()
         .or_else(|| ctx.spec.policy.as_ref().map(|p| p.checkpoint.clone()))
-        .with_context(|| format!("service {name}: no --checkpoint and no [service.policy] checkpoint"))?;
+        .with_context(|| {
+            format!("service {name}: no --checkpoint and no [service.policy] checkpoint")
+        })?;
     let device = device(&args.device)?;
 
     let model = CandlePolicy::load(&checkpoint, &device, args.dtype)
@@ -126,7 +130,10 @@ fn run() -> anyhow::Result<()> {
         model.model_id(),
         checkpoint.display(),
         args.dtype,
-        warm.total_ns.iter().map(|n| n / 1_000_000).collect::<Vec<_>>()
+        warm.total_ns
+            .iter()
+            .map(|n| n / 1_000_000)
+            .collect::<Vec<_>>()
     );
 
     // The model's cameras must be cameras of this station; their topics are sized there.
@@ -150,8 +157,9 @@ fn run() -> anyhow::Result<()> {
                 .slice_subscriber(&station_msgs::camera_frame(camera, spec.max_readers))?,
         );
     }
-    let requests: Subscriber<station_msgs::PolicyRequest> =
-        ctx.ipc.waiting_subscriber(&station_msgs::policy_request())?;
+    let requests: Subscriber<station_msgs::PolicyRequest> = ctx
+        .ipc
+        .waiting_subscriber(&station_msgs::policy_request())?;
     let arm = ctx.ipc.subscriber(&station_msgs::arm_state())?;
     let hand = ctx.ipc.subscriber(&station_msgs::hand_state())?;
     let chunks: Publisher<ActionChunk> = ctx.ipc.publisher(&station_msgs::policy_chunk())?;

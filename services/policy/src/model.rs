@@ -21,8 +21,7 @@ pub trait ChunkModel {
     fn spec(&self) -> &ModelSpec;
     fn model_id(&self) -> &str;
     /// One frame, read in place, resized and normalised into a model input `[1, 3, S, S]`.
-    fn preprocess(&mut self, header: &CameraFrameHeader, pixels: &[u8])
-    -> anyhow::Result<Tensor>;
+    fn preprocess(&mut self, header: &CameraFrameHeader, pixels: &[u8]) -> anyhow::Result<Tensor>;
     /// Image embeddings `[N, D]` of inputs `[N, 3, S, S]`.
     fn encode(&self, pixels: &Tensor) -> anyhow::Result<Tensor>;
     /// A de-normalised chunk `[Ha, action_dim]` from embeddings `[Ho, cameras, D]`, raw state
@@ -75,11 +74,7 @@ impl ChunkModel for CandlePolicy {
         self.policy.model_id()
     }
 
-    fn preprocess(
-        &mut self,
-        header: &CameraFrameHeader,
-        pixels: &[u8],
-    ) -> anyhow::Result<Tensor> {
+    fn preprocess(&mut self, header: &CameraFrameHeader, pixels: &[u8]) -> anyhow::Result<Tensor> {
         let format = header
             .pixel_format()
             .ok_or_else(|| anyhow::anyhow!("unknown pixel format code {}", header.pixel_format))?;
@@ -91,7 +86,8 @@ impl ChunkModel for CandlePolicy {
         {
             Some(i) => i,
             None => {
-                self.resizers.push(self.preprocess.for_frame(width, height)?);
+                self.resizers
+                    .push(self.preprocess.for_frame(width, height)?);
                 self.resizers.len() - 1
             }
         };
@@ -99,10 +95,19 @@ impl ChunkModel for CandlePolicy {
         // A fresh buffer per frame (15 Hz per camera, far from any real-time loop), moved into
         // the tensor without a copy: the resize is the only copy of the frame's pixels.
         let mut input = vec![0f32; resizer.output_len()];
-        resizer.run(pixels, width, height, header.stride as usize, format, &mut input)?;
+        resizer.run(
+            pixels,
+            width,
+            height,
+            header.stride as usize,
+            format,
+            &mut input,
+        )?;
         let size = resizer.out_size();
         let tensor = Tensor::from_vec(input, (1, 3, size, size), &Device::Cpu)?;
-        Ok(tensor.to_device(&self.device)?.to_dtype(self.policy.dtype())?)
+        Ok(tensor
+            .to_device(&self.device)?
+            .to_dtype(self.policy.dtype())?)
     }
 
     fn encode(&self, pixels: &Tensor) -> anyhow::Result<Tensor> {

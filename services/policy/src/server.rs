@@ -188,11 +188,9 @@ impl<M: ChunkModel> PolicyServer<M> {
 
     /// Whether every camera has a frame exposed at or after `stamp_ns`.
     pub fn has_frames_since(&self, stamp_ns: u64) -> bool {
-        self.cameras.iter().all(|cam| {
-            cam.frames
-                .back()
-                .is_some_and(|f| f.exposure_ns >= stamp_ns)
-        })
+        self.cameras
+            .iter()
+            .all(|cam| cam.frames.back().is_some_and(|f| f.exposure_ns >= stamp_ns))
     }
 
     pub fn on_arm_state(&mut self, state: &ArmState) {
@@ -420,7 +418,11 @@ mod tests {
         }
         /// The "image" is its first byte, so an embedding says which frame it came from.
         fn preprocess(&mut self, _h: &CameraFrameHeader, pixels: &[u8]) -> anyhow::Result<Tensor> {
-            Ok(Tensor::full(f32::from(pixels[0]), (1, 3, 2, 2), &Device::Cpu)?)
+            Ok(Tensor::full(
+                f32::from(pixels[0]),
+                (1, 3, 2, 2),
+                &Device::Cpu,
+            )?)
         }
         fn encode(&self, pixels: &Tensor) -> anyhow::Result<Tensor> {
             self.encoded.set(self.encoded.get() + pixels.dim(0)?);
@@ -440,7 +442,10 @@ mod tests {
                 row[ACTION_DIM - 1] = marker;
             }
             let flat: Vec<f32> = v.into_iter().flatten().collect();
-            Ok(Tensor::from_vec(flat, (CHUNK_ACTIONS, ACTION_DIM), &Device::Cpu)?.to_dtype(DType::F32)?)
+            Ok(
+                Tensor::from_vec(flat, (CHUNK_ACTIONS, ACTION_DIM), &Device::Cpu)?
+                    .to_dtype(DType::F32)?,
+            )
         }
         fn device(&self) -> &Device {
             &Device::Cpu
@@ -520,8 +525,16 @@ mod tests {
         let before = server.model().encoded.get();
         assert_eq!(before, 9, "three steps encoded ahead, one per camera each");
         let chunk = server.answer(&request(1)).unwrap();
-        assert_eq!(server.model().encoded.get() - before, 3, "the newest frame of each camera");
-        assert_eq!(server.counters().reused, 3, "the previous step's embeddings");
+        assert_eq!(
+            server.model().encoded.get() - before,
+            3,
+            "the newest frame of each camera"
+        );
+        assert_eq!(
+            server.counters().reused,
+            3,
+            "the previous step's embeddings"
+        );
         // Observation stamps: the newest step and the one a period before it.
         assert_eq!(
             chunk.observation_stamps_ns,
@@ -551,7 +564,11 @@ mod tests {
         for (got, want) in row[..9].iter().zip(identity) {
             assert!((f64::from(*got) - want).abs() < 1e-6, "{row:?}");
         }
-        assert!(row[9..ACTION_DIM - 1].iter().all(|&v| (v - 0.25).abs() < 1e-6));
+        assert!(
+            row[9..ACTION_DIM - 1]
+                .iter()
+                .all(|&v| (v - 0.25).abs() < 1e-6)
+        );
         assert_eq!(chunk.actions[5][0], 5.0);
         let _ = start;
     }
@@ -565,7 +582,10 @@ mod tests {
         server.on_frame(1, &header(1, old), &[1; 12]).unwrap();
         server.on_frame(2, &header(1, now), &[1; 12]).unwrap();
         let e = server.answer(&request(1)).unwrap_err().to_string();
-        assert!(e.contains("camera wrist_bottom") && e.contains("ms old"), "{e}");
+        assert!(
+            e.contains("camera wrist_bottom") && e.contains("ms old"),
+            "{e}"
+        );
 
         let empty = PolicyServer::new(FakeModel::new(), ServerSettings::default());
         let e = empty.unwrap().answer(&request(1)).unwrap_err().to_string();
@@ -587,20 +607,47 @@ mod tests {
     fn a_checkpoint_with_another_chunk_shape_is_refused() {
         let mut model = FakeModel::new();
         model.spec.action_horizon = 32;
-        let e = PolicyServer::new(model, ServerSettings::default()).err().unwrap().to_string();
-        assert!(e.contains("action horizon is 32") && e.contains("48"), "{e}");
+        let e = PolicyServer::new(model, ServerSettings::default())
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            e.contains("action horizon is 32") && e.contains("48"),
+            "{e}"
+        );
     }
 
     #[test]
     fn noise_is_reproducible_per_request_and_differs_between_requests() {
         let server = PolicyServer::new(FakeModel::new(), ServerSettings::default()).unwrap();
-        let a: Vec<f32> = server.noise(3, &Device::Cpu).unwrap().flatten_all().unwrap().to_vec1().unwrap();
-        let b: Vec<f32> = server.noise(3, &Device::Cpu).unwrap().flatten_all().unwrap().to_vec1().unwrap();
-        let c: Vec<f32> = server.noise(4, &Device::Cpu).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        let a: Vec<f32> = server
+            .noise(3, &Device::Cpu)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let b: Vec<f32> = server
+            .noise(3, &Device::Cpu)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        let c: Vec<f32> = server
+            .noise(4, &Device::Cpu)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
         assert_eq!(a, b);
         assert_ne!(a, c);
         let mean = a.iter().sum::<f32>() / a.len() as f32;
         let var = a.iter().map(|v| (v - mean).powi(2)).sum::<f32>() / a.len() as f32;
-        assert!(mean.abs() < 0.1 && (var - 1.0).abs() < 0.15, "mean {mean} var {var}");
+        assert!(
+            mean.abs() < 0.1 && (var - 1.0).abs() < 0.15,
+            "mean {mean} var {var}"
+        );
     }
 }

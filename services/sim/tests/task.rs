@@ -135,7 +135,10 @@ fn distractors_appear_in_about_half_the_episodes_and_touch_only_the_table() {
             }
         }
         // Every scene has room for the most distractors, in its table area and in SimWorldState.
-        assert_eq!(most, 3, "{scene:?}: never more than {most} distractors in 200 seeds");
+        assert_eq!(
+            most, 3,
+            "{scene:?}: never more than {most} distractors in 200 seeds"
+        );
         let fraction = with as f64 / 200.0;
         eprintln!(
             "{scene:?}: distractors in {with} of 200 episodes ({:.0} %), {total} in all",

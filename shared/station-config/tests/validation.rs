@@ -598,7 +598,13 @@ fn max_restarts_zero_allowed_with_never() {
 #[test]
 fn default_station_file_parses() {
     let fx = Fixture::new();
-    for service_binary in ["bin/sim", "bin/arm", "bin/hand", "bin/policy", "bin/executor"] {
+    for service_binary in [
+        "bin/sim",
+        "bin/arm",
+        "bin/hand",
+        "bin/policy",
+        "bin/executor",
+    ] {
         fx.executable(service_binary);
     }
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/station.toml");
