@@ -155,6 +155,7 @@ fn status_prints_every_service_and_topics_shows_rates_and_ages() {
         "RESTARTS",
         "RATE Hz",
         "LAT p50",
+        "MISSES",
         "SHM",
         "LAST ERROR",
     ] {

@@ -29,7 +29,8 @@ enum Command {
         #[arg(default_value = "configs/station.toml")]
         station: PathBuf,
     },
-    /// Print each service's pid, state, uptime, restarts, rate, latency, memory and last error.
+    /// Print each service's pid, state, uptime, restarts, rate, latency, deadline misses, memory
+    /// and last error.
     Status {
         #[arg(default_value = "configs/station.toml")]
         station: PathBuf,

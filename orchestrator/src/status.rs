@@ -50,7 +50,7 @@ pub fn format_status(status: &OrchestratorStatus, now_ns: u64) -> String {
         human_bytes(status.shm_total_bytes)
     );
     out += &format!(
-        "{:<24} {:>7} {:<12} {:>9} {:>8} {:>9} {:>10} {:>10} {:>9}  {}\n",
+        "{:<24} {:>7} {:<12} {:>9} {:>8} {:>9} {:>10} {:>10} {:>8} {:>9}  {}\n",
         "SERVICE",
         "PID",
         "STATE",
@@ -59,6 +59,7 @@ pub fn format_status(status: &OrchestratorStatus, now_ns: u64) -> String {
         "RATE Hz",
         "LAT p50",
         "LAT p99",
+        "MISSES",
         "SHM",
         "LAST ERROR"
     );
@@ -71,7 +72,7 @@ pub fn format_status(status: &OrchestratorStatus, now_ns: u64) -> String {
         };
         let critical = if s.critical != 0 { "*" } else { "" };
         out += &format!(
-            "{:<24} {:>7} {:<12} {:>9} {:>8} {:>9.1} {:>10} {:>10} {:>9}  {}\n",
+            "{:<24} {:>7} {:<12} {:>9} {:>8} {:>9.1} {:>10} {:>10} {:>8} {:>9}  {}\n",
             format!("{}{critical}", s.name),
             if s.pid > 0 {
                 s.pid.to_string()
@@ -84,6 +85,7 @@ pub fn format_status(status: &OrchestratorStatus, now_ns: u64) -> String {
             s.loop_rate_hz,
             human_ns(s.latency_p50_ns),
             human_ns(s.latency_p99_ns),
+            s.deadline_misses,
             human_bytes(s.shm_mapped_bytes),
             s.last_error
         );

@@ -705,6 +705,7 @@ impl Supervisor<'_> {
                 loop_rate_hz: beat.loop_rate_hz,
                 latency_p50_ns: beat.latency_p50_ns,
                 latency_p99_ns: beat.latency_p99_ns,
+                deadline_misses: beat.deadline_misses,
                 heartbeat_age_ns: svc
                     .last_beat_at
                     .map_or(0, |t| t.elapsed().as_nanos() as u64),

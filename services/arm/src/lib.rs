@@ -16,6 +16,9 @@ use station_msgs::{ArmState, ArmTarget, ControlMode, Pose, monotonic_ns};
 use station_service::Health;
 use std::time::Duration;
 
+/// The hardware sends a state every millisecond (the FCI's and the sim's 1 kHz).
+const PERIOD_NS: u64 = 1_000_000;
+
 #[derive(Debug, thiserror::Error)]
 pub enum ControllerError {
     #[error(transparent)]
@@ -153,14 +156,10 @@ impl<B: ArmBackend> ArmController<B> {
         };
         self.publish_state(&state, &out.ee_in_base, mode)?;
         let done_ns = monotonic_ns();
-        // Period error: how far this state's arrival is from one period after the last one.
-        let period_error = if self.last_arrival_ns > 0 {
-            (arrival_ns - self.last_arrival_ns).abs_diff(1_000_000)
-        } else {
-            0
-        };
+        // Period error and deadline misses: from the gap since the last state arrived.
+        let gap_ns = (self.last_arrival_ns > 0).then(|| arrival_ns - self.last_arrival_ns);
         self.last_arrival_ns = arrival_ns;
-        health.record_iteration(done_ns - arrival_ns, period_error);
+        health.record_paced_iteration(done_ns - arrival_ns, gap_ns, PERIOD_NS);
         health.tick(done_ns);
         Ok(StepOutcome::Commanded { mode })
     }

@@ -23,6 +23,9 @@ use station_msgs::{ControlMode, HandHardwareState, HandState, HandTarget, monoto
 use station_service::Health;
 use std::time::Duration;
 
+/// The hand sends a state every millisecond (1 kHz).
+const PERIOD_NS: u64 = 1_000_000;
+
 #[derive(Debug, thiserror::Error)]
 pub enum ControllerError {
     #[error(transparent)]
@@ -173,13 +176,9 @@ impl<B: HandBackend> HandController<B> {
         let _ = self.state_pub.send(&msg);
         health.set_publish_failures(self.state_pub.failures());
         let done_ns = monotonic_ns();
-        let period_error = if self.last_arrival_ns > 0 {
-            (arrival_ns - self.last_arrival_ns).abs_diff(1_000_000)
-        } else {
-            0
-        };
+        let gap_ns = (self.last_arrival_ns > 0).then(|| arrival_ns - self.last_arrival_ns);
         self.last_arrival_ns = arrival_ns;
-        health.record_iteration(done_ns - arrival_ns, period_error);
+        health.record_paced_iteration(done_ns - arrival_ns, gap_ns, PERIOD_NS);
         health.tick(done_ns);
         Ok(StepOutcome::Commanded { mode: out.mode })
     }

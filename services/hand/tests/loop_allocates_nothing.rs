@@ -90,5 +90,11 @@ fn a_controller_tick_allocates_nothing() {
         health.heartbeats_sent() >= 5,
         "heartbeats went out during the ticks"
     );
+    // The six 101 ms pauses starved the controller of states: each is a deadline miss.
+    assert!(
+        health.deadline_misses() >= 6,
+        "{} deadline misses counted",
+        health.deadline_misses()
+    );
     assert_eq!(allocations, 0, "{allocations} allocations in {ticks} ticks");
 }

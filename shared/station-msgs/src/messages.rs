@@ -465,7 +465,8 @@ pub struct Heartbeat {
     pub period_error_p99_ns: u64,
     pub period_error_max_ns: u64,
     pub iterations: u64,
-    /// Wake-ups later than one period.
+    /// Since the process started: wake-ups later than one period (timer loops), or hardware
+    /// states that arrived more than one period late (loops the hardware paces).
     pub deadline_misses: u64,
     /// Messages this service could not publish (loan failed, no room).
     pub publish_failures: u64,
@@ -665,6 +666,8 @@ pub struct ServiceStatus {
     pub loop_rate_hz: f64,
     pub latency_p50_ns: u64,
     pub latency_p99_ns: u64,
+    /// Deadline misses the process counted since it started (its heartbeat's).
+    pub deadline_misses: u64,
     pub heartbeat_age_ns: u64,
     /// Bytes of iceoryx2 shared memory the process has mapped.
     pub shm_mapped_bytes: u64,
@@ -754,7 +757,7 @@ impl Default for PolicyStatus {
 /// `orchestrator status` gets the latest table the moment it subscribes.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("station.OrchestratorStatus.v2")]
+#[type_name("station.OrchestratorStatus.v3")]
 pub struct OrchestratorStatus {
     pub seq: u64,
     pub stamp_ns: u64,

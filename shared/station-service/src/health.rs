@@ -65,8 +65,25 @@ impl Health {
         self.period_error.record(period_error_ns);
     }
 
+    /// One iteration of a loop the hardware paces (it runs when a state arrives, one every
+    /// `period_ns`): how long its work took and the gap since the previous state arrived (`None`
+    /// for the first). A gap over two periods, a state more than one period late, is a deadline
+    /// miss: the torque for that period came late or never, as control-bench counts it.
+    pub fn record_paced_iteration(&mut self, work_ns: u64, gap_ns: Option<u64>, period_ns: u64) {
+        let period_error = gap_ns.map_or(0, |gap| gap.abs_diff(period_ns));
+        if gap_ns.is_some_and(|gap| gap > 2 * period_ns) {
+            self.beat.deadline_misses += 1;
+        }
+        self.record_iteration(work_ns, period_error);
+    }
+
     pub fn record_deadline_misses(&mut self, misses: u64) {
         self.beat.deadline_misses += misses;
+    }
+
+    /// Deadline misses counted since start.
+    pub fn deadline_misses(&self) -> u64 {
+        self.beat.deadline_misses
     }
 
     /// Keeps the total of publish failures the service's publishers counted.
@@ -133,5 +150,40 @@ impl Health {
         } else {
             now_ns + HEARTBEAT_INTERVAL_NS
         };
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use station_ipc::resources::ScratchDomain;
+
+    #[test]
+    fn a_state_more_than_one_period_late_is_a_deadline_miss_in_the_heartbeat() {
+        let domain = ScratchDomain::new("healthmiss");
+        let ipc = Ipc::new("health_miss", &domain.settings).unwrap();
+        let beats = ipc
+            .subscriber(&station_msgs::heartbeat("health_miss"))
+            .unwrap();
+        let mut health = Health::new(&ipc, "health_miss").unwrap();
+        const MS: u64 = 1_000_000;
+        // The first state, on time, 1 ms late exactly (not a miss), just over, and a long stall
+        // (one miss: one late state, however many periods it skipped).
+        for gap in [
+            None,
+            Some(MS),
+            Some(2 * MS),
+            Some(2 * MS + 1),
+            Some(40 * MS),
+        ] {
+            health.record_paced_iteration(10_000, gap, MS);
+        }
+        assert_eq!(health.deadline_misses(), 2);
+        health.tick(monotonic_ns() + 2 * HEARTBEAT_INTERVAL_NS);
+        let beat = beats.latest().unwrap().expect("a heartbeat went out");
+        assert_eq!(beat.deadline_misses, 2);
+        assert_eq!(beat.iterations, 5);
+        // The histogram keeps a few significant digits.
+        assert!(beat.period_error_max_ns.abs_diff(39 * MS) < 39 * MS / 100);
     }
 }
