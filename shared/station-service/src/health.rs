@@ -3,6 +3,9 @@ use station_msgs::{Heartbeat, ServiceState, monotonic_ns};
 use station_rt::LatencyHistogram;
 
 const HEARTBEAT_INTERVAL_NS: u64 = 100_000_000;
+// A loop slower than the heartbeat (the policy: about a chunk a second) has heartbeats whose
+// window saw no iteration: they repeat the last window that did, for up to this long.
+const SLOW_LOOP_WINDOW_NS: u64 = 10_000_000_000;
 // Latencies above 10 s are clamped (and counted): no loop of ours is meant to run that long.
 const HISTOGRAM_MAX_NS: u64 = 10_000_000_000;
 
@@ -127,22 +130,29 @@ impl Health {
         let b = &mut self.beat;
         b.seq += 1;
         b.stamp_ns = now_ns;
-        b.loop_rate_hz = if window_ns > 0 {
-            self.window_iterations as f64 * 1e9 / window_ns as f64
-        } else {
-            0.0
-        };
-        b.latency_p50_ns = self.latency.quantile_ns(0.5);
-        b.latency_p99_ns = self.latency.quantile_ns(0.99);
-        b.latency_max_ns = self.latency.max_ns();
-        b.period_error_p99_ns = self.period_error.quantile_ns(0.99);
-        b.period_error_max_ns = self.period_error.max_ns();
+        // An empty window grows until an iteration lands in it (the rate of a 1 Hz loop is then
+        // one over about a second) or it is so long that the loop counts as stopped (rate 0).
+        let close_window = self.window_iterations > 0 || window_ns >= SLOW_LOOP_WINDOW_NS;
+        if close_window {
+            b.loop_rate_hz = if window_ns > 0 {
+                self.window_iterations as f64 * 1e9 / window_ns as f64
+            } else {
+                0.0
+            };
+            b.latency_p50_ns = self.latency.quantile_ns(0.5);
+            b.latency_p99_ns = self.latency.quantile_ns(0.99);
+            b.latency_max_ns = self.latency.max_ns();
+            b.period_error_p99_ns = self.period_error.quantile_ns(0.99);
+            b.period_error_max_ns = self.period_error.max_ns();
+        }
         // A failed heartbeat is counted by the publisher; the orchestrator notices the silence.
         let _ = self.publisher.send(&self.beat);
-        self.latency.reset();
-        self.period_error.reset();
-        self.window_start_ns = now_ns;
-        self.window_iterations = 0;
+        if close_window {
+            self.latency.reset();
+            self.period_error.reset();
+            self.window_start_ns = now_ns;
+            self.window_iterations = 0;
+        }
         // Keep to the 10 Hz grid on average (a 30 Hz loop sees the deadline up to a frame late);
         // after a long stall, restart the grid from now instead of bursting.
         self.next_beat_ns = if now_ns < self.next_beat_ns + HEARTBEAT_INTERVAL_NS {
@@ -185,5 +195,42 @@ mod tests {
         assert_eq!(beat.iterations, 5);
         // The histogram keeps a few significant digits.
         assert!(beat.period_error_max_ns.abs_diff(39 * MS) < 39 * MS / 100);
+    }
+
+    #[test]
+    fn a_loop_slower_than_the_heartbeat_reports_its_rate_and_latency_between_iterations() {
+        let domain = ScratchDomain::new("healthslow");
+        let ipc = Ipc::new("health_slow", &domain.settings).unwrap();
+        let beats = ipc
+            .subscriber(&station_msgs::heartbeat("health_slow"))
+            .unwrap();
+        let mut health = Health::new(&ipc, "health_slow").unwrap();
+        let t0 = health.window_start_ns;
+        const S: u64 = 1_000_000_000;
+        let beat_at = |health: &mut Health, t: u64| {
+            health.tick(t);
+            *beats.latest().unwrap().expect("a heartbeat")
+        };
+        // Heartbeats before the first iteration have nothing to say.
+        let b = beat_at(&mut health, t0 + S / 2);
+        assert_eq!((b.loop_rate_hz, b.latency_p50_ns), (0.0, 0));
+        // An inference of 300 ms lands a second after start.
+        health.record_iteration(300_000_000, 0);
+        let b = beat_at(&mut health, t0 + S);
+        assert!((b.loop_rate_hz - 1.0).abs() < 1e-9, "{}", b.loop_rate_hz);
+        assert!(b.latency_p50_ns.abs_diff(300_000_000) < 3_000_000);
+        // The beats between iterations repeat it...
+        let b = beat_at(&mut health, t0 + S + S / 2);
+        assert!((b.loop_rate_hz - 1.0).abs() < 1e-9);
+        assert!(b.latency_p50_ns.abs_diff(300_000_000) < 3_000_000);
+        // ...the next iteration closes a window of 1.5 s...
+        health.record_iteration(200_000_000, 0);
+        let b = beat_at(&mut health, t0 + 2 * S + S / 2);
+        assert!((b.loop_rate_hz - 1.0 / 1.5).abs() < 1e-9, "{}", b.loop_rate_hz);
+        assert!(b.latency_p50_ns.abs_diff(200_000_000) < 2_000_000);
+        // ...and a loop silent for 10 s counts as stopped.
+        let b = beat_at(&mut health, t0 + 13 * S);
+        assert_eq!((b.loop_rate_hz, b.latency_p50_ns), (0.0, 0));
+        assert_eq!(b.iterations, 2);
     }
 }
