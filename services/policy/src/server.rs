@@ -620,27 +620,11 @@ mod tests {
     #[test]
     fn noise_is_reproducible_per_request_and_differs_between_requests() {
         let server = PolicyServer::new(FakeModel::new(), ServerSettings::default()).unwrap();
-        let a: Vec<f32> = server
-            .noise(3, &Device::Cpu)
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .to_vec1()
-            .unwrap();
-        let b: Vec<f32> = server
-            .noise(3, &Device::Cpu)
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .to_vec1()
-            .unwrap();
-        let c: Vec<f32> = server
-            .noise(4, &Device::Cpu)
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .to_vec1()
-            .unwrap();
+        let noise = |request: u64| -> Vec<f32> {
+            let t = server.noise(request, &Device::Cpu).unwrap();
+            t.flatten_all().unwrap().to_vec1().unwrap()
+        };
+        let (a, b, c) = (noise(3), noise(3), noise(4));
         assert_eq!(a, b);
         assert_ne!(a, c);
         let mean = a.iter().sum::<f32>() / a.len() as f32;

@@ -166,16 +166,21 @@ impl Health {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use station_ipc::Subscriber;
     use station_ipc::resources::ScratchDomain;
+
+    /// A service's `Health` on a private domain, and a reader of its heartbeats.
+    fn health_and_beats(service: &str) -> (ScratchDomain, Ipc, Health, Subscriber<Heartbeat>) {
+        let domain = ScratchDomain::new(&service.replace('_', ""));
+        let ipc = Ipc::new(service, &domain.settings).unwrap();
+        let beats = ipc.subscriber(&station_msgs::heartbeat(service)).unwrap();
+        let health = Health::new(&ipc, service).unwrap();
+        (domain, ipc, health, beats)
+    }
 
     #[test]
     fn a_state_more_than_one_period_late_is_a_deadline_miss_in_the_heartbeat() {
-        let domain = ScratchDomain::new("healthmiss");
-        let ipc = Ipc::new("health_miss", &domain.settings).unwrap();
-        let beats = ipc
-            .subscriber(&station_msgs::heartbeat("health_miss"))
-            .unwrap();
-        let mut health = Health::new(&ipc, "health_miss").unwrap();
+        let (_domain, _ipc, mut health, beats) = health_and_beats("health_miss");
         const MS: u64 = 1_000_000;
         // The first state, on time, 1 ms late exactly (not a miss), just over, and a long stall
         // (one miss: one late state, however many periods it skipped).
@@ -199,12 +204,7 @@ mod tests {
 
     #[test]
     fn a_loop_slower_than_the_heartbeat_reports_its_rate_and_latency_between_iterations() {
-        let domain = ScratchDomain::new("healthslow");
-        let ipc = Ipc::new("health_slow", &domain.settings).unwrap();
-        let beats = ipc
-            .subscriber(&station_msgs::heartbeat("health_slow"))
-            .unwrap();
-        let mut health = Health::new(&ipc, "health_slow").unwrap();
+        let (_domain, _ipc, mut health, beats) = health_and_beats("health_slow");
         let t0 = health.window_start_ns;
         const S: u64 = 1_000_000_000;
         let beat_at = |health: &mut Health, t: u64| {
@@ -226,7 +226,11 @@ mod tests {
         // ...the next iteration closes a window of 1.5 s...
         health.record_iteration(200_000_000, 0);
         let b = beat_at(&mut health, t0 + 2 * S + S / 2);
-        assert!((b.loop_rate_hz - 1.0 / 1.5).abs() < 1e-9, "{}", b.loop_rate_hz);
+        assert!(
+            (b.loop_rate_hz - 1.0 / 1.5).abs() < 1e-9,
+            "{}",
+            b.loop_rate_hz
+        );
         assert!(b.latency_p50_ns.abs_diff(200_000_000) < 2_000_000);
         // ...and a loop silent for 10 s counts as stopped.
         let b = beat_at(&mut health, t0 + 13 * S);
