@@ -13,22 +13,20 @@
 use arm_control::nalgebra::{Matrix3, Rotation3, UnitQuaternion};
 use arm_control::{PandaKinematics, Q_MAX, Q_MIN, Vector7};
 use mujoco_rs::prelude::*;
+use rand_core::{RngCore, SeedableRng};
+use rand_xoshiro::SplitMix64;
 use sim::model::ARM_JOINT_NAMES;
 use sim::{Scene, World, WorldConfig};
 
 const TOLERANCE: f64 = 1e-6;
 const CONFIGURATIONS: usize = 500;
 
-/// SplitMix64: a fixed, dependency-free random stream.
-struct Rng(u64);
+/// A fixed random stream (SplitMix64), so a failing configuration replays.
+struct Rng(SplitMix64);
 
 impl Rng {
     fn next_f64(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+        (self.0.next_u64() >> 11) as f64 / (1u64 << 53) as f64
     }
 
     fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
@@ -60,7 +58,7 @@ fn fk_and_jacobian_match_mujoco_site_jacobian_on_random_configurations() {
         (qadr, dadr, site, m.ffi().nv as usize)
     };
     let kinematics = PandaKinematics::default();
-    let mut rng = Rng(0x5EED_F1A9_u64);
+    let mut rng = Rng(SplitMix64::seed_from_u64(0x5EED_F1A9));
     let mut offset: Option<Rotation3<f64>> = None;
     let (mut max_pos, mut max_jac, mut max_rot) = (0.0f64, 0.0f64, 0.0f64);
 

@@ -1,25 +1,25 @@
-//! A small deterministic PRNG (SplitMix64): a seed gives the same scene on every machine.
+//! The sim's seeded draws: SplitMix64 (`rand_xoshiro`, a fixed stream on every machine), so a
+//! seed gives the same scene everywhere, with the few distributions the scenes use.
+
+use rand_core::{RngCore, SeedableRng};
+use rand_xoshiro::SplitMix64;
 
 #[derive(Debug, Clone)]
-pub struct Rng(u64);
+pub struct Rng(SplitMix64);
 
 impl Rng {
     pub fn new(seed: u64) -> Self {
-        Rng(seed)
+        Rng(SplitMix64::seed_from_u64(seed))
     }
 
     /// An independent stream `stream` of `seed` (the seed and the stream id mixed through one
     /// SplitMix64 output), so that adding draws to one stream never shifts another's.
     pub fn stream(seed: u64, stream: u64) -> Self {
-        Rng(Rng(seed ^ stream.rotate_left(32)).next_u64())
+        Rng::new(Rng::new(seed ^ stream.rotate_left(32)).next_u64())
     }
 
     pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        self.0.next_u64()
     }
 
     /// Uniform in [0, 1).

@@ -1,18 +1,18 @@
-//! SplitMix64: a deterministic PRNG so property tests need no extra crate and always replay.
+//! Seeded draws for property tests (SplitMix64 from `rand_xoshiro`), so a failure always
+//! replays, with the hostile values a broken publisher sends.
 
-pub struct TestRng(u64);
+use rand_core::{RngCore, SeedableRng};
+use rand_xoshiro::SplitMix64;
+
+pub struct TestRng(SplitMix64);
 
 impl TestRng {
     pub fn new(seed: u64) -> Self {
-        Self(seed)
+        Self(SplitMix64::seed_from_u64(seed))
     }
 
     pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        self.0.next_u64()
     }
 
     /// Uniform in [0, 1).

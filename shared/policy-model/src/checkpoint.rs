@@ -17,6 +17,8 @@ use std::path::{Path, PathBuf};
 
 use candle_core::safetensors::MmapedSafetensors;
 use candle_core::{DType, Device, Tensor};
+use rand_core::{RngCore, SeedableRng};
+use rand_xoshiro::SplitMix64;
 
 use crate::config::PolicyConfig;
 use crate::error::{CandleContext, PolicyError};
@@ -301,27 +303,15 @@ impl Fnv1a {
     }
 }
 
-/// SplitMix64: a tiny seedable generator, so that random checkpoints are reproducible (candle's
-/// CPU `randn` cannot be seeded).
-struct SplitMix64(u64);
-
-impl SplitMix64 {
-    fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-    /// Uniform in [-1, 1).
-    fn symmetric(&mut self) -> f32 {
-        ((self.next_u64() >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
-    }
+/// Uniform in [-1, 1), from 24 bits of a SplitMix64 draw. SplitMix64 (`rand_xoshiro`) makes
+/// random checkpoints reproducible (candle's CPU `randn` cannot be seeded).
+fn symmetric(rng: &mut SplitMix64) -> f32 {
+    ((rng.next_u64() >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
 }
 
 /// Deterministic standard-normal samples (Box-Muller over SplitMix64), e.g. for warm-up noise.
 pub fn seeded_normal(seed: u64, n: usize) -> Vec<f32> {
-    let mut rng = SplitMix64(seed);
+    let mut rng = SplitMix64::seed_from_u64(seed);
     let mut out = Vec::with_capacity(n + 1);
     while out.len() < n {
         let u1 = ((rng.next_u64() >> 11) as f64 + 1.0) / (1u64 << 53) as f64;
@@ -342,7 +332,7 @@ fn init_tensor(seed: u64, name: &str, shape: &[usize], all: &HashMap<&str, &[usi
     let n: usize = shape.iter().product();
     let mut h = Fnv1a::new();
     h.update(name.as_bytes());
-    let mut rng = SplitMix64(seed ^ h.0);
+    let mut rng = SplitMix64::seed_from_u64(seed ^ h.0);
     let fan_in = |s: &[usize]| s[1..].iter().product::<usize>().max(1) as f32;
     let bound = if shape.len() >= 2 {
         1.0 / fan_in(shape).sqrt()
@@ -358,7 +348,7 @@ fn init_tensor(seed: u64, name: &str, shape: &[usize], all: &HashMap<&str, &[usi
         // class_embedding and other free vectors: CLIP's init scale hidden^-0.5.
         1.0 / (n as f32).sqrt()
     };
-    (0..n).map(|_| rng.symmetric() * bound).collect()
+    (0..n).map(|_| symmetric(&mut rng) * bound).collect()
 }
 
 fn random_tensors(
