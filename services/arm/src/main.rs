@@ -2,11 +2,9 @@
 //! Cartesian impedance controller.
 
 use anyhow::{Context, bail};
+use arm::ArmController;
 use arm::backend::{ArmBackend, FrankaBackend, SimBackend};
-use arm::{ArmController, ControllerError};
 use arm_control::PipelineConfig;
-use station_ipc::shutdown;
-use station_msgs::ServiceState;
 use std::net::IpAddr;
 use std::process::ExitCode;
 use std::time::Duration;
@@ -84,20 +82,9 @@ fn control<B: ArmBackend>(
 ) -> anyhow::Result<()> {
     let mut controller =
         ArmController::start(&ctx.ipc, backend, PipelineConfig::default(), FIRST_STATE)?;
-    ctx.health.set_target_rate_hz(1000.0);
-    ctx.health.ready();
     // The 1 kHz loop: paced by the hardware's states, no allocation, no other wait.
-    while !shutdown::requested() {
-        match controller.step(&mut ctx.health, STATE_TIMEOUT) {
-            Ok(_) => {}
-            Err(ControllerError::Backend(e)) => {
-                ctx.health.error_fmt(format_args!("{e}"));
-                ctx.health.set_state(ServiceState::Degraded);
-                return Err(e.into());
-            }
-            Err(e) => return Err(e.into()),
-        }
-    }
-    ctx.health.set_state(ServiceState::Stopping);
+    ctx.health.run_until_shutdown(1000.0, |health| {
+        controller.step(health, STATE_TIMEOUT).map(drop)
+    })?;
     Ok(())
 }

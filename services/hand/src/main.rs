@@ -3,9 +3,7 @@
 //! fails at start with a clear error.
 
 use anyhow::{Context, bail};
-use hand::{AnyHandBackend, ControllerError, HandController, HandLawConfig};
-use station_ipc::shutdown;
-use station_msgs::ServiceState;
+use hand::{AnyHandBackend, HandController, HandLawConfig};
 use std::process::ExitCode;
 use std::time::Duration;
 
@@ -43,20 +41,9 @@ fn run() -> anyhow::Result<()> {
     let backend = AnyHandBackend::open(&ctx.ipc, &backend_name)?;
     let mut controller =
         HandController::start(&ctx.ipc, backend, HandLawConfig::default(), FIRST_STATE)?;
-    ctx.health.set_target_rate_hz(1000.0);
-    ctx.health.ready();
     // The 1 kHz loop: paced by the hardware's states, no allocation, no other wait.
-    while !shutdown::requested() {
-        match controller.step(&mut ctx.health, STATE_TIMEOUT) {
-            Ok(_) => {}
-            Err(ControllerError::Backend(e)) => {
-                ctx.health.error_fmt(format_args!("{e}"));
-                ctx.health.set_state(ServiceState::Degraded);
-                return Err(e.into());
-            }
-            Err(e) => return Err(e.into()),
-        }
-    }
-    ctx.health.set_state(ServiceState::Stopping);
+    ctx.health.run_until_shutdown(1000.0, |health| {
+        controller.step(health, STATE_TIMEOUT).map(drop)
+    })?;
     Ok(())
 }

@@ -54,6 +54,27 @@ impl Health {
         self.set_state(ServiceState::Ready);
     }
 
+    /// The loop of a controller its hardware paces (arm, hand: `step` waits for the next state):
+    /// reports the target rate and ready, then steps until shutdown is requested. An error from
+    /// `step` goes into the heartbeat, marks the service degraded and is returned.
+    pub fn run_until_shutdown<E: core::fmt::Display>(
+        &mut self,
+        target_rate_hz: f64,
+        mut step: impl FnMut(&mut Health) -> Result<(), E>,
+    ) -> Result<(), E> {
+        self.set_target_rate_hz(target_rate_hz);
+        self.ready();
+        while !station_ipc::shutdown::requested() {
+            if let Err(e) = step(self) {
+                self.error_fmt(format_args!("{e}"));
+                self.set_state(ServiceState::Degraded);
+                return Err(e);
+            }
+        }
+        self.set_state(ServiceState::Stopping);
+        Ok(())
+    }
+
     /// Changes the reported state and publishes at once.
     pub fn set_state(&mut self, state: ServiceState) {
         self.beat.state = state as u32;
