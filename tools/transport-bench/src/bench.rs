@@ -41,6 +41,8 @@ pub struct PointResult {
 pub struct Settings {
     pub seconds: f64,
     pub rounds: usize,
+    /// What the run did to the CPUs' wake-up latency, for the report.
+    pub cpu_wakeup_latency: String,
 }
 
 /// The run's iceoryx2 prefix and root; dropping it removes whatever is left of them.
@@ -102,9 +104,25 @@ impl Drop for ChildGuard {
 
 pub fn run(args: &Args) -> Result<()> {
     shutdown::install()?;
+    // The request holds for every CPU while the file is open: the receiver child gets it too.
+    let (_latency_hold, cpu_wakeup_latency) = if args.no_latency_hold {
+        (None, "not held (--no-latency-hold)".to_string())
+    } else {
+        match station_rt::hold_cpu_wakeup_latency(0) {
+            Ok(guard) => (
+                Some(guard),
+                "held at 0 us (/dev/cpu_dma_latency)".to_string(),
+            ),
+            Err(e) => {
+                eprintln!("warning: CPU wake-up latency not held: {e}");
+                (None, format!("not held: {e}"))
+            }
+        }
+    };
     let settings = Settings {
         seconds: args.seconds.unwrap_or(if args.quick { 0.2 } else { 1.5 }),
         rounds: args.rounds.unwrap_or(if args.quick { 2 } else { 3 }).max(1),
+        cpu_wakeup_latency,
     };
     let station = Station::new()?;
     let started = Instant::now();

@@ -35,6 +35,11 @@ pub struct Args {
     /// Smoke run of about 30 s.
     #[arg(long)]
     quick: bool,
+    /// Leave the CPUs' idle states alone. By default the run holds /dev/cpu_dma_latency at 0 us,
+    /// as the station's real-time services do, so a core that waits for the next 1 kHz message
+    /// does not sleep deeply (a VM's idle exit alone costs microseconds).
+    #[arg(long)]
+    no_latency_hold: bool,
     #[command(subcommand)]
     cmd: Option<Cmd>,
 }

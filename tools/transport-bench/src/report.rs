@@ -61,6 +61,7 @@ struct Report {
     rounds: usize,
     warmup_samples_discarded: u64,
     flat_out_ack: &'static str,
+    cpu_wakeup_latency: String,
     payloads: Vec<usize>,
     results: Vec<Row>,
     ratios: Vec<Ratio>,
@@ -230,8 +231,11 @@ fn markdown(report: &Report) -> String {
     let _ = writeln!(
         s,
         "\np50 is the median of the rounds' p50s ({} rounds of {} s per transport and point, first {} samples of each run dropped); \
-         the other percentiles merge all rounds. Tails on a shared VM are hypervisor noise: compare within this run only.",
-        report.rounds, report.seconds_per_run, report.warmup_samples_discarded
+         the other percentiles merge all rounds. CPU wake-up latency: {}. Tails on a shared VM are hypervisor noise: compare within this run only.",
+        report.rounds,
+        report.seconds_per_run,
+        report.warmup_samples_discarded,
+        report.cpu_wakeup_latency
     );
     s
 }
@@ -308,6 +312,7 @@ pub fn write(out: &Path, settings: &Settings, results: &[PointResult]) -> Result
         rounds: settings.rounds,
         warmup_samples_discarded: WARMUP,
         flat_out_ack: "1-byte ack per message on a second Unix stream socket, receiver to sender",
+        cpu_wakeup_latency: settings.cpu_wakeup_latency.clone(),
         payloads: PAYLOADS.to_vec(),
         results: rows,
         ratios,
