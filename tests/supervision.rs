@@ -122,6 +122,7 @@ fn the_restart_cap_stops_a_service_that_keeps_dying() {
         "{}",
         svc.last_error
     );
+    assert!(svc.last_error_age_ns > 0, "the error's age is known");
 }
 
 #[test]

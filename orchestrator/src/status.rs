@@ -5,7 +5,9 @@ use crate::{human_bytes, human_ns, load_station, with_cli_node};
 use anyhow::bail;
 use station_config::Station;
 use station_ipc::Ipc;
-use station_msgs::{OrchestratorStatus, Stamped, SupervisedState, SwapPhase, monotonic_ns};
+use station_msgs::{
+    OrchestratorStatus, ServiceStatus, Stamped, SupervisedState, SwapPhase, monotonic_ns,
+};
 use station_service::process_name;
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -39,6 +41,17 @@ pub fn print_status(station_path: &Path) -> anyhow::Result<()> {
     })?;
     print!("{}", format_status(&status, monotonic_ns()));
     Ok(())
+}
+
+/// The last error with how long ago it happened, so a start-up hiccup does not read as news.
+fn last_error(s: &ServiceStatus) -> String {
+    if s.last_error.as_str().is_empty() {
+        String::new()
+    } else if s.last_error_age_ns > 0 {
+        format!("{} ago: {}", human_ns(s.last_error_age_ns), s.last_error)
+    } else {
+        s.last_error.as_str().to_string()
+    }
 }
 
 pub fn format_status(status: &OrchestratorStatus, now_ns: u64) -> String {
@@ -87,7 +100,7 @@ pub fn format_status(status: &OrchestratorStatus, now_ns: u64) -> String {
             human_ns(s.latency_p99_ns),
             s.deadline_misses,
             human_bytes(s.shm_mapped_bytes),
-            s.last_error
+            last_error(s)
         );
     }
     let p = &status.policy;
@@ -308,5 +321,31 @@ mod tests {
         assert_eq!(t.report.samples, 7);
         assert_eq!(t.report.gaps, 2);
         assert_eq!(t.report.restarts, 1);
+    }
+
+    #[test]
+    fn the_table_says_how_old_the_last_error_is_and_how_many_misses() {
+        let mut status = OrchestratorStatus {
+            service_count: 2,
+            ..Default::default()
+        };
+        status.services[0].name.set("camera_left");
+        status.services[0].last_error.set("no frame for 200 ms");
+        status.services[0].last_error_age_ns = 2_500_000_000;
+        status.services[0].deadline_misses = 7;
+        status.services[1].name.set("arm");
+        let table = format_status(&status, monotonic_ns());
+        let line = |name: &str| {
+            table
+                .lines()
+                .find(|l| l.starts_with(name))
+                .unwrap_or_else(|| panic!("{table}"))
+                .to_string()
+        };
+        let cam = line("camera_left");
+        assert!(cam.ends_with("2.50 s ago: no frame for 200 ms"), "{cam}");
+        assert!(cam.contains(" 7 "), "{cam}");
+        let arm = line("arm");
+        assert!(!arm.contains("ago"), "no error, no age: {arm}");
     }
 }

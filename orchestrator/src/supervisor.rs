@@ -62,7 +62,16 @@ struct Supervised {
     last_beat: Option<Heartbeat>,
     last_beat_at: Option<Instant>,
     last_error: String,
+    /// When `last_error` happened (as the orchestrator saw it): status shows its age.
+    last_error_at: Option<Instant>,
     shm_mapped_bytes: u64,
+}
+
+impl Supervised {
+    fn set_error(&mut self, text: String, at: Instant) {
+        self.last_error = text;
+        self.last_error_at = Some(at);
+    }
 }
 
 /// Why the supervision loop ended.
@@ -118,6 +127,7 @@ pub fn up(station_path: &Path) -> anyhow::Result<()> {
             last_beat: None,
             last_beat_at: None,
             last_error: String::new(),
+            last_error_at: None,
             shm_mapped_bytes: 0,
         });
     }
@@ -504,8 +514,13 @@ impl Supervisor<'_> {
         while let Ok(Some(sample)) = svc.heartbeat.receive() {
             let beat = *sample;
             if beat.pid == svc.pid && svc.child.is_some() {
-                if !beat.last_error.is_empty() {
-                    svc.last_error = beat.last_error.as_str().to_string();
+                // A new error is one the process counted since its previous heartbeat.
+                let counted = svc
+                    .last_beat
+                    .filter(|b| b.pid == beat.pid)
+                    .map_or(0, |b| b.errors);
+                if beat.errors > counted && !beat.last_error.is_empty() {
+                    svc.set_error(beat.last_error.as_str().to_string(), now);
                 }
                 svc.last_beat = Some(beat);
                 svc.last_beat_at = Some(now);
@@ -584,7 +599,7 @@ impl Supervisor<'_> {
         let svc = &mut self.services[i];
         let name = svc.spec.name.clone();
         eprintln!("orchestrator: {name} {why}");
-        svc.last_error = why.clone();
+        svc.set_error(why.clone(), Instant::now());
         svc.pid = 0;
         if !svc.was_ready {
             svc.state = SupervisedState::Failed;
@@ -597,7 +612,7 @@ impl Supervisor<'_> {
         if svc.started.is_some_and(|s| s.elapsed() > STABLE_AFTER) {
             svc.consecutive_failures = 0;
         }
-        let restart = &svc.spec.restart;
+        let restart = svc.spec.restart.clone();
         let wants_restart = match restart.policy {
             RestartPolicy::Never => false,
             RestartPolicy::OnFailure => !success,
@@ -613,9 +628,12 @@ impl Supervisor<'_> {
         }
         if svc.consecutive_failures >= restart.max_restarts {
             svc.state = SupervisedState::Failed;
-            svc.last_error = format!(
-                "{why}; gave up after {} restarts in a row",
-                restart.max_restarts
+            svc.set_error(
+                format!(
+                    "{why}; gave up after {} restarts in a row",
+                    restart.max_restarts
+                ),
+                Instant::now(),
             );
             eprintln!(
                 "orchestrator: {name}: restart cap of {} reached, not restarting",
@@ -652,7 +670,10 @@ impl Supervisor<'_> {
                         .iter()
                         .any(|n| n.alive && n.name == node && n.pid == Some(svc.pid as i32));
                     if !alive {
-                        svc.last_error = "process runs but its iceoryx2 node is gone".into();
+                        svc.set_error(
+                            "process runs but its iceoryx2 node is gone".into(),
+                            Instant::now(),
+                        );
                     }
                 }
                 if nodes.iter().any(|n| !n.alive)
@@ -706,6 +727,10 @@ impl Supervisor<'_> {
                 latency_p50_ns: beat.latency_p50_ns,
                 latency_p99_ns: beat.latency_p99_ns,
                 deadline_misses: beat.deadline_misses,
+                errors: beat.errors,
+                last_error_age_ns: svc
+                    .last_error_at
+                    .map_or(0, |t| t.elapsed().as_nanos() as u64),
                 heartbeat_age_ns: svc
                     .last_beat_at
                     .map_or(0, |t| t.elapsed().as_nanos() as u64),
@@ -1188,6 +1213,7 @@ impl Supervisor<'_> {
         svc.restart_at = None;
         svc.consecutive_failures = 0;
         svc.last_error.clear();
+        svc.last_error_at = None;
         let name = svc.spec.name.clone();
         if let Some(old) = old_child {
             let _ = kill(Pid::from_raw(old.id() as i32), Signal::SIGTERM);

@@ -668,6 +668,10 @@ pub struct ServiceStatus {
     pub latency_p99_ns: u64,
     /// Deadline misses the process counted since it started (its heartbeat's).
     pub deadline_misses: u64,
+    /// Errors the process counted since it started (its heartbeat's).
+    pub errors: u64,
+    /// How long ago `last_error` happened, as the orchestrator saw it (0: no error).
+    pub last_error_age_ns: u64,
     pub heartbeat_age_ns: u64,
     /// Bytes of iceoryx2 shared memory the process has mapped.
     pub shm_mapped_bytes: u64,
