@@ -3,7 +3,7 @@
 
 use crate::child::HIGHEST_NS;
 use crate::proto::{Control, Pcts, Reply, Request};
-use crate::transport::{END, Job, Kind, Mode, Rate, Sender, WARMUP};
+use crate::transport::{END, Job, Kind, Mode, Rate, Sender};
 use crate::{Args, Nodes, bench_config, raw, report, typed, uds};
 use anyhow::{Context, Result, bail};
 use iceoryx2::prelude::Config;
@@ -120,8 +120,11 @@ pub fn run(args: &Args) -> Result<()> {
         }
     };
     let settings = Settings {
-        seconds: args.seconds.unwrap_or(if args.quick { 0.2 } else { 1.5 }),
-        rounds: args.rounds.unwrap_or(if args.quick { 2 } else { 3 }).max(1),
+        seconds: args.seconds.unwrap_or(if args.quick { 0.15 } else { 0.4 }),
+        rounds: args
+            .rounds
+            .unwrap_or(if args.quick { 3 } else { 10 })
+            .max(1),
         cpu_wakeup_latency,
     };
     let station = Station::new()?;
@@ -164,58 +167,51 @@ fn measure(station: &Station, settings: &Settings) -> Result<Vec<PointResult>> {
 
     let mut results: BTreeMap<(usize, Mode, Rate, Kind), PointResult> = BTreeMap::new();
     let mut counter = 0u64;
-    // Rounds outermost: a burst of machine noise lands in one round of each point, for all
-    // three transports alike, and the median of rounds ignores it.
+    // Rounds outermost: a burst of machine noise lands in one round of each point. Within a run
+    // the three iceoryx2 lanes take turns message by message (which goes first rotates every
+    // round), so their ratios are taken under the same conditions; the socket, compared by a
+    // factor of 100, runs on its own right after.
     for round in 0..settings.rounds {
+        let mut iceoryx2 = vec![Kind::Typed, Kind::RawStation, Kind::Raw];
+        iceoryx2.rotate_left(round % 3);
         for payload in PAYLOADS {
             for mode in [Mode::Busy, Mode::Blocking] {
                 for rate in [Rate::Khz1, Rate::Flat] {
-                    for kind in Kind::ALL {
+                    for lanes in [iceoryx2.clone(), vec![Kind::Uds]] {
                         if shutdown::requested() {
                             bail!("interrupted");
                         }
                         counter += 1;
-                        let name = format!(
-                            "bench/{}/{}/{}/{payload}/{counter}",
-                            kind.name(),
-                            mode.name(),
-                            rate.name()
-                        );
                         let job = Job {
-                            kind,
+                            seconds: settings.seconds * lanes.len() as f64,
+                            name: format!(
+                                "bench/{}/{}/{payload}/{counter}",
+                                mode.name(),
+                                rate.name()
+                            ),
+                            lanes,
                             mode,
                             rate,
                             payload,
-                            name,
-                            seconds: settings.seconds,
                         };
-                        let entry =
-                            results
-                                .entry((payload, mode, rate, kind))
-                                .or_insert_with(|| PointResult {
-                                    kind,
-                                    mode,
-                                    rate,
-                                    payload,
-                                    sent: 0,
-                                    received: 0,
-                                    ack_timeouts: 0,
-                                    clamped: 0,
-                                    round_p50_ns: Vec::new(),
-                                    merged: Pcts::default(),
-                                    send_call: LatencyHistogram::new(HIGHEST_NS),
-                                });
-                        run_one(&nodes, station, &job, &mut control, &mut ack, entry)
-                            .with_context(|| format!("round {round}, {}", job.key()))?;
-                        eprintln!(
-                            "round {} {:>5} {:>8} {:>8} {:>8} B  p50 {:>9.1} us",
-                            round + 1,
-                            kind.name(),
-                            mode.name(),
-                            rate.name(),
-                            payload,
-                            entry.round_p50_ns.last().copied().unwrap_or(0) as f64 / 1e3
-                        );
+                        run_one(&nodes, station, &job, &mut control, &mut ack, &mut results)
+                            .with_context(|| format!("round {round}, {}", job.key(job.lanes[0])))?;
+                        for &kind in &job.lanes {
+                            let p50 = results[&(payload, mode, rate, kind)]
+                                .round_p50_ns
+                                .last()
+                                .copied()
+                                .unwrap_or(0);
+                            eprintln!(
+                                "round {} {:>5} {:>8} {:>8} {:>8} B  p50 {:>9.2} us",
+                                round + 1,
+                                kind.name(),
+                                mode.name(),
+                                rate.name(),
+                                payload,
+                                p50 as f64 / 1e3
+                            );
+                        }
                     }
                 }
             }
@@ -253,12 +249,21 @@ fn accept(listener: &UnixListener, child: &mut ChildGuard) -> Result<UnixStream>
     }
 }
 
-fn open_sender(nodes: &Nodes, station: &Station, job: &Job) -> Result<Box<dyn Sender>> {
-    Ok(match job.kind {
+fn open_sender(nodes: &Nodes, station: &Station, job: &Job, kind: Kind) -> Result<Box<dyn Sender>> {
+    Ok(match kind {
         Kind::Typed => Box::new(typed::TypedSender::open(&nodes.ipc, job)?),
-        Kind::Raw => Box::new(raw::RawSender::open(&nodes.raw, job)?),
+        Kind::Raw => Box::new(raw::RawSender::open(&nodes.raw, job, kind)?),
+        Kind::RawStation => Box::new(raw::RawSender::open(nodes.ipc.node(), job, kind)?),
         Kind::Uds => Box::new(uds::UdsSender::open(&station.root, job)?),
     })
+}
+
+/// One lane's sender and what the parent counted of it this run.
+struct SendLane {
+    tx: Box<dyn Sender>,
+    sent: u64,
+    ack_timeouts: u64,
+    send_call: LatencyHistogram,
 }
 
 fn run_one(
@@ -267,7 +272,7 @@ fn run_one(
     job: &Job,
     control: &mut Control,
     ack: &mut UnixStream,
-    into: &mut PointResult,
+    results: &mut BTreeMap<(usize, Mode, Rate, Kind), PointResult>,
 ) -> Result<()> {
     control.send(&Request::Run(job.clone()))?;
     match control.recv::<Reply>()? {
@@ -276,45 +281,77 @@ fn run_one(
         Reply::Done(_) => bail!("receiver answered Done before Ready"),
     }
     // Kept until the receiver reports, so the END message is never dropped with its publisher.
-    let mut tx = open_sender(nodes, station, job)?;
+    let mut lanes = Vec::with_capacity(job.lanes.len());
+    for &kind in &job.lanes {
+        lanes.push(SendLane {
+            tx: open_sender(nodes, station, job, kind)?,
+            sent: 0,
+            ack_timeouts: 0,
+            send_call: LatencyHistogram::new(HIGHEST_NS),
+        });
+    }
     reinstall_shutdown()?;
-    let (sent, ack_timeouts) = drive(tx.as_mut(), job, ack, &mut into.send_call)?;
-    let result = match control.recv::<Reply>()? {
+    drive(&mut lanes, job, ack)?;
+    let received = match control.recv::<Reply>()? {
         Reply::Done(r) => r,
         Reply::Failed(e) => bail!("receiver failed: {e}"),
         Reply::Ready => bail!("receiver answered Ready twice"),
     };
-    drop(tx);
+    anyhow::ensure!(
+        received.len() == lanes.len(),
+        "receiver reported {} lanes for a run of {}",
+        received.len(),
+        lanes.len()
+    );
+    for (lane, result) in lanes.iter().zip(&received) {
+        let into = results
+            .entry((job.payload, job.mode, job.rate, result.kind))
+            .or_insert_with(|| PointResult {
+                kind: result.kind,
+                mode: job.mode,
+                rate: job.rate,
+                payload: job.payload,
+                sent: 0,
+                received: 0,
+                ack_timeouts: 0,
+                clamped: 0,
+                round_p50_ns: Vec::new(),
+                merged: Pcts::default(),
+                send_call: LatencyHistogram::new(HIGHEST_NS),
+            });
+        into.sent += lane.sent;
+        into.received += result.received;
+        into.ack_timeouts += lane.ack_timeouts;
+        into.clamped += result.clamped;
+        into.round_p50_ns.push(result.round.p50);
+        into.merged = result.merged;
+        into.send_call.add(&lane.send_call);
+    }
+    drop(lanes);
     drain(ack)?;
-    into.sent += sent;
-    into.received += result.received;
-    into.ack_timeouts += ack_timeouts;
-    into.clamped += result.clamped;
-    into.round_p50_ns.push(result.round.p50);
-    into.merged = result.merged;
     Ok(())
 }
 
-/// Sends for `job.seconds`, paced or flat out, then the END message. Returns (sent, ack timeouts).
-fn drive(
-    tx: &mut dyn Sender,
-    job: &Job,
-    ack: &mut UnixStream,
-    send_call: &mut LatencyHistogram,
-) -> Result<(u64, u64)> {
-    let mut timer = PeriodicTimer::new(Duration::from_millis(1));
+/// Sends for `job.seconds`, paced or flat out, message `seq` over lane `seq % lanes`, then the END
+/// message on every lane, starting with the one the receiver waits on.
+fn drive(lanes: &mut [SendLane], job: &Job, ack: &mut UnixStream) -> Result<()> {
+    // Each lane carries 1 kHz, as one transport alone would: with three lanes taking turns a
+    // message goes every 333 us, and every lane's own messages are 1 ms apart.
+    let mut timer = PeriodicTimer::new(Duration::from_millis(1) / job.lanes.len() as u32);
     let end = monotonic_ns() + (job.seconds * 1e9) as u64;
-    let (mut seq, mut ack_timeouts) = (0u64, 0u64);
+    let mut seq = 0u64;
     let mut byte = [0u8; 1];
     while monotonic_ns() < end && !shutdown::requested() {
         if job.rate == Rate::Khz1 && timer.wait().interrupted {
             continue;
         }
-        let stamp = tx.send(seq, 0)?;
+        let lane = &mut lanes[job.lane_of(seq)];
+        let stamp = lane.tx.send(seq, 0)?;
         let returned = monotonic_ns();
-        if seq >= WARMUP {
-            send_call.record(returned - stamp);
+        if job.recorded(seq) {
+            lane.send_call.record(returned - stamp);
         }
+        lane.sent += 1;
         seq += 1;
         if job.rate == Rate::Flat {
             // Flat out: the next message goes as soon as the receiver has this one.
@@ -322,15 +359,17 @@ fn drive(
                 Ok(1) => {}
                 Ok(_) => bail!("ack channel closed"),
                 Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {
-                    ack_timeouts += 1
+                    lane.ack_timeouts += 1
                 }
                 Err(e) if e.kind() == ErrorKind::Interrupted => {}
                 Err(e) => return Err(e).context("ack read"),
             }
         }
     }
-    tx.send(seq, END)?;
-    Ok((seq, ack_timeouts))
+    for i in 0..lanes.len() as u64 {
+        lanes[job.lane_of(seq + i)].tx.send(seq + i, END)?;
+    }
+    Ok(())
 }
 
 /// iceoryx2 (bb-posix `SignalHandler`, created lazily the first time a shared-memory segment

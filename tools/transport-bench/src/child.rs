@@ -1,8 +1,8 @@
 //! The receiver process: pinned to CPU 1, it opens each run's receiver, records one-way latency
-//! into a LatencyHistogram per point and transport, and reports percentiles back.
+//! into a LatencyHistogram per point and transport (one per lane of a run), and reports percentiles back.
 
-use crate::proto::{Control, Pcts, Reply, Request, RunResult};
-use crate::transport::{END, Job, Kind, Rate, Receiver, WARMUP};
+use crate::proto::{Control, LaneResult, Pcts, Reply, Request};
+use crate::transport::{END, Job, Kind, Rate, Receiver};
 use crate::{Nodes, raw, typed, uds};
 use anyhow::{Context, Result};
 use station_rt::{LatencyHistogram, monotonic_ns};
@@ -13,6 +13,11 @@ use std::path::Path;
 
 /// Latencies above 10 s are clamped (and counted): nothing here should come near that.
 pub const HIGHEST_NS: u64 = 10_000_000_000;
+
+/// A lane that stays empty this long while another may hold the next message (one lost to safe
+/// overflow) makes the receiver look at the other lanes too. Far above the 1 ms period, so it
+/// never fires in a run that loses nothing.
+const RESYNC_NS: u64 = 5_000_000;
 
 pub fn run(prefix: &str, root: &Path, cpu: usize) -> Result<()> {
     // Die with the parent even if it is SIGKILLed, so no receiver is ever left behind.
@@ -32,10 +37,7 @@ pub fn run(prefix: &str, root: &Path, cpu: usize) -> Result<()> {
         match control.recv::<Request>()? {
             Request::Quit => return Ok(()),
             Request::Run(job) => {
-                let hist = merged
-                    .entry(job.key())
-                    .or_insert_with(|| LatencyHistogram::new(HIGHEST_NS));
-                let reply = match run_job(&nodes, root, &job, &mut control, &mut ack, hist) {
+                let reply = match run_job(&nodes, root, &job, &mut control, &mut ack, &mut merged) {
                     Ok(r) => Reply::Done(r),
                     Err(e) => Reply::Failed(format!("{e:#}")),
                 };
@@ -45,12 +47,21 @@ pub fn run(prefix: &str, root: &Path, cpu: usize) -> Result<()> {
     }
 }
 
-fn open(nodes: &Nodes, root: &Path, job: &Job) -> Result<Box<dyn Receiver>> {
-    Ok(match job.kind {
+fn open(nodes: &Nodes, root: &Path, job: &Job, kind: Kind) -> Result<Box<dyn Receiver>> {
+    Ok(match kind {
         Kind::Typed => Box::new(typed::TypedReceiver::open(&nodes.ipc, job)?),
-        Kind::Raw => Box::new(raw::RawReceiver::open(&nodes.raw, job)?),
+        Kind::Raw => Box::new(raw::RawReceiver::open(&nodes.raw, job, kind)?),
+        Kind::RawStation => Box::new(raw::RawReceiver::open(nodes.ipc.node(), job, kind)?),
         Kind::Uds => Box::new(uds::UdsReceiver::open(root, job)?),
     })
+}
+
+/// One lane's receiver and what it has seen this run.
+struct Lane {
+    kind: Kind,
+    rx: Box<dyn Receiver>,
+    hist: LatencyHistogram,
+    received: u64,
 }
 
 fn run_job(
@@ -59,41 +70,74 @@ fn run_job(
     job: &Job,
     control: &mut Control,
     ack: &mut UnixStream,
-    merged: &mut LatencyHistogram,
-) -> Result<RunResult> {
-    let mut rx = open(nodes, root, job)?;
+    merged: &mut HashMap<String, LatencyHistogram>,
+) -> Result<Vec<LaneResult>> {
+    let mut lanes = Vec::with_capacity(job.lanes.len());
+    for &kind in &job.lanes {
+        lanes.push(Lane {
+            kind,
+            rx: open(nodes, root, job, kind)?,
+            hist: LatencyHistogram::new(HIGHEST_NS),
+            received: 0,
+        });
+    }
     crate::bench::reinstall_shutdown()?;
     control.send(&Reply::Ready)?;
-    rx.start()?;
-    let mut hist = LatencyHistogram::new(HIGHEST_NS);
+    for lane in &mut lanes {
+        lane.rx.start()?;
+    }
     let flat = job.rate == Rate::Flat;
     // Fallback end if the END message is lost: the run's length plus a generous margin.
     let deadline = monotonic_ns() + ((job.seconds + 3.0) * 1e9) as u64;
-    let mut received = 0u64;
-    loop {
-        match rx.recv()? {
-            Some(a) if a.header.flags & END != 0 => break,
-            Some(a) => {
-                received += 1;
-                if a.header.seq >= WARMUP {
-                    hist.record(a.recv_ns.saturating_sub(a.header.send_ns));
-                }
-                if flat {
-                    ack.write_all(&[1]).context("ack write")?;
-                }
-            }
-            None => {
-                if station_ipc::shutdown::requested() || monotonic_ns() > deadline {
+    // The lane the next message comes on: only that one is waited on, so no lane's latency
+    // includes a look at another.
+    let mut expected = 0usize;
+    let mut last_arrival = monotonic_ns();
+    'run: loop {
+        let mut got = lanes[expected].rx.recv()?;
+        if got.is_none() && lanes.len() > 1 && monotonic_ns() - last_arrival > RESYNC_NS {
+            for lane in lanes.iter_mut() {
+                got = lane.rx.poll()?;
+                if got.is_some() {
                     break;
                 }
             }
         }
+        match got {
+            Some(a) if a.header.flags & END != 0 => break 'run,
+            Some(a) => {
+                let lane = &mut lanes[job.lane_of(a.header.seq)];
+                lane.received += 1;
+                if job.recorded(a.header.seq) {
+                    lane.hist.record(a.recv_ns.saturating_sub(a.header.send_ns));
+                }
+                if flat {
+                    ack.write_all(&[1]).context("ack write")?;
+                }
+                expected = job.lane_of(a.header.seq + 1);
+                last_arrival = a.recv_ns;
+            }
+            None => {
+                if station_ipc::shutdown::requested() || monotonic_ns() > deadline {
+                    break 'run;
+                }
+            }
+        }
     }
-    merged.add(&hist);
-    Ok(RunResult {
-        received,
-        round: Pcts::of(&hist),
-        merged: Pcts::of(merged),
-        clamped: hist.clamped(),
-    })
+    Ok(lanes
+        .iter()
+        .map(|lane| {
+            let all = merged
+                .entry(job.key(lane.kind))
+                .or_insert_with(|| LatencyHistogram::new(HIGHEST_NS));
+            all.add(&lane.hist);
+            LaneResult {
+                kind: lane.kind,
+                received: lane.received,
+                round: Pcts::of(&lane.hist),
+                merged: Pcts::of(all),
+                clamped: lane.hist.clamped(),
+            }
+        })
+        .collect())
 }

@@ -1,7 +1,7 @@
 //! The control channel between the parent (sender) and the receiver child: JSON lines over a
 //! Unix socket. A second socket carries the 1-byte acks of flat-out runs.
 
-use crate::transport::Job;
+use crate::transport::{Job, Kind};
 use anyhow::{Context, Result};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
@@ -18,7 +18,8 @@ pub enum Request {
 #[derive(Debug, Serialize, Deserialize)]
 pub enum Reply {
     Ready,
-    Done(RunResult),
+    /// One result per lane, in the job's lane order.
+    Done(Vec<LaneResult>),
     Failed(String),
 }
 
@@ -46,8 +47,10 @@ impl Pcts {
     }
 }
 
+/// What the receiver saw of one lane of one run.
 #[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct RunResult {
+pub struct LaneResult {
+    pub kind: Kind,
     /// Data messages received, warm-up included.
     pub received: u64,
     /// This run alone.

@@ -2,27 +2,30 @@
 //! history / buffer from [`QOS`], `DiscardData`, static allocation of `initial_max_slice_len`, one
 //! loan. The paired event service exists only in blocking mode: a raw user who polls would not
 //! pay for `notify()` (our layer always notifies; the send-call column shows what that costs).
+//!
+//! Generic over the service type: `raw` runs on the stock `ipc::Service` (the bar's baseline,
+//! whose loans allocate), `rawstation` on the station's service type, which differs only in where
+//! a loan's bookkeeping lives. Between them they split our layer's cost into its two parts.
 
-use crate::transport::{Arrival, Job, Mode, QOS, Receiver, Sender, StampHeader, WAIT, iox};
+use crate::transport::{Arrival, Job, Kind, Mode, QOS, Receiver, Sender, StampHeader, WAIT, iox};
 use anyhow::Result;
 use core::mem::MaybeUninit;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use iceoryx2::service::Service;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
-// The stock service type: its loans allocate, ours (the typed layer's) do not.
-use iceoryx2::service::ipc::Service;
 use station_rt::monotonic_ns;
 use std::sync::atomic::{Ordering, compiler_fence};
 
-type RawPublisher = iceoryx2::port::publisher::Publisher<Service, [u8], StampHeader>;
-type RawSubscriber = iceoryx2::port::subscriber::Subscriber<Service, [u8], StampHeader>;
-
-fn open_service(
-    node: &Node<Service>,
+fn open_service<S: Service>(
+    node: &Node<S>,
     job: &Job,
-) -> Result<PortFactory<Service, [u8], StampHeader>> {
-    node.service_builder(&ServiceName::new(&job.name).map_err(iox("service name"))?)
+    kind: Kind,
+) -> Result<PortFactory<S, [u8], StampHeader>> {
+    node.service_builder(&ServiceName::new(&job.lane_name(kind)).map_err(iox("service name"))?)
         .publish_subscribe::<[u8]>()
         .user_header::<StampHeader>()
         .enable_safe_overflow(true)
@@ -35,12 +38,13 @@ fn open_service(
         .map_err(iox("open service"))
 }
 
-fn open_event(
-    node: &Node<Service>,
+fn open_event<S: Service>(
+    node: &Node<S>,
     job: &Job,
-) -> Result<iceoryx2::service::port_factory::event::PortFactory<Service>> {
+    kind: Kind,
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<S>> {
     node.service_builder(
-        &ServiceName::new(&format!("{}/event", job.name)).map_err(iox("event name"))?,
+        &ServiceName::new(&format!("{}/event", job.lane_name(kind))).map_err(iox("event name"))?,
     )
     .event()
     .max_notifiers(QOS.max_publishers)
@@ -49,15 +53,16 @@ fn open_event(
     .map_err(iox("open event service"))
 }
 
-pub struct RawSender {
-    publisher: RawPublisher,
-    notifier: Option<Notifier<Service>>,
+pub struct RawSender<S: Service> {
+    publisher: Publisher<S, [u8], StampHeader>,
+    notifier: Option<Notifier<S>>,
     len: usize,
 }
 
-impl RawSender {
-    pub fn open(node: &Node<Service>, job: &Job) -> Result<Self> {
-        let publisher = open_service(node, job)?
+impl<S: Service> RawSender<S> {
+    /// `kind` names the lane: [`Kind::Raw`] or [`Kind::RawStation`].
+    pub fn open(node: &Node<S>, job: &Job, kind: Kind) -> Result<Self> {
+        let publisher = open_service(node, job, kind)?
             .publisher_builder()
             .initial_max_slice_len(job.payload)
             .allocation_strategy(AllocationStrategy::Static)
@@ -67,7 +72,7 @@ impl RawSender {
             .map_err(iox("create publisher"))?;
         let notifier = match job.mode {
             Mode::Blocking => Some(
-                open_event(node, job)?
+                open_event(node, job, kind)?
                     .notifier_builder()
                     .create()
                     .map_err(iox("create notifier"))?,
@@ -82,7 +87,7 @@ impl RawSender {
     }
 }
 
-impl Sender for RawSender {
+impl<S: Service> Sender for RawSender<S> {
     fn send(&mut self, seq: u64, flags: u64) -> Result<u64> {
         let mut sample = self
             .publisher
@@ -105,20 +110,20 @@ impl Sender for RawSender {
     }
 }
 
-pub struct RawReceiver {
-    subscriber: RawSubscriber,
-    listener: Option<Listener<Service>>,
+pub struct RawReceiver<S: Service> {
+    subscriber: Subscriber<S, [u8], StampHeader>,
+    listener: Option<Listener<S>>,
 }
 
-impl RawReceiver {
-    pub fn open(node: &Node<Service>, job: &Job) -> Result<Self> {
-        let subscriber = open_service(node, job)?
+impl<S: Service> RawReceiver<S> {
+    pub fn open(node: &Node<S>, job: &Job, kind: Kind) -> Result<Self> {
+        let subscriber = open_service(node, job, kind)?
             .subscriber_builder()
             .create()
             .map_err(iox("create subscriber"))?;
         let listener = match job.mode {
             Mode::Blocking => Some(
-                open_event(node, job)?
+                open_event(node, job, kind)?
                     .listener_builder()
                     .create()
                     .map_err(iox("create listener"))?,
@@ -146,7 +151,11 @@ impl RawReceiver {
     }
 }
 
-impl Receiver for RawReceiver {
+impl<S: Service> Receiver for RawReceiver<S> {
+    fn poll(&mut self) -> Result<Option<Arrival>> {
+        self.take()
+    }
+
     fn recv(&mut self) -> Result<Option<Arrival>> {
         if let Some(a) = self.take()? {
             return Ok(Some(a));

@@ -16,10 +16,8 @@ struct Row {
     mode: Mode,
     rate: Rate,
     payload_bytes: usize,
-    /// Median over rounds of each round's p50: what the ratios use.
+    /// All rounds merged, like every percentile here: what the ratios use.
     p50_us: f64,
-    /// The rest from all rounds merged.
-    merged_p50_us: f64,
     p90_us: f64,
     p99_us: f64,
     p999_us: f64,
@@ -40,6 +38,13 @@ struct Ratio {
     mode: Mode,
     rate: Rate,
     typed_over_raw_p50: f64,
+    /// The same ratio within each round (typed and raw shared each round's run message by
+    /// message): how much it scatters.
+    typed_over_raw_round_p50s: Vec<f64>,
+    /// Our wrapper alone: typed over the raw calls on the station's service type.
+    typed_over_rawstation_p50: f64,
+    /// The service type alone: the raw calls on ours over the raw calls on the stock one.
+    rawstation_over_raw_p50: f64,
     uds_over_typed_p50: f64,
 }
 
@@ -68,12 +73,6 @@ struct Report {
     acceptance: Acceptance,
 }
 
-fn median(v: &[u64]) -> u64 {
-    let mut v = v.to_vec();
-    v.sort_unstable();
-    if v.is_empty() { 0 } else { v[v.len() / 2] }
-}
-
 fn row(r: &PointResult) -> Row {
     let us = |ns: u64| ns as f64 / US;
     Row {
@@ -81,8 +80,7 @@ fn row(r: &PointResult) -> Row {
         mode: r.mode,
         rate: r.rate,
         payload_bytes: r.payload,
-        p50_us: us(median(&r.round_p50_ns)),
-        merged_p50_us: us(r.merged.p50),
+        p50_us: us(r.merged.p50),
         p90_us: us(r.merged.p90),
         p99_us: us(r.merged.p99),
         p999_us: us(r.merged.p999),
@@ -117,16 +115,27 @@ fn ratios(rows: &[Row]) -> Vec<Ratio> {
     for payload in PAYLOADS {
         for mode in [Mode::Busy, Mode::Blocking] {
             for rate in [Rate::Khz1, Rate::Flat] {
-                let p50 = |k| find(rows, k, mode, rate, payload).map(|r| r.p50_us);
-                if let (Some(t), Some(r), Some(u)) =
-                    (p50(Kind::Typed), p50(Kind::Raw), p50(Kind::Uds))
-                {
+                let row = |k| find(rows, k, mode, rate, payload);
+                if let (Some(t), Some(r), Some(s), Some(u)) = (
+                    row(Kind::Typed),
+                    row(Kind::Raw),
+                    row(Kind::RawStation),
+                    row(Kind::Uds),
+                ) {
                     out.push(Ratio {
                         payload_bytes: payload,
                         mode,
                         rate,
-                        typed_over_raw_p50: t / r,
-                        uds_over_typed_p50: u / t,
+                        typed_over_raw_p50: t.p50_us / r.p50_us,
+                        typed_over_raw_round_p50s: t
+                            .round_p50_us
+                            .iter()
+                            .zip(&r.round_p50_us)
+                            .map(|(t, r)| t / r)
+                            .collect(),
+                        typed_over_rawstation_p50: t.p50_us / s.p50_us,
+                        rawstation_over_raw_p50: s.p50_us / r.p50_us,
+                        uds_over_typed_p50: u.p50_us / t.p50_us,
                     });
                 }
             }
@@ -170,10 +179,10 @@ fn markdown(report: &Report) -> String {
         "|---|---|---|---|---:|---:|---:|---:|---:|---|---:|---:|---:|"
     );
     for r in &report.results {
-        let rounds: Vec<String> = r.round_p50_us.iter().map(|v| format!("{v:.1}")).collect();
+        let rounds: Vec<String> = r.round_p50_us.iter().map(|v| format!("{v:.2}")).collect();
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {} | {} | {} | {:.1} |",
+            "| {} | {} | {} | {} | {:.2} | {:.1} | {:.1} | {:.1} | {:.1} | {} | {} | {} | {:.2} |",
             size_name(r.payload_bytes),
             r.mode.name(),
             r.rate.name(),
@@ -191,17 +200,24 @@ fn markdown(report: &Report) -> String {
     }
     let _ = writeln!(
         s,
-        "\n| payload | mode | rate | typed/raw p50 | uds/typed p50 |"
+        "\n| payload | mode | rate | typed/raw p50 | per round | typed/rawstation | rawstation/raw | uds/typed p50 |"
     );
-    let _ = writeln!(s, "|---|---|---|---:|---:|");
+    let _ = writeln!(s, "|---|---|---|---:|---|---:|---:|---:|");
     for r in &report.ratios {
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {:.2} | {:.0} |",
+            "| {} | {} | {} | {:.2} | {} | {:.2} | {:.2} | {:.0} |",
             size_name(r.payload_bytes),
             r.mode.name(),
             r.rate.name(),
             r.typed_over_raw_p50,
+            r.typed_over_raw_round_p50s
+                .iter()
+                .map(|v| format!("{v:.2}"))
+                .collect::<Vec<_>>()
+                .join(" / "),
+            r.typed_over_rawstation_p50,
+            r.rawstation_over_raw_p50,
             r.uds_over_typed_p50
         );
     }
@@ -230,8 +246,9 @@ fn markdown(report: &Report) -> String {
     );
     let _ = writeln!(
         s,
-        "\np50 is the median of the rounds' p50s ({} rounds of {} s per transport and point, first {} samples of each run dropped); \
-         the other percentiles merge all rounds. CPU wake-up latency: {}. Tails on a shared VM are hypervisor noise: compare within this run only.",
+        "\nEvery percentile merges all rounds ({} rounds of {} s per transport and point, first {} samples of each transport's run dropped). \
+         typed, rawstation and raw share each run, taking turns message by message; the socket runs alone right after. \
+         CPU wake-up latency: {}. Tails on a shared VM are hypervisor noise: compare within this run only.",
         report.rounds,
         report.seconds_per_run,
         report.warmup_samples_discarded,

@@ -40,8 +40,10 @@ pub struct StampHeader {
 pub enum Kind {
     /// station_ipc's SlicePublisher / SliceSubscriber.
     Typed,
-    /// iceoryx2 used directly with the same settings.
+    /// iceoryx2 used directly with the same settings, on the stock `ipc::Service`: the baseline.
     Raw,
+    /// The same raw calls on the station's service type (`station_ipc::Service`).
+    RawStation,
     /// A Unix domain stream socket that copies the bytes.
     Uds,
 }
@@ -58,18 +60,18 @@ pub enum Mode {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Rate {
-    /// Paced by a 1 ms PeriodicTimer.
+    /// Paced by a PeriodicTimer so that every lane of the run carries 1 kHz.
     Khz1,
     /// Next message as soon as the receiver acked the previous one.
     Flat,
 }
 
 impl Kind {
-    pub const ALL: [Kind; 3] = [Kind::Typed, Kind::Raw, Kind::Uds];
     pub fn name(self) -> &'static str {
         match self {
             Kind::Typed => "typed",
             Kind::Raw => "raw",
+            Kind::RawStation => "rawstation",
             Kind::Uds => "uds",
         }
     }
@@ -93,28 +95,47 @@ impl Rate {
     }
 }
 
-/// One run of one transport at one point, as the parent hands it to the receiver child.
+/// One run at one point, as the parent hands it to the receiver child. A run has one lane per
+/// transport in `lanes`; message `seq` goes over lane `seq % lanes.len()`, so transports that
+/// share a run alternate message by message and whatever the machine does meanwhile (frequency,
+/// a neighbour's cache traffic, the hypervisor) falls on them alike.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Job {
-    pub kind: Kind,
+    pub lanes: Vec<Kind>,
     pub mode: Mode,
     pub rate: Rate,
     pub payload: usize,
-    /// Unique per run: the iceoryx2 service name, or the socket file's stem.
+    /// Unique per run; each lane's iceoryx2 service or socket file adds its transport's name.
     pub name: String,
+    /// Length of the whole run (all lanes together).
     pub seconds: f64,
 }
 
 impl Job {
-    /// Identifies the point and transport across rounds.
-    pub fn key(&self) -> String {
+    /// Identifies the point and one lane's transport across rounds.
+    pub fn key(&self, kind: Kind) -> String {
         format!(
             "{}/{}/{}/{}",
-            self.kind.name(),
+            kind.name(),
             self.mode.name(),
             self.rate.name(),
             self.payload
         )
+    }
+
+    /// The iceoryx2 service name (or socket stem) of one lane.
+    pub fn lane_name(&self, kind: Kind) -> String {
+        format!("{}/{}", self.name, kind.name())
+    }
+
+    /// The lane message `seq` travels on.
+    pub fn lane_of(&self, seq: u64) -> usize {
+        (seq % self.lanes.len() as u64) as usize
+    }
+
+    /// Whether message `seq` is past its lane's warm-up.
+    pub fn recorded(&self, seq: u64) -> bool {
+        seq / self.lanes.len() as u64 >= WARMUP
     }
 }
 
@@ -138,6 +159,12 @@ pub trait Receiver {
 
     /// Busy mode: one non-blocking attempt. Blocking mode: sleeps at most [`WAIT`] for a message.
     fn recv(&mut self) -> anyhow::Result<Option<Arrival>>;
+
+    /// One non-blocking attempt whatever the mode: how a receiver waiting on one lane looks at
+    /// another. Only iceoryx2 lanes share a run; the socket, always alone, keeps this default.
+    fn poll(&mut self) -> anyhow::Result<Option<Arrival>> {
+        self.recv()
+    }
 }
 
 /// iceoryx2 errors are `Debug` only; this turns them into anyhow errors with context.

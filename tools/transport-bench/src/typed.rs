@@ -1,6 +1,6 @@
 //! (a) Our typed layer: station_ipc's SlicePublisher / SliceSubscriber.
 
-use crate::transport::{Arrival, Job, Mode, QOS, Receiver, Sender, StampHeader, WAIT};
+use crate::transport::{Arrival, Job, Kind, Mode, QOS, Receiver, Sender, StampHeader, WAIT};
 use anyhow::Result;
 use station_ipc::{Ipc, SlicePublisher, SliceSubscriber};
 use station_msgs::Topic;
@@ -8,7 +8,7 @@ use station_rt::monotonic_ns;
 use std::sync::atomic::{Ordering, compiler_fence};
 
 fn topic(job: &Job) -> Topic<[u8], StampHeader> {
-    Topic::new(job.name.clone(), QOS)
+    Topic::new(job.lane_name(Kind::Typed), QOS)
 }
 
 pub struct TypedSender {
@@ -74,6 +74,10 @@ impl TypedReceiver {
 }
 
 impl Receiver for TypedReceiver {
+    fn poll(&mut self) -> Result<Option<Arrival>> {
+        self.take()
+    }
+
     fn recv(&mut self) -> Result<Option<Arrival>> {
         if let Some(a) = self.take()? {
             return Ok(Some(a));

@@ -2,7 +2,7 @@
 //! [`StampHeader`] (24 bytes), then the payload; the receiver reads the whole frame into its own
 //! buffer before it stamps.
 
-use crate::transport::{Arrival, Job, Mode, Receiver, Sender, StampHeader, WAIT};
+use crate::transport::{Arrival, Job, Kind, Mode, Receiver, Sender, StampHeader, WAIT};
 use anyhow::{Context, Result};
 use station_rt::monotonic_ns;
 use std::io::{ErrorKind, Read, Write};
@@ -14,7 +14,10 @@ const LEN: usize = 8;
 const HEADER: usize = size_of::<StampHeader>();
 
 pub fn socket_path(root: &Path, job: &Job) -> PathBuf {
-    root.join(format!("{}.sock", job.name.replace('/', "_")))
+    root.join(format!(
+        "{}.sock",
+        job.lane_name(Kind::Uds).replace('/', "_")
+    ))
 }
 
 fn put(buf: &mut [u8], at: usize, value: u64) {
