@@ -171,3 +171,54 @@ pub trait Receiver {
 pub fn iox<E: core::fmt::Debug>(what: &'static str) -> impl FnOnce(E) -> anyhow::Error {
     move |e| anyhow::anyhow!("{what}: {e:?}")
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn job(lanes: Vec<Kind>) -> Job {
+        Job {
+            lanes,
+            mode: Mode::Busy,
+            rate: Rate::Khz1,
+            payload: 64,
+            name: "bench/busy/1kHz/64/7".into(),
+            seconds: 1.2,
+        }
+    }
+
+    #[test]
+    fn lanes_take_turns_and_each_drops_its_own_warm_up() {
+        let j = job(vec![Kind::Typed, Kind::RawStation, Kind::Raw]);
+        let lanes: Vec<usize> = (0..7).map(|seq| j.lane_of(seq)).collect();
+        assert_eq!(lanes, [0, 1, 2, 0, 1, 2, 0]);
+        // Message 3 * WARMUP is the first one recorded on lane 0, the next two on lanes 1 and 2:
+        // every lane drops exactly WARMUP of its own messages.
+        let first = 3 * WARMUP;
+        assert!(!j.recorded(first - 1));
+        assert!((first..first + 3).all(|seq| j.recorded(seq)));
+        for lane in 0..3 {
+            let dropped = (0..first)
+                .filter(|&s| j.lane_of(s) == lane && !j.recorded(s))
+                .count() as u64;
+            assert_eq!(dropped, WARMUP, "lane {lane}");
+        }
+    }
+
+    #[test]
+    fn a_single_lane_is_every_message() {
+        let j = job(vec![Kind::Uds]);
+        assert!((0..100).all(|seq| j.lane_of(seq) == 0));
+        assert!(!j.recorded(WARMUP - 1) && j.recorded(WARMUP));
+    }
+
+    #[test]
+    fn every_lane_of_a_run_has_its_own_service() {
+        let j = job(vec![Kind::Typed, Kind::RawStation, Kind::Raw]);
+        let names: std::collections::HashSet<String> =
+            j.lanes.iter().map(|&k| j.lane_name(k)).collect();
+        assert_eq!(names.len(), 3);
+        assert!(names.iter().all(|n| n.starts_with(&j.name)));
+        assert_eq!(j.key(Kind::Raw), "raw/busy/1kHz/64");
+    }
+}
