@@ -6,8 +6,12 @@ set -euo pipefail
 need_apt=()
 # cc for crates that build C (iceoryx2's platform layer).
 command -v cc >/dev/null 2>&1 || need_apt+=(build-essential)
-# libclang for bindgen, which the v4l crate runs on the kernel's V4L2 headers.
-compgen -G "/usr/lib/llvm-*/lib/libclang.so*" >/dev/null || compgen -G "/usr/lib/x86_64-linux-gnu/libclang-*.so*" >/dev/null || need_apt+=(libclang-dev)
+# libclang for bindgen, which the v4l crate runs on the kernel's V4L2 headers. Only libclang
+# itself counts: libclang-cpp (which other packages pull in) is a different library.
+compgen -G "/usr/lib/llvm-*/lib/libclang.so*" >/dev/null \
+    || compgen -G "/usr/lib/x86_64-linux-gnu/libclang-[0-9]*.so*" >/dev/null \
+    || compgen -G "/usr/lib/x86_64-linux-gnu/libclang.so*" >/dev/null \
+    || need_apt+=(libclang-dev)
 # EGL and Mesa's software OpenGL (llvmpipe) for the sim cameras (camera source "sim": MuJoCo's
 # offscreen renderer on an EGL device, no GPU or display needed).
 for pkg in libegl1 libegl-mesa0 libgl1-mesa-dri; do
