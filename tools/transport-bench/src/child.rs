@@ -89,12 +89,12 @@ fn run_job(
     let flat = job.rate == Rate::Flat;
     // Fallback end if the END message is lost: the run's length plus a generous margin.
     let deadline = monotonic_ns() + ((job.seconds + 3.0) * 1e9) as u64;
-    // The lane the next message comes on: only that one is waited on, so no lane's latency
-    // includes a look at another.
-    let mut expected = 0usize;
+    // The next message not yet seen; only its lane is waited on, so no lane's latency includes
+    // a look at another.
+    let mut next_seq = 0u64;
     let mut last_arrival = monotonic_ns();
     'run: loop {
-        let mut got = lanes[expected].rx.recv()?;
+        let mut got = lanes[job.lane_of(next_seq)].rx.recv()?;
         if got.is_none() && lanes.len() > 1 && monotonic_ns() - last_arrival > RESYNC_NS {
             for lane in lanes.iter_mut() {
                 got = lane.rx.poll()?;
@@ -114,7 +114,11 @@ fn run_job(
                 if flat {
                     ack.write_all(&[1]).context("ack write")?;
                 }
-                expected = job.lane_of(a.header.seq + 1);
+                // A message older than the one due (left queued by a stall, or skipped when a
+                // resync jumped ahead) keeps the receiver on this lane until it reaches the one
+                // due: moving on would leave one message standing in that lane's queue, and every
+                // later message of the lane would wait a whole turn behind it.
+                next_seq = next_seq.max(a.header.seq + 1);
                 last_arrival = a.recv_ns;
             }
             None => {
