@@ -1,5 +1,5 @@
-//! The receiver process: pinned to CPU 1, it opens each run's receiver, records one-way latency
-//! into a LatencyHistogram per point and transport (one per lane of a run), and reports percentiles back.
+//! The receiver process: pinned to CPU 1, it opens each run's receivers (one per lane), records
+//! one-way latency into a LatencyHistogram per point and transport, and reports percentiles back.
 
 use crate::proto::{Control, LaneResult, Pcts, Reply, Request};
 use crate::transport::{END, Job, Kind, Rate, Receiver};
