@@ -24,13 +24,15 @@ fn arm_station() -> TestStation {
 
 /// The paced sim (arm scene) and the arm controller, restarted `backoff_ms` after it dies.
 fn arm_station_with_restart_backoff_ms(backoff_ms: u64) -> TestStation {
-    let station = TestStation::new(&[]);
+    let station = TestStation::with_station_fields(&[], "scene = \"arm\"\n");
     let mut text = std::fs::read_to_string(&station.file).unwrap();
     text += &format!(
-        "\n[[service]]\nname = \"sim\"\nbinary = \"sim\"\nargs = [\"--scene\", \"arm\", \"--seed\", \"5\"]\n\
+        "\n[[service]]\nname = \"sim\"\nbinary = \"sim\"\n\
          restart = {{ policy = \"always\", backoff_initial_ms = 50, backoff_max_ms = 1000, max_restarts = 5 }}\n\
-         \n[[service]]\nname = \"arm\"\nbinary = \"arm\"\nargs = [\"--backend\", \"sim\"]\ndepends_on = [\"sim\"]\n\
-         restart = {{ policy = \"always\", backoff_initial_ms = {backoff_ms}, backoff_max_ms = 1000, max_restarts = 5 }}\n"
+         [service.sim]\nseed = 5\n\
+         \n[[service]]\nname = \"arm\"\nbinary = \"arm\"\ndepends_on = [\"sim\"]\n\
+         restart = {{ policy = \"always\", backoff_initial_ms = {backoff_ms}, backoff_max_ms = 1000, max_restarts = 5 }}\n\
+         [service.arm]\nbackend = \"sim\"\n"
     );
     std::fs::write(&station.file, text).unwrap();
     station

@@ -25,17 +25,18 @@ const START: Duration = Duration::from_secs(60);
 
 /// `policy_backoff_ms`: how long the orchestrator waits before it restarts a dead policy.
 fn policy_station(policy_backoff_ms: u64) -> TestStation {
-    let station = TestStation::new(&[]);
+    let station = TestStation::with_station_fields(&[], "scene = \"bread\"\n");
     let checkpoint = repo_root().join("configs/policies/tiny-untrained");
     let mut text = std::fs::read_to_string(&station.file).unwrap();
     text += "\n[[service]]\nname = \"sim\"\nbinary = \"sim\"\n\
-             args = [\"--scene\", \"bread\", \"--seed\", \"3\", \"--lockstep\", \"--lockstep-timeout-ms\", \"100\"]\n\
-             critical = true\nrestart = { policy = \"never\", max_restarts = 0 }\n";
+             critical = true\nrestart = { policy = \"never\", max_restarts = 0 }\n\
+             [service.sim]\nseed = 3\nlockstep = true\nlockstep_timeout_ms = 100\n";
     for (name, depends) in [("arm", "sim"), ("hand", "sim")] {
         text += &format!(
-            "\n[[service]]\nname = \"{name}\"\nbinary = \"{name}\"\nargs = [\"--backend\", \"sim\"]\n\
+            "\n[[service]]\nname = \"{name}\"\nbinary = \"{name}\"\n\
              depends_on = [\"{depends}\"]\n\
-             restart = {{ policy = \"always\", backoff_initial_ms = 20, backoff_max_ms = 500, max_restarts = 5 }}\n"
+             restart = {{ policy = \"always\", backoff_initial_ms = 20, backoff_max_ms = 500, max_restarts = 5 }}\n\
+             [service.{name}]\nbackend = \"sim\"\n"
         );
     }
     for camera in ["wrist_top", "wrist_bottom", "overhead"] {
@@ -51,9 +52,10 @@ fn policy_station(policy_backoff_ms: u64) -> TestStation {
          depends_on = [\"camera_wrist_top\", \"camera_wrist_bottom\", \"camera_overhead\", \"arm\", \"hand\"]\n\
          restart = {{ policy = \"always\", backoff_initial_ms = {policy_backoff_ms}, backoff_max_ms = 10000, max_restarts = 5 }}\n\
          [service.policy]\ncheckpoint = \"{}\"\n\
-         \n[[service]]\nname = \"executor\"\nbinary = \"executor\"\nargs = [\"--mode\", \"policy\"]\n\
+         \n[[service]]\nname = \"executor\"\nbinary = \"executor\"\n\
          depends_on = [\"arm\", \"hand\"]\n\
-         restart = {{ policy = \"always\", backoff_initial_ms = 20, backoff_max_ms = 500, max_restarts = 5 }}\n",
+         restart = {{ policy = \"always\", backoff_initial_ms = 20, backoff_max_ms = 500, max_restarts = 5 }}\n\
+         [service.executor]\nstart_mode = \"policy\"\n",
         checkpoint.display()
     );
     std::fs::write(&station.file, text).unwrap();

@@ -29,7 +29,9 @@ fn station() -> (TestStation, PathBuf) {
     let station = TestStation::with_station_fields(&cameras, "ready_timeout_ms = 60000\n");
     let live = init_checkpoint(&station.dir.join("live"), 1);
     let mut text = std::fs::read_to_string(&station.file).unwrap();
-    text += "\n[[service]]\nname = \"policy\"\nbinary = \"policy\"\nenv = { RAYON_NUM_THREADS = \"1\" }\n\
+    // The real policy without a robot (no arm or hand state to answer requests with): only its
+    // loading, warm-up and swap are under test, so its ports are not checked ("external").
+    text += "\n[[service]]\nname = \"policy\"\nbinary = \"policy\"\nrole = \"external\"\nenv = { RAYON_NUM_THREADS = \"1\" }\n\
              depends_on = [\"camera_wrist_top\", \"camera_wrist_bottom\", \"camera_overhead\"]\n\
              restart = { policy = \"always\", backoff_initial_ms = 100, backoff_max_ms = 1000, max_restarts = 5 }\n\
              [service.policy]\ncheckpoint = \"live\"\n\

@@ -21,7 +21,7 @@ fn swap_station(policy_extra: &str) -> (TestStation, PathBuf, PathBuf) {
     let b = checkpoint(&station.dir, "b", &[("offset", "0.25")]);
     let mut text = std::fs::read_to_string(&station.file).unwrap();
     text += &format!(
-        "\n[[service]]\nname = \"policy\"\nbinary = \"test-policy\"\nrestart = {{ policy = \"always\", backoff_initial_ms = 50, backoff_max_ms = 500, max_restarts = 5 }}\n[service.policy]\ncheckpoint = \"a\"\n{policy_extra}\n\
+        "\n[[service]]\nname = \"policy\"\nbinary = \"test-policy\"\nrole = \"external\"\nrestart = {{ policy = \"always\", backoff_initial_ms = 50, backoff_max_ms = 500, max_restarts = 5 }}\n[service.policy]\ncheckpoint = \"a\"\n{policy_extra}\n\
          [[service]]\nname = \"executor\"\nbinary = \"test-executor\"\ndepends_on = [\"policy\"]\n"
     );
     std::fs::write(&station.file, text).unwrap();

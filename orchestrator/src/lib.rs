@@ -4,6 +4,7 @@
 //! (`swap`).
 
 pub mod down;
+pub mod graph;
 pub mod status;
 pub mod supervisor;
 pub mod swap;

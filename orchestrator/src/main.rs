@@ -1,8 +1,8 @@
-//! `orchestrator up|down|status [station.toml]`: runs, stops and shows a station;
+//! `orchestrator up|down|status|graph [station.toml]`: runs, stops, shows and draws a station;
 //! `orchestrator swap <service> <checkpoint>` hot-swaps its policy.
 
 use clap::{Parser, Subcommand};
-use orchestrator::{down, status, supervisor, swap};
+use orchestrator::{down, graph, status, supervisor, swap};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -41,6 +41,16 @@ enum Command {
         #[arg(long, default_value_t = 1.0)]
         window: f64,
     },
+    /// Check the station's data-flow graph, print it (each service: role, what it publishes to
+    /// whom, what it reads from whom) and write it as Graphviz DOT and SVG.
+    Graph {
+        #[arg(default_value = "configs/station.toml")]
+        station: PathBuf,
+        /// Where the picture goes: `<out>.dot` and `<out>.svg` (default: beside the station
+        /// file, named after it, `station.graph.dot` / `.svg`).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Hot-swap a policy service to another checkpoint without stopping control: start a new
     /// instance beside the live one, wait until it is ready (and compare it in shadow), switch the
     /// executor at a chunk boundary, stop the old one. On any failure the old one stays live.
@@ -66,6 +76,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Up { station } => supervisor::up(&station),
         Command::Down { station } => down::down(&station),
+        Command::Graph { station, out } => graph::graph(&station, out.as_deref()),
         Command::Status {
             station,
             topics: false,

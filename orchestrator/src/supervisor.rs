@@ -1337,7 +1337,7 @@ fn reap(stopping: &mut Vec<(String, Child, Instant)>, now: Instant) {
 }
 
 /// Starts one process of a service: `--station <file> --service <name>`, for a policy service
-/// `--checkpoint <dir> --instance <N>`, then the station file's own arguments.
+/// `--checkpoint <dir> --instance <N>`, then an external service's `args` after `--`.
 fn spawn_process(
     station_path: &Path,
     spec: &ServiceSpec,
@@ -1356,8 +1356,10 @@ fn spawn_process(
             .arg("--instance")
             .arg(instance.to_string());
     }
-    cmd.args(&spec.args)
-        .envs(&spec.env)
+    if !spec.args.is_empty() {
+        cmd.arg("--").args(&spec.args);
+    }
+    cmd.envs(&spec.env)
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())

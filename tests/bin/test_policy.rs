@@ -33,14 +33,11 @@ fn number<T: std::str::FromStr>(dir: &Path, name: &str, default: T) -> anyhow::R
 
 fn run() -> anyhow::Result<()> {
     let mut ctx = station_service::start()?;
-    let mut checkpoint = None;
-    let mut extra = ctx.args.extra.iter();
-    while let Some(arg) = extra.next() {
-        if arg == "--checkpoint" {
-            checkpoint = extra.next().map(PathBuf::from);
-        }
-    }
-    let checkpoint = checkpoint.context("--checkpoint is missing")?;
+    let checkpoint: PathBuf = ctx
+        .args
+        .checkpoint
+        .clone()
+        .context("--checkpoint is missing")?;
     if !checkpoint.is_dir() {
         bail!("checkpoint {} does not exist", checkpoint.display());
     }

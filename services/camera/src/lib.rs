@@ -68,21 +68,27 @@ pub fn pixel_format(spec: &CameraSpec) -> PixelFormat {
     }
 }
 
-/// Builds the source the station file asks for. `args` are the service's own arguments (the
-/// station file's `args`); only source `"sim"` takes any (`--scene`), and it reads the sim's
-/// world state through `ipc`.
+/// Builds the source the station file asks for. Source `"sim"` renders the station's `scene`
+/// (set whenever the station has a sim camera: the station file checks it) from the sim's world
+/// state, read through `ipc`.
 pub fn open_source(
     spec: &CameraSpec,
     ipc: &Ipc,
-    args: &[String],
+    scene: Option<station_config::Scene>,
 ) -> Result<Box<dyn FrameSource>, SourceError> {
     let format = FrameFormat::packed(spec.width, spec.height, pixel_format(spec));
     match spec.source {
         CameraSource::Synthetic => Ok(Box::new(synthetic::TestPattern::new(format))),
         CameraSource::V4l2 => Ok(Box::new(v4l2::V4l2Source::open(spec, format)?)),
-        CameraSource::Sim => Ok(Box::new(sim_source::SimCameraSource::open(
-            spec, format, ipc, args,
-        )?)),
+        CameraSource::Sim => {
+            let scene = scene.ok_or_else(|| SourceError::Device {
+                camera: spec.name.clone(),
+                message: "a sim camera needs the station's `scene`".into(),
+            })?;
+            Ok(Box::new(sim_source::SimCameraSource::open(
+                spec, format, ipc, scene,
+            )?))
+        }
     }
 }
 

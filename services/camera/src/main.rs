@@ -27,7 +27,7 @@ fn run() -> anyhow::Result<()> {
             ctx.spec.name
         )
     })?;
-    let source = open_source(&spec, &ctx.ipc, &ctx.args.extra)?;
+    let source = open_source(&spec, &ctx.ipc, ctx.station.scene)?;
     let mut grabber =
         Grabber::new(&ctx.ipc, &spec, source).with_context(|| format!("camera {}", spec.name))?;
 

@@ -14,8 +14,8 @@
 //! (`EGL_PLATFORM`, `DISPLAY` are not looked at). `LP_NUM_THREADS` bounds llvmpipe's threads.
 //! A frame's exposure time is the `stamp_ns` of the state it shows: when the picture was true.
 //!
-//! The camera's own arguments (the station file's `args`): `--scene arm|table|bread|bottles|battery`
-//! (default `bread`, the sim's default); a state from another scene is an error naming both.
+//! The scene is the station's (`[station] scene`), the one the sim reads too; a state from another
+//! scene is an error naming both.
 
 use crate::{FrameFormat, FrameSource, SourceError};
 use mujoco_rs::prelude::*;
@@ -24,43 +24,6 @@ use sim::{Scene, World, WorldConfig};
 use station_config::CameraSpec;
 use station_ipc::{Ipc, Subscriber};
 use station_msgs::{PixelFormat, SimWorldState, monotonic_ns, sim_world_state};
-
-pub const USAGE: &str = "camera args for source \"sim\": [--scene arm|table|bread|bottles|battery]";
-
-/// The sim camera's own arguments.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct SimCameraArgs {
-    pub scene: Scene,
-}
-
-impl Default for SimCameraArgs {
-    fn default() -> Self {
-        Self {
-            scene: Scene::Bread,
-        }
-    }
-}
-
-impl SimCameraArgs {
-    pub fn parse(camera: &str, args: &[String]) -> Result<Self, SourceError> {
-        let bad = |m: String| device_error(camera, format!("{m} ({USAGE})"));
-        let mut out = Self::default();
-        let mut it = args.iter();
-        while let Some(arg) = it.next() {
-            match arg.as_str() {
-                "--scene" => {
-                    let v = it
-                        .next()
-                        .ok_or_else(|| bad("--scene needs a value".into()))?;
-                    out.scene =
-                        Scene::parse(v).ok_or_else(|| bad(format!("unknown scene {v:?}")))?;
-                }
-                other => return Err(bad(format!("unknown argument {other:?}"))),
-            }
-        }
-        Ok(out)
-    }
-}
 
 fn device_error(camera: &str, message: String) -> SourceError {
     SourceError::Device {
@@ -218,10 +181,9 @@ impl SimCameraSource {
         spec: &CameraSpec,
         format: FrameFormat,
         ipc: &Ipc,
-        args: &[String],
+        scene: station_config::Scene,
     ) -> Result<Self, SourceError> {
-        let args = SimCameraArgs::parse(&spec.name, args)?;
-        let renderer = SimRenderer::new(&spec.name, args.scene, format)?;
+        let renderer = SimRenderer::new(&spec.name, sim::scene_of(scene), format)?;
         let states = ipc
             .subscriber(&sim_world_state())
             .map_err(|e| device_error(&spec.name, format!("{}: {e}", sim_world_state().name())))?;
@@ -293,34 +255,6 @@ impl FrameSource for SimCameraSource {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn parses_its_arguments() {
-        let args = |l: &[&str]| l.iter().map(|s| s.to_string()).collect::<Vec<_>>();
-        assert_eq!(
-            SimCameraArgs::parse("c", &args(&["--scene", "bottles"]))
-                .unwrap()
-                .scene,
-            Scene::Bottles
-        );
-        assert_eq!(
-            SimCameraArgs::parse("c", &[]).unwrap(),
-            SimCameraArgs::default()
-        );
-        let e = SimCameraArgs::parse("c", &args(&["--scene", "kitchen"]))
-            .err()
-            .unwrap()
-            .to_string();
-        assert!(
-            e.contains("camera c") && e.contains("unknown scene \"kitchen\""),
-            "{e}"
-        );
-        let e = SimCameraArgs::parse("c", &args(&["--fps"]))
-            .err()
-            .unwrap()
-            .to_string();
-        assert!(e.contains("unknown argument \"--fps\""), "{e}");
-    }
 
     #[test]
     fn converts_to_every_pixel_format() {

@@ -28,7 +28,7 @@ fn grabbing_and_heartbeats_allocate_nothing_after_start() {
         let ipc = Ipc::new("camera_alloc_test", &settings).unwrap();
         let mut health = Health::new(&ipc, "camera_alloc_test").unwrap();
         let mut grabber =
-            Grabber::new(&ipc, &spec, open_source(&spec, &ipc, &[]).unwrap()).unwrap();
+            Grabber::new(&ipc, &spec, open_source(&spec, &ipc, None).unwrap()).unwrap();
         // A reader, so frames are really delivered (and some dropped by safe overflow).
         let reader = ipc
             .slice_subscriber(&station_msgs::camera_frame("alloc_test", 2))

@@ -34,9 +34,9 @@ fn station_file(domain: &ScratchDomain) -> PathBuf {
     std::fs::write(
         &path,
         format!(
-            "[station]\nname = \"simcam\"\niceoryx2_config = {:?}\nipc_prefix = {:?}\nipc_root = {:?}\n\n\
-             [[service]]\nname = \"sim\"\nbinary = {:?}\nargs = [\"--scene\", \"table\", \"--seed\", \"2\"]\n\n\
-             [[service]]\nname = \"camera_wrist_top\"\nbinary = {:?}\nargs = [\"--scene\", \"table\"]\n\
+            "[station]\nname = \"simcam\"\niceoryx2_config = {:?}\nipc_prefix = {:?}\nipc_root = {:?}\nscene = \"table\"\n\n\
+             [[service]]\nname = \"sim\"\nbinary = {:?}\n[service.sim]\nseed = 2\n\n\
+             [[service]]\nname = \"camera_wrist_top\"\nbinary = {:?}\n\
              [service.camera]\nname = \"wrist_top\"\nsource = \"sim\"\nwidth = 224\nheight = 224\n\
              rate_hz = {RATE_HZ}\npixel_format = \"bgr8\"\nmax_readers = 2\n",
             s.config_file.canonicalize().unwrap(),
@@ -62,13 +62,12 @@ impl Drop for Guard {
     }
 }
 
-fn spawn(binary: &Path, station: &Path, service: &str, args: &[&str]) -> Guard {
+fn spawn(binary: &Path, station: &Path, service: &str) -> Guard {
     Guard(
         Command::new(binary)
             .arg("--station")
             .arg(station)
             .args(["--service", service])
-            .args(args)
             .stderr(Stdio::inherit())
             .spawn()
             .unwrap(),
@@ -92,17 +91,11 @@ fn a_sim_camera_process_renders_the_running_sim_at_its_rate() {
     let ipc = Ipc::new("test_reader", &domain.settings).unwrap();
     let frames = ipc.slice_subscriber(&camera_frame("wrist_top", 2)).unwrap();
     let states = ipc.subscriber(&sim_world_state()).unwrap();
-    let mut sim = spawn(
-        &sim_binary(),
-        &station,
-        "sim",
-        &["--scene", "table", "--seed", "2"],
-    );
+    let mut sim = spawn(&sim_binary(), &station, "sim");
     let mut cam = spawn(
         Path::new(env!("CARGO_BIN_EXE_camera")),
         &station,
         "camera_wrist_top",
-        &["--scene", "table"],
     );
 
     // The first frame (model load, EGL context, first state).

@@ -1,21 +1,22 @@
-//! `policy --station <file> --service <name> --checkpoint <dir> [--instance N] [--device cpu|cuda]
-//! [--dtype f32|bf16|f16] [--warmup N] [--noise-seed N] [--no-pre-encode] [--max-frame-age-ms N]`
+//! `policy --station <file> --service <name> [--checkpoint <dir>] [--instance N]`: the policy
+//! server, set by its `[service.policy]` table (device, dtype, warm-up, noise seed, frame ages);
+//! `--checkpoint` and `--instance` come from the orchestrator's hot swap.
 //!
-//! A request is answered from frames exposed after it arrived (at most `--fresh-frame-ms`,
+//! A request is answered from frames exposed after it arrived (at most `fresh_frame_ms`,
 //! default 100 ms, 1.5 camera periods at 15 Hz, of waiting): the chunk then starts from the
 //! freshest observation instead of one up to a camera period old.
 //!
 //! Loads and warms up the checkpoint (a NaN at warm-up, a missing file or a wrong tensor shape
 //! ends the process with the reason before it reports ready), then answers requests until
-//! SIGTERM. Every chunk carries `--instance`, so the executor can tell a live instance from a
+//! SIGTERM. Every chunk carries its instance, so the executor can tell a live instance from a
 //! shadow started by `orchestrator swap`.
 
-use anyhow::{Context, bail};
+use anyhow::Context;
 use candle_core::{DType, Device};
 use policy::{CandlePolicy, ChunkModel, PolicyServer, ServerSettings};
+use station_config::{PolicyDevice, PolicyDtype};
 use station_ipc::{Publisher, SliceSubscriber, Subscriber, shutdown};
 use station_msgs::{ActionChunk, CameraFrameHeader, ServiceState, monotonic_ns};
-use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
@@ -29,95 +30,46 @@ fn main() -> ExitCode {
     }
 }
 
-struct Args {
-    checkpoint: Option<PathBuf>,
-    instance: u64,
-    device: String,
-    dtype: DType,
-    warmup: usize,
-    noise_seed: u64,
-    pre_encode: bool,
-    max_frame_age_ms: u64,
-    fresh_frame_ms: u64,
+fn device(device: PolicyDevice) -> anyhow::Result<Device> {
+    match device {
+        PolicyDevice::Cpu => Ok(Device::Cpu),
+        PolicyDevice::Cuda => Device::new_cuda(0).context("device = \"cuda\""),
+    }
 }
 
-fn parse_args(extra: &[String]) -> anyhow::Result<Args> {
-    let mut a = Args {
-        checkpoint: None,
-        instance: 1,
-        device: "cpu".into(),
-        dtype: DType::F32,
-        warmup: 3,
-        noise_seed: 0,
-        pre_encode: true,
-        max_frame_age_ms: 500,
-        fresh_frame_ms: 100,
-    };
-    let mut it = extra.iter();
-    while let Some(arg) = it.next() {
-        let mut value = |name: &str| it.next().with_context(|| format!("{name} needs a value"));
-        match arg.as_str() {
-            "--checkpoint" => a.checkpoint = Some(PathBuf::from(value("--checkpoint")?)),
-            "--instance" => a.instance = value("--instance")?.parse().context("--instance")?,
-            "--device" => a.device = value("--device")?.clone(),
-            "--dtype" => {
-                a.dtype = match value("--dtype")?.as_str() {
-                    "f32" => DType::F32,
-                    "bf16" => DType::BF16,
-                    "f16" => DType::F16,
-                    other => bail!("--dtype {other:?}: expected f32, bf16 or f16"),
-                }
-            }
-            "--warmup" => a.warmup = value("--warmup")?.parse().context("--warmup")?,
-            "--noise-seed" => {
-                a.noise_seed = value("--noise-seed")?.parse().context("--noise-seed")?
-            }
-            "--no-pre-encode" => a.pre_encode = false,
-            "--max-frame-age-ms" => {
-                a.max_frame_age_ms = value("--max-frame-age-ms")?
-                    .parse()
-                    .context("--max-frame-age-ms")?
-            }
-            "--fresh-frame-ms" => {
-                a.fresh_frame_ms = value("--fresh-frame-ms")?
-                    .parse()
-                    .context("--fresh-frame-ms")?
-            }
-            other => bail!("unknown argument {other:?}"),
-        }
-    }
-    if a.instance == 0 {
-        bail!("--instance must be at least 1");
-    }
-    Ok(a)
-}
-
-fn device(name: &str) -> anyhow::Result<Device> {
-    match name {
-        "cpu" => Ok(Device::Cpu),
-        "cuda" => Device::new_cuda(0).context("--device cuda"),
-        other => bail!("--device {other:?}: expected cpu or cuda"),
+fn dtype(dtype: PolicyDtype) -> DType {
+    match dtype {
+        PolicyDtype::F32 => DType::F32,
+        PolicyDtype::Bf16 => DType::BF16,
+        PolicyDtype::F16 => DType::F16,
     }
 }
 
 fn run() -> anyhow::Result<()> {
     let mut ctx = station_service::start()?;
     let name = ctx.spec.name.clone();
-    let args = parse_args(&ctx.args.extra).with_context(|| format!("service {name} args"))?;
-    let checkpoint = args
+    // The station file refuses a policy service without its table.
+    let settings = ctx.spec.policy.clone().with_context(|| {
+        format!(
+            "{}: service {name} has no [service.policy] table",
+            ctx.station.path.display()
+        )
+    })?;
+    // A hot swap's instance loads the checkpoint the orchestrator names.
+    let checkpoint = ctx
+        .args
         .checkpoint
         .clone()
-        .or_else(|| ctx.spec.policy.as_ref().map(|p| p.checkpoint.clone()))
-        .with_context(|| {
-            format!("service {name}: no --checkpoint and no [service.policy] checkpoint")
-        })?;
-    let device = device(&args.device)?;
+        .unwrap_or_else(|| settings.checkpoint.clone());
+    let instance = ctx.args.instance;
+    let dtype = dtype(settings.dtype);
+    let device = device(settings.device)?;
 
-    let model = CandlePolicy::load(&checkpoint, &device, args.dtype)
+    let model = CandlePolicy::load(&checkpoint, &device, dtype)
         .with_context(|| format!("checkpoint {}", checkpoint.display()))?;
     let warm = model
         .policy()
-        .warm_up(args.warmup)
+        .warm_up(settings.warmup)
         .with_context(|| format!("checkpoint {}: warm-up", checkpoint.display()))?;
     // Warm-up inferences are the first latencies the heartbeat reports: the orchestrator checks
     // them against the chunk budget before it lets this instance go live.
@@ -126,10 +78,10 @@ fn run() -> anyhow::Result<()> {
     }
     eprintln!(
         "policy: instance {} loaded {} ({}) in {:?}; warm-up {:?} ms a chunk",
-        args.instance,
+        instance,
         model.model_id(),
         checkpoint.display(),
-        args.dtype,
+        dtype,
         warm.total_ns
             .iter()
             .map(|n| n / 1_000_000)
@@ -167,9 +119,9 @@ fn run() -> anyhow::Result<()> {
     let mut server = PolicyServer::new(
         model,
         ServerSettings {
-            instance: args.instance,
-            max_frame_age_ns: args.max_frame_age_ms * 1_000_000,
-            noise_seed: args.noise_seed,
+            instance: instance,
+            max_frame_age_ns: settings.max_frame_age.as_nanos() as u64,
+            noise_seed: settings.noise_seed,
             ..Default::default()
         },
     )?;
@@ -207,7 +159,10 @@ fn run() -> anyhow::Result<()> {
         }
         if let Some(request) = requests.latest()?.map(|r| *r.payload()) {
             // A newer request replaces one still waiting: the executor wants the newest.
-            pending = Some((request, monotonic_ns() + args.fresh_frame_ms * 1_000_000));
+            pending = Some((
+                request,
+                monotonic_ns() + settings.fresh_frame.as_nanos() as u64,
+            ));
         }
         let now = monotonic_ns();
         match pending {
@@ -241,7 +196,7 @@ fn run() -> anyhow::Result<()> {
                 }
             }
             Some(_) => {}
-            None if args.pre_encode => {
+            None if settings.pre_encode => {
                 if let Err(e) = server.encode_newest() {
                     ctx.health.error_fmt(format_args!("{e}"));
                 }

@@ -19,7 +19,7 @@ pub mod task;
 pub mod world;
 
 pub use model::Scene;
-pub use service::{SimArgs, run_loop};
+pub use service::{SimArgs, run_loop, scene_of};
 pub use task::TaskConfig;
 pub use world::{PoseMismatch, StepFault, World, WorldConfig};
 

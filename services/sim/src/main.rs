@@ -1,5 +1,5 @@
-//! `sim --station <file> --service <name> [--scene S] [--seed N] [--lockstep]`: the simulated
-//! robot world (see the crate docs of `sim`).
+//! `sim --station <file> --service <name>`: the simulated robot world of the station's scene,
+//! set by its `[service.sim]` table (see the crate docs of `sim`).
 
 use sim::{SimArgs, World};
 use station_msgs::ServiceState;
@@ -17,7 +17,7 @@ fn main() -> ExitCode {
 
 fn run() -> anyhow::Result<()> {
     let mut ctx = station_service::start()?;
-    let args = SimArgs::parse(&ctx.args.extra)?;
+    let args = SimArgs::from_station(&ctx.station, &ctx.spec)?;
     let mut world = World::new(args.world_config())?;
     // Once, so that a recording's log says what its episode looked like.
     eprintln!(

@@ -1,14 +1,15 @@
-//! The `sim` service: its own arguments and its loop.
+//! The `sim` service: its settings (`[station] scene`, `[service.sim]`) and its loop.
 //!
 //! Wall-clock mode (default): a 1 kHz absolute-deadline timer; each tick takes the newest commands,
-//! steps, publishes both states. Lock-step mode (`--lockstep`, for tests): no pacing; after
+//! steps, publishes both states. Lock-step mode (`lockstep = true`, for tests): no pacing; after
 //! publishing state `n` the sim sleeps on the arm command topic's event until a command with
-//! `state_seq >= n` arrives (and then on the hand's too with `--lockstep-hand`), or until the
-//! timeout, which counts a missed tick and steps anyway. Without `--lockstep-hand` hand commands
+//! `state_seq >= n` arrives (and then on the hand's too with `lockstep_hand`), or until the
+//! timeout, which counts a missed tick and steps anyway. Without `lockstep_hand` hand commands
 //! are taken as they come (deterministic only when no hand controller runs).
 
 use crate::world::{World, WorldConfig};
 use crate::{Scene, SimError};
+use station_config::{ServiceSpec, SimSpec, Station};
 use station_ipc::{Ipc, Publisher, Subscriber, WaitOutcome, shutdown};
 use station_msgs::{
     ArmHardwareState, ArmTorqueCommand, HandActuatorCommand, HandHardwareState, SimWorldState,
@@ -19,7 +20,7 @@ use station_rt::PeriodicTimer;
 use station_service::Health;
 use std::time::Duration;
 
-/// The sim's own arguments (the station file's `args = [...]`).
+/// What the sim runs: the station's scene and its `[service.sim]` table.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct SimArgs {
     pub scene: Scene,
@@ -35,65 +36,53 @@ pub struct SimArgs {
 
 impl Default for SimArgs {
     fn default() -> Self {
-        Self {
-            scene: Scene::Bread,
-            seed: 0,
-            lockstep: false,
-            lockstep_hand: false,
-            lockstep_timeout: Duration::from_millis(100),
-            max_steps: None,
-        }
+        Self::new(Scene::Bread, &SimSpec::default())
     }
 }
 
-pub const USAGE: &str = "sim args: [--scene arm|table|bread|bottles|battery] [--seed N] \
-[--lockstep [--lockstep-hand] [--lockstep-timeout-ms N]] [--max-steps N]";
+/// The sim's scene for the station file's: one list, matched exhaustively so the two cannot
+/// drift apart.
+pub fn scene_of(scene: station_config::Scene) -> Scene {
+    match scene {
+        station_config::Scene::Arm => Scene::Arm,
+        station_config::Scene::Table => Scene::Table,
+        station_config::Scene::Bread => Scene::Bread,
+        station_config::Scene::Bottles => Scene::Bottles,
+        station_config::Scene::Battery => Scene::Battery,
+    }
+}
 
 impl SimArgs {
-    pub fn parse(args: &[String]) -> Result<Self, SimError> {
-        let mut out = SimArgs::default();
-        let mut it = args.iter();
-        let bad = |m: String| SimError::Args(format!("{m} ({USAGE})"));
-        while let Some(arg) = it.next() {
-            let mut value = |flag: &str| {
-                it.next()
-                    .cloned()
-                    .ok_or_else(|| bad(format!("{flag} needs a value")))
-            };
-            let number = |flag: &str, v: String| {
-                v.parse::<u64>()
-                    .map_err(|_| bad(format!("{flag} wants a non-negative integer, not {v:?}")))
-            };
-            match arg.as_str() {
-                "--scene" => {
-                    let v = value("--scene")?;
-                    out.scene =
-                        Scene::parse(&v).ok_or_else(|| bad(format!("unknown scene {v:?}")))?;
-                }
-                "--seed" => out.seed = number("--seed", value("--seed")?)?,
-                "--lockstep" => out.lockstep = true,
-                "--lockstep-hand" => out.lockstep_hand = true,
-                "--lockstep-timeout-ms" => {
-                    let v = value("--lockstep-timeout-ms")?;
-                    out.lockstep_timeout =
-                        Duration::from_millis(number("--lockstep-timeout-ms", v)?);
-                }
-                "--max-steps" => {
-                    out.max_steps = Some(number("--max-steps", value("--max-steps")?)?)
-                }
-                other => return Err(bad(format!("unknown argument {other:?}"))),
-            }
+    pub fn new(scene: Scene, spec: &SimSpec) -> Self {
+        Self {
+            scene,
+            seed: spec.seed,
+            lockstep: spec.lockstep,
+            lockstep_hand: spec.lockstep_hand,
+            lockstep_timeout: spec.lockstep_timeout,
+            max_steps: spec.max_steps,
         }
-        if out.lockstep_hand && !out.lockstep {
-            return Err(bad("--lockstep-hand needs --lockstep".into()));
-        }
-        if out.lockstep_hand && !out.scene.has_hand() {
-            return Err(bad(format!(
-                "--lockstep-hand: scene {:?} has no hand",
-                out.scene.name()
+    }
+
+    /// From the station file (which checked the scene is set and has a hand where the hand
+    /// lock-step needs one).
+    pub fn from_station(station: &Station, spec: &ServiceSpec) -> Result<Self, SimError> {
+        let scene = station.scene.map(scene_of).ok_or_else(|| {
+            SimError::Args(format!(
+                "{}: the station sets no scene",
+                station.path.display()
+            ))
+        })?;
+        let table = spec.sim.clone().unwrap_or_default();
+        if table.lockstep_hand && !scene.has_hand() {
+            return Err(SimError::Args(format!(
+                "{}: service {}: lockstep_hand: scene {:?} has no hand",
+                station.path.display(),
+                spec.name,
+                scene.name()
             )));
         }
-        Ok(out)
+        Ok(Self::new(scene, &table))
     }
 
     pub fn world_config(&self) -> WorldConfig {
@@ -304,34 +293,27 @@ pub fn run_loop(
 mod tests {
     use super::*;
 
-    fn parse(list: &[&str]) -> Result<SimArgs, SimError> {
-        SimArgs::parse(&list.iter().map(|s| s.to_string()).collect::<Vec<_>>())
+    #[test]
+    fn every_station_scene_is_a_sim_scene_of_the_same_name() {
+        for scene in station_config::Scene::ALL {
+            assert_eq!(scene_of(scene).name(), scene.name());
+        }
+        assert_eq!(station_config::Scene::ALL.len(), Scene::ALL.len());
     }
 
     #[test]
-    fn parses_its_arguments() {
-        let a = parse(&["--scene", "bottles", "--seed", "42", "--lockstep"]).unwrap();
-        assert_eq!(a.scene, Scene::Bottles);
-        assert_eq!(a.seed, 42);
-        assert!(a.lockstep);
-        assert_eq!(parse(&[]).unwrap(), SimArgs::default());
-    }
-
-    #[test]
-    fn bad_arguments_are_clear_errors() {
-        let e = parse(&["--frobnicate"]).unwrap_err().to_string();
-        assert!(e.contains("unknown argument \"--frobnicate\""), "{e}");
-        let e = parse(&["--scene", "kitchen"]).unwrap_err().to_string();
-        assert!(e.contains("unknown scene \"kitchen\""), "{e}");
-        let e = parse(&["--seed", "-3"]).unwrap_err().to_string();
-        assert!(e.contains("non-negative integer"), "{e}");
-        let e = parse(&["--seed"]).unwrap_err().to_string();
-        assert!(e.contains("--seed needs a value"), "{e}");
-        let e = parse(&["--lockstep-hand"]).unwrap_err().to_string();
-        assert!(e.contains("needs --lockstep"), "{e}");
-        let e = parse(&["--scene", "arm", "--lockstep", "--lockstep-hand"])
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("has no hand"), "{e}");
+    fn the_table_sets_the_run() {
+        let spec = SimSpec {
+            seed: 42,
+            lockstep: true,
+            max_steps: Some(7),
+            ..SimSpec::default()
+        };
+        let a = SimArgs::new(Scene::Bottles, &spec);
+        assert_eq!(
+            (a.scene, a.seed, a.lockstep, a.max_steps),
+            (Scene::Bottles, 42, true, Some(7))
+        );
+        assert_eq!(SimArgs::default().scene, Scene::Bread);
     }
 }

@@ -9,35 +9,33 @@ use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-fn station_file(domain: &ScratchDomain, args: &[&str]) -> PathBuf {
+/// A station of the sim alone in `scene`, with `sim_table` as its `[service.sim]` table.
+fn station_file(domain: &ScratchDomain, scene: &str, sim_table: &str) -> PathBuf {
     let s = &domain.settings;
     std::fs::create_dir_all(&s.root).unwrap();
     let path = s.root.join("station.toml");
-    let args: Vec<String> = args.iter().map(|a| format!("{a:?}")).collect();
     std::fs::write(
         &path,
         format!(
-            "[station]\nname = \"simproc\"\niceoryx2_config = {:?}\nipc_prefix = {:?}\nipc_root = {:?}\n\n\
-             [[service]]\nname = \"sim\"\nbinary = {:?}\nargs = [{}]\n",
+            "[station]\nname = \"simproc\"\niceoryx2_config = {:?}\nipc_prefix = {:?}\nipc_root = {:?}\n\
+             scene = {scene:?}\n\n\
+             [[service]]\nname = \"sim\"\nbinary = {:?}\n[service.sim]\n{sim_table}",
             s.config_file.canonicalize().unwrap(),
             s.prefix,
             s.root,
             env!("CARGO_BIN_EXE_sim"),
-            args.join(", ")
         ),
     )
     .unwrap();
     path
 }
 
-/// Starts the binary as the orchestrator does: `--station <file> --service <name>` and then the
-/// service's `args` from the station file.
-fn spawn(station: &PathBuf, extra: &[&str]) -> Child {
+/// Starts the binary as the orchestrator does: `--station <file> --service <name>`.
+fn spawn(station: &PathBuf) -> Child {
     Command::new(env!("CARGO_BIN_EXE_sim"))
         .arg("--station")
         .arg(station)
         .args(["--service", "sim"])
-        .args(extra)
         .stderr(Stdio::piped())
         .spawn()
         .unwrap()
@@ -58,13 +56,12 @@ impl Drop for Guard {
 #[test]
 fn the_sim_process_behaves_like_hardware() {
     let domain = ScratchDomain::new("simproc");
-    let args = ["--scene", "table", "--seed", "3"];
-    let station = station_file(&domain, &args);
+    let station = station_file(&domain, "table", "seed = 3\n");
     let ipc = Ipc::new("test_controller", &domain.settings).unwrap();
     let state = ipc.subscriber(&sim_arm_state()).unwrap();
     let hand = ipc.subscriber(&sim_hand_state()).unwrap();
     let cmd = ipc.publisher(&sim_arm_command()).unwrap();
-    let mut child = Guard(spawn(&station, &args));
+    let mut child = Guard(spawn(&station));
 
     // Follow the states for 0.5 s, answering each with a zero-torque command.
     let start = Instant::now();
@@ -125,16 +122,15 @@ fn the_sim_process_behaves_like_hardware() {
 }
 
 #[test]
-fn unknown_arguments_are_refused_by_name() {
+fn an_unknown_field_of_its_table_is_refused_by_name() {
     let domain = ScratchDomain::new("simprocargs");
-    let args = ["--scene", "bread", "--sped", "3"];
-    let station = station_file(&domain, &args);
-    let mut child = Guard(spawn(&station, &args));
+    let station = station_file(&domain, "bread", "sped = 3\n");
+    let mut child = Guard(spawn(&station));
     let start = Instant::now();
     while child.0.try_wait().unwrap().is_none() {
         assert!(
             start.elapsed() < Duration::from_secs(20),
-            "sim did not exit on a bad argument"
+            "sim did not exit on a bad field"
         );
         std::thread::sleep(Duration::from_millis(20));
     }
@@ -143,5 +139,8 @@ fn unknown_arguments_are_refused_by_name() {
         .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("unknown argument \"--sped\""), "{err}");
+    assert!(
+        err.contains("service[0].sim.sped") && err.contains("unknown field `sped`"),
+        "{err}"
+    );
 }

@@ -3,10 +3,17 @@
 //! [`Station::load`] parses and fully validates the file and returns the first problem found as a
 //! single [`ConfigError`] naming the file, line, column and dotted field path.
 
+mod graph;
 mod locate;
 mod raw;
+mod tables;
+
+pub use graph::{Graph, GraphEdge, GraphNode, TopicInstance};
+pub use station_msgs::roles::Role;
+pub use tables::*;
 
 use std::collections::BTreeMap;
+use std::net::IpAddr;
 use std::ops::Range;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -15,6 +22,7 @@ use serde::Deserialize;
 use toml::Spanned;
 
 use raw::{RawCamera, RawFile, RawPolicy, RawRestart, RawService, RawStation};
+use station_msgs::roles::Role as RoleKind;
 
 /// A validated station file. Paths are absolute.
 #[derive(Debug, Clone, PartialEq)]
@@ -32,6 +40,9 @@ pub struct Station {
     pub ready_timeout: Duration,
     /// Grace between SIGTERM and SIGKILL.
     pub stop_timeout: Duration,
+    /// The simulated world (`[station] scene`): read by the sim and by every `sim` camera, so
+    /// they cannot disagree. `None` in a station without either.
+    pub scene: Option<Scene>,
     /// In file order.
     pub services: Vec<ServiceSpec>,
     /// Indices into `services`, dependencies first; otherwise file order.
@@ -41,8 +52,11 @@ pub struct Station {
 #[derive(Debug, Clone, PartialEq)]
 pub struct ServiceSpec {
     pub name: String,
+    /// What the service does: its ports in the graph and which role table it reads.
+    pub role: Role,
     /// Resolved, absolute, an executable file when loaded.
     pub binary: PathBuf,
+    /// Arguments of an `external` service; empty for every other role (they read their table).
     pub args: Vec<String>,
     pub env: BTreeMap<String, String>,
     pub depends_on: Vec<String>,
@@ -57,6 +71,14 @@ pub struct ServiceSpec {
     /// and hot-swappable (`orchestrator swap`). At most one service of a station has one: the
     /// executor follows one live instance on one chunk topic.
     pub policy: Option<PolicySpec>,
+    /// `[service.sim]`; present (defaults filled in) for every service of role `sim`.
+    pub sim: Option<SimSpec>,
+    /// `[service.arm]`; present for every service of role `arm`.
+    pub arm: Option<ArmSpec>,
+    /// `[service.hand]`; present for every service of role `hand`.
+    pub hand: Option<HandSpec>,
+    /// `[service.executor]`; present for every service of role `executor`.
+    pub executor: Option<ExecutorSpec>,
 }
 
 /// The `[service.policy]` table.
@@ -66,6 +88,18 @@ pub struct PolicySpec {
     pub checkpoint: PathBuf,
     /// Longest inference (one chunk) a new instance may show at warm-up to be swapped in.
     pub chunk_budget: Duration,
+    pub device: PolicyDevice,
+    pub dtype: PolicyDtype,
+    /// Encode each new frame as it arrives, between requests, instead of at the request.
+    pub pre_encode: bool,
+    /// Chunks computed (and timed) before the server reports ready.
+    pub warmup: usize,
+    /// Seed of the sampler's noise.
+    pub noise_seed: u64,
+    /// A request is answered only from frames younger than this.
+    pub max_frame_age: Duration,
+    /// How long a request waits for frames exposed after it was sent.
+    pub fresh_frame: Duration,
 }
 
 /// 10 actions at 15 Hz: the executor asks for the next chunk after action 10, so an answer
@@ -387,6 +421,7 @@ impl Cx<'_> {
         let ready_timeout =
             self.millis(&st.ready_timeout_ms, "station.ready_timeout_ms", 10_000)?;
         let stop_timeout = self.millis(&st.stop_timeout_ms, "station.stop_timeout_ms", 3000)?;
+        let scene = st.scene.as_ref().map(|s| *s.get_ref());
 
         let mut services: Vec<ServiceSpec> = Vec::with_capacity(raw.service.len());
         for (i, s) in raw.service.iter().enumerate() {
@@ -422,8 +457,9 @@ impl Cx<'_> {
             services.push(spec);
         }
         let start_order = self.start_order(&raw.service, &services)?;
+        self.scene_users(&raw, scene, &services)?;
 
-        Ok(Station {
+        let station = Station {
             dir: path
                 .parent()
                 .map(Path::to_path_buf)
@@ -436,9 +472,71 @@ impl Cx<'_> {
             heartbeat_timeout,
             ready_timeout,
             stop_timeout,
+            scene,
             services,
             start_order,
-        })
+        };
+        // The data-flow graph last: it needs every service's role and backend.
+        graph::check(&station).map_err(|e| {
+            let s = raw.service[e.service].get_ref();
+            let span = s.role.as_ref().map_or(s.name.span(), |r| r.span());
+            self.err(span, format!("service[{}].role", e.service), e.message)
+        })?;
+        Ok(station)
+    }
+
+    /// A sim and every `sim` camera read `[station] scene`; a hand in a scene without one is
+    /// refused here rather than by a controller that never gets a state.
+    fn scene_users(
+        &self,
+        raw: &RawFile,
+        scene: Option<Scene>,
+        services: &[ServiceSpec],
+    ) -> Res<()> {
+        for (i, svc) in services.iter().enumerate() {
+            let needs_scene = svc.role == RoleKind::Sim
+                || svc
+                    .camera
+                    .as_ref()
+                    .is_some_and(|c| c.source == CameraSource::Sim);
+            if needs_scene && scene.is_none() {
+                let what = if svc.role == RoleKind::Sim {
+                    "the sim"
+                } else {
+                    "a sim camera"
+                };
+                return Err(self.err(
+                    raw.station.span(),
+                    "station.scene",
+                    format!(
+                        "service `{}` is {what}: the station needs `scene = \"...\"` \
+                         (arm | table | bread | bottles | battery)",
+                        svc.name
+                    ),
+                ));
+            }
+            if let (Some(scene), Some(hand)) = (scene, &svc.hand)
+                && hand.backend == HandBackendKind::Sim
+                && !scene.has_hand()
+            {
+                let span = raw
+                    .station
+                    .get_ref()
+                    .scene
+                    .as_ref()
+                    .map_or(raw.station.span(), |s| s.span());
+                return Err(self.err(
+                    span,
+                    "station.scene",
+                    format!(
+                        "scene `{}` has no hand, but service[{i}] `{}` controls the sim's hand",
+                        scene.name(),
+                        svc.name
+                    ),
+                ));
+            }
+        }
+        Ok(())
     }
 
     fn service(&self, i: usize, s: &RawService) -> Res<ServiceSpec> {
@@ -496,11 +594,66 @@ impl Cx<'_> {
         let depends_on = s.depends_on.as_ref().map_or_else(Vec::new, |d| {
             d.get_ref().iter().map(|n| n.get_ref().clone()).collect()
         });
+        let role = self.role(i, s, &binary)?;
+        let args = match &s.args {
+            Some(a) if role != RoleKind::External && !a.get_ref().is_empty() => {
+                return Err(self.err(
+                    a.span(),
+                    f("args"),
+                    format!(
+                        "a service of role `{}` takes its settings from its table \
+                         ([service.{}]); args are only for role \"external\"",
+                        role.name(),
+                        role.name()
+                    ),
+                ));
+            }
+            Some(a) => a.get_ref().clone(),
+            None => Vec::new(),
+        };
+        let sim = self.table(i, role, RoleKind::Sim, &s.sim, |r| self.sim(i, r.get_ref()))?;
+        let arm = self.table(i, role, RoleKind::Arm, &s.arm, |r| {
+            self.arm(i, r.get_ref(), r.span())
+        })?;
+        let hand = self.table(i, role, RoleKind::Hand, &s.hand, |r| {
+            self.hand(i, r.get_ref())
+        })?;
+        let executor = self.table(i, role, RoleKind::Executor, &s.executor, |r| {
+            self.executor(i, r.get_ref())
+        })?;
+        for (table, present, what) in [
+            (RoleKind::Camera, camera.is_some(), "camera"),
+            (RoleKind::Policy, policy.is_some(), "policy"),
+        ] {
+            if role == table && !present {
+                return Err(self.err(
+                    s.name.span(),
+                    f(what),
+                    format!("a service of role `{what}` needs a [service.{what}] table"),
+                ));
+            }
+            if present && role != table && role != RoleKind::External {
+                let span = if table == RoleKind::Camera {
+                    s.camera.as_ref().map(|c| c.span())
+                } else {
+                    s.policy.as_ref().map(|c| c.span())
+                };
+                return Err(self.err(
+                    span.unwrap_or(s.name.span()),
+                    f(what),
+                    format!(
+                        "[service.{what}] is the table of role `{what}`; this service's role is `{}`",
+                        role.name()
+                    ),
+                ));
+            }
+        }
 
         Ok(ServiceSpec {
             name,
+            role,
             binary,
-            args: s.args.clone(),
+            args,
             env,
             depends_on,
             critical: s.critical,
@@ -509,6 +662,203 @@ impl Cx<'_> {
             restart,
             camera,
             policy,
+            sim,
+            arm,
+            hand,
+            executor,
+        })
+    }
+
+    /// `role = "..."`, else the binary's name when it names a role, else the role whose table
+    /// the service has, else `external`.
+    fn role(&self, i: usize, s: &RawService, binary: &Path) -> Res<RoleKind> {
+        if let Some(r) = &s.role {
+            return RoleKind::parse(r.get_ref()).ok_or_else(|| {
+                let known: Vec<&str> = RoleKind::SERVICE_ROLES.iter().map(|r| r.name()).collect();
+                self.err(
+                    r.span(),
+                    format!("service[{i}].role"),
+                    format!(
+                        "unknown role `{}` (one of {})",
+                        r.get_ref(),
+                        known.join(", ")
+                    ),
+                )
+            });
+        }
+        // A binary named after a role has that role; a wrong table on it is then an error.
+        let stem = binary.file_stem().and_then(|n| n.to_str()).unwrap_or("");
+        if let Some(role) = RoleKind::parse(stem).filter(|r| *r != RoleKind::External) {
+            return Ok(role);
+        }
+        let by_table = [
+            (s.camera.is_some(), RoleKind::Camera),
+            (s.policy.is_some(), RoleKind::Policy),
+            (s.sim.is_some(), RoleKind::Sim),
+            (s.arm.is_some(), RoleKind::Arm),
+            (s.hand.is_some(), RoleKind::Hand),
+            (s.executor.is_some(), RoleKind::Executor),
+        ];
+        let tables: Vec<RoleKind> = by_table.iter().filter(|t| t.0).map(|t| t.1).collect();
+        if let [first, second, ..] = tables[..] {
+            return Err(self.err(
+                s.name.span(),
+                format!("service[{i}]"),
+                format!(
+                    "has both [service.{}] and [service.{}]: one role a service",
+                    first.name(),
+                    second.name()
+                ),
+            ));
+        }
+        if let Some(&role) = tables.first() {
+            return Ok(role);
+        }
+        Ok(RoleKind::External)
+    }
+
+    /// The role table `table` of a service: parsed when written, defaults when the service has
+    /// that role without one, an error when it belongs to another role.
+    fn table<R, T: Default>(
+        &self,
+        i: usize,
+        role: RoleKind,
+        table: RoleKind,
+        raw: &Option<Spanned<R>>,
+        parse: impl FnOnce(&Spanned<R>) -> Res<T>,
+    ) -> Res<Option<T>> {
+        match raw {
+            Some(r) if role == table || role == RoleKind::External => parse(r).map(Some),
+            Some(r) => Err(self.err(
+                r.span(),
+                format!("service[{i}].{}", table.name()),
+                format!(
+                    "[service.{}] is the table of role `{}`; this service's role is `{}`",
+                    table.name(),
+                    table.name(),
+                    role.name()
+                ),
+            )),
+            None if role == table => Ok(Some(T::default())),
+            None => Ok(None),
+        }
+    }
+
+    fn sim(&self, i: usize, r: &raw::RawSim) -> Res<SimSpec> {
+        let f = |k: &str| format!("service[{i}].sim.{k}");
+        let d = SimSpec::default();
+        let lockstep_hand = match &r.lockstep_hand {
+            Some(h) if *h.get_ref() && !r.lockstep => {
+                return Err(self.err(h.span(), f("lockstep_hand"), "needs `lockstep = true`"));
+            }
+            Some(h) => *h.get_ref(),
+            None => false,
+        };
+        Ok(SimSpec {
+            seed: match &r.seed {
+                Some(v) => self.int(v, &f("seed"), 0, i64::MAX)? as u64,
+                None => d.seed,
+            },
+            lockstep: r.lockstep,
+            lockstep_hand,
+            lockstep_timeout: self.millis(
+                &r.lockstep_timeout_ms,
+                &f("lockstep_timeout_ms"),
+                100,
+            )?,
+            max_steps: match &r.max_steps {
+                Some(v) => Some(self.int(v, &f("max_steps"), 1, i64::MAX)? as u64),
+                None => None,
+            },
+        })
+    }
+
+    fn arm(&self, i: usize, r: &raw::RawArm, table: Range<usize>) -> Res<ArmSpec> {
+        let f = |k: &str| format!("service[{i}].arm.{k}");
+        let d = ArmSpec::default();
+        let backend = r.backend.unwrap_or(d.backend);
+        let robot_ip = match (&r.robot_ip, backend) {
+            (Some(ip), ArmBackendKind::Franka) => {
+                Some(ip.get_ref().parse::<IpAddr>().map_err(|e| {
+                    self.err(ip.span(), f("robot_ip"), format!("`{}`: {e}", ip.get_ref()))
+                })?)
+            }
+            (Some(ip), ArmBackendKind::Sim) => {
+                return Err(self.err(
+                    ip.span(),
+                    f("robot_ip"),
+                    "only a \"franka\" arm has a robot_ip",
+                ));
+            }
+            (None, ArmBackendKind::Franka) => {
+                return Err(self.err(
+                    table,
+                    f("robot_ip"),
+                    "backend \"franka\" needs `robot_ip = \"172.16.0.2\"` (the robot's FCI address)",
+                ));
+            }
+            (None, ArmBackendKind::Sim) => None,
+        };
+        Ok(ArmSpec {
+            backend,
+            robot_ip,
+            state_timeout: self.state_timeout(&r.state_timeout_ms, &f("state_timeout_ms"))?,
+            first_state_timeout: self.millis(
+                &r.first_state_timeout_ms,
+                &f("first_state_timeout_ms"),
+                d.first_state_timeout.as_millis() as u64,
+            )?,
+        })
+    }
+
+    fn hand(&self, i: usize, r: &raw::RawHand) -> Res<HandSpec> {
+        let f = |k: &str| format!("service[{i}].hand.{k}");
+        let d = HandSpec::default();
+        Ok(HandSpec {
+            backend: r.backend.unwrap_or(d.backend),
+            state_timeout: self.state_timeout(&r.state_timeout_ms, &f("state_timeout_ms"))?,
+            first_state_timeout: self.millis(
+                &r.first_state_timeout_ms,
+                &f("first_state_timeout_ms"),
+                d.first_state_timeout.as_millis() as u64,
+            )?,
+        })
+    }
+
+    /// A controller's stale-state report must come before the hardware's own 20 ms reflex.
+    fn state_timeout(&self, v: &Option<Spanned<i64>>, field: &str) -> Res<Duration> {
+        Ok(Duration::from_millis(match v {
+            Some(v) => self.int(v, field, 1, 19)? as u64,
+            None => 5,
+        }))
+    }
+
+    fn executor(&self, i: usize, r: &raw::RawExecutor) -> Res<ExecutorSpec> {
+        let f = |k: &str| format!("service[{i}].executor.{k}");
+        let d = ExecutorSpec::default();
+        let positive = |v: &Option<Spanned<f64>>, field: &str, default: f64, max: f64| match v {
+            Some(v) if !(v.get_ref().is_finite() && *v.get_ref() > 0.0 && *v.get_ref() <= max) => {
+                Err(self.err(
+                    v.span(),
+                    field,
+                    format!("must be > 0 and <= {max}, got {}", v.get_ref()),
+                ))
+            }
+            Some(v) => Ok(*v.get_ref()),
+            None => Ok(default),
+        };
+        Ok(ExecutorSpec {
+            start_mode: r.start_mode.unwrap_or(d.start_mode),
+            // Chunks hold 48 actions.
+            request_after: match &r.request_after {
+                Some(v) => self.int(v, &f("request_after"), 1, 48)? as usize,
+                None => d.request_after,
+            },
+            blend: r.blend.unwrap_or(d.blend),
+            blend_tau_actions: positive(&r.blend_tau_actions, &f("blend_tau_actions"), 5.0, 48.0)?,
+            rate_hz: positive(&r.rate_hz, &f("rate_hz"), 15.0, 1000.0)?,
+            starvation: self.millis(&r.starvation_ms, &f("starvation_ms"), 1000)?,
+            teleop_timeout: self.millis(&r.teleop_timeout_ms, &f("teleop_timeout_ms"), 200)?,
         })
     }
 
@@ -533,9 +883,23 @@ impl Cx<'_> {
             &f("chunk_budget_ms"),
             DEFAULT_CHUNK_BUDGET_MS,
         )?;
+        let ms = |v: &Option<Spanned<i64>>, k: &str, default: u64| self.millis(v, &f(k), default);
         Ok(PolicySpec {
             checkpoint,
             chunk_budget,
+            device: p.device.unwrap_or(PolicyDevice::Cpu),
+            dtype: p.dtype.unwrap_or(PolicyDtype::F32),
+            pre_encode: p.pre_encode.unwrap_or(true),
+            warmup: match &p.warmup {
+                Some(v) => self.int(v, &f("warmup"), 0, 100)? as usize,
+                None => 3,
+            },
+            noise_seed: match &p.noise_seed {
+                Some(v) => self.int(v, &f("noise_seed"), 0, i64::MAX)? as u64,
+                None => 0,
+            },
+            max_frame_age: ms(&p.max_frame_age_ms, "max_frame_age_ms", 500)?,
+            fresh_frame: ms(&p.fresh_frame_ms, "fresh_frame_ms", 100)?,
         })
     }
 

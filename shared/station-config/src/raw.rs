@@ -7,7 +7,10 @@ use std::collections::BTreeMap;
 use serde::Deserialize;
 use toml::Spanned;
 
-use crate::{CameraSource, PixelFormat, RestartPolicy};
+use crate::{
+    ArmBackendKind, BlendKind, CameraSource, ExecutorStartMode, HandBackendKind, PixelFormat,
+    PolicyDevice, PolicyDtype, RestartPolicy, Scene,
+};
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -27,6 +30,8 @@ pub(crate) struct RawStation {
     pub heartbeat_timeout_ms: Option<Spanned<i64>>,
     pub ready_timeout_ms: Option<Spanned<i64>>,
     pub stop_timeout_ms: Option<Spanned<i64>>,
+    /// The simulated world every sim-side service of the station shows.
+    pub scene: Option<Spanned<Scene>>,
 }
 
 #[derive(Deserialize)]
@@ -34,8 +39,10 @@ pub(crate) struct RawStation {
 pub(crate) struct RawService {
     pub name: Spanned<String>,
     pub binary: Spanned<String>,
-    #[serde(default)]
-    pub args: Vec<String>,
+    /// Which role table applies and which ports the service has; inferred when absent.
+    pub role: Option<Spanned<String>>,
+    /// Only for `role = "external"`: a known role takes its settings from its table.
+    pub args: Option<Spanned<Vec<String>>>,
     pub env: Option<Spanned<BTreeMap<String, String>>>,
     pub depends_on: Option<Spanned<Vec<Spanned<String>>>>,
     #[serde(default)]
@@ -46,6 +53,50 @@ pub(crate) struct RawService {
     pub restart: Option<Spanned<RawRestart>>,
     pub camera: Option<Spanned<RawCamera>>,
     pub policy: Option<Spanned<RawPolicy>>,
+    pub sim: Option<Spanned<RawSim>>,
+    pub arm: Option<Spanned<RawArm>>,
+    pub hand: Option<Spanned<RawHand>>,
+    pub executor: Option<Spanned<RawExecutor>>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(crate) struct RawSim {
+    pub seed: Option<Spanned<i64>>,
+    #[serde(default)]
+    pub lockstep: bool,
+    pub lockstep_hand: Option<Spanned<bool>>,
+    pub lockstep_timeout_ms: Option<Spanned<i64>>,
+    pub max_steps: Option<Spanned<i64>>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(crate) struct RawArm {
+    pub backend: Option<ArmBackendKind>,
+    pub robot_ip: Option<Spanned<String>>,
+    pub state_timeout_ms: Option<Spanned<i64>>,
+    pub first_state_timeout_ms: Option<Spanned<i64>>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(crate) struct RawHand {
+    pub backend: Option<HandBackendKind>,
+    pub state_timeout_ms: Option<Spanned<i64>>,
+    pub first_state_timeout_ms: Option<Spanned<i64>>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(crate) struct RawExecutor {
+    pub start_mode: Option<ExecutorStartMode>,
+    pub request_after: Option<Spanned<i64>>,
+    pub blend: Option<BlendKind>,
+    pub blend_tau_actions: Option<Spanned<f64>>,
+    pub rate_hz: Option<Spanned<f64>>,
+    pub starvation_ms: Option<Spanned<i64>>,
+    pub teleop_timeout_ms: Option<Spanned<i64>>,
 }
 
 #[derive(Deserialize)]
@@ -53,6 +104,13 @@ pub(crate) struct RawService {
 pub(crate) struct RawPolicy {
     pub checkpoint: Spanned<String>,
     pub chunk_budget_ms: Option<Spanned<i64>>,
+    pub device: Option<PolicyDevice>,
+    pub dtype: Option<PolicyDtype>,
+    pub pre_encode: Option<bool>,
+    pub warmup: Option<Spanned<i64>>,
+    pub noise_seed: Option<Spanned<i64>>,
+    pub max_frame_age_ms: Option<Spanned<i64>>,
+    pub fresh_frame_ms: Option<Spanned<i64>>,
 }
 
 #[derive(Deserialize)]

@@ -25,6 +25,7 @@ impl Fixture {
         std::fs::create_dir_all(dir.join("bin")).unwrap();
         let fixture = Fixture { dir };
         fixture.executable("bin/camera");
+        fixture.executable("bin/tool");
         std::fs::write(fixture.dir.join("iceoryx2.toml"), "").unwrap();
         fixture
     }
@@ -89,7 +90,7 @@ pixel_format = \"gray8\"
 ";
 
 fn svc(name: &str, extra: &str) -> String {
-    format!("[[service]]\nname = \"{name}\"\nbinary = \"camera\"\n{extra}")
+    format!("[[service]]\nname = \"{name}\"\nbinary = \"tool\"\n{extra}")
 }
 
 #[test]
@@ -189,19 +190,19 @@ fn malformed_files_name_line_and_field() {
         ),
         (
             "binary path does not exist",
-            station(&svc("a", "").replace("\"camera\"", "\"bin/nope\"")),
+            station(&svc("a", "").replace("\"tool\"", "\"bin/nope\"")),
             7,
             "service[0].binary",
         ),
         (
             "binary not executable",
-            station(&svc("a", "").replace("\"camera\"", "\"./iceoryx2.toml\"")),
+            station(&svc("a", "").replace("\"tool\"", "\"./iceoryx2.toml\"")),
             7,
             "service[0].binary",
         ),
         (
             "bare binary not executable",
-            station(&svc("a", "").replace("\"camera\"", "\"plain\"")),
+            station(&svc("a", "").replace("\"tool\"", "\"plain\"")),
             7,
             "service[0].binary",
         ),
@@ -571,13 +572,13 @@ fn bare_binaries_use_search_dirs_in_order() {
     std::fs::write(fx.dir.join("d1/grab"), "").unwrap();
     let second = fx.executable("d2/grab");
     fx.executable("d3/grab");
-    let text = station(&svc("a", "").replace("\"camera\"", "\"grab\""));
+    let text = station(&svc("a", "").replace("\"tool\"", "\"grab\""));
     let dirs = [fx.dir.join("d1"), fx.dir.join("d2"), fx.dir.join("d3")];
     let st = Station::parse(&text, &fx.dir.join("station.toml"), &dirs).unwrap();
     assert_eq!(st.services[0].binary, second);
 
     // Not in any search dir: $PATH is the fallback (`sh` is on every Unix).
-    let text = station(&svc("a", "").replace("\"camera\"", "\"sh\""));
+    let text = station(&svc("a", "").replace("\"tool\"", "\"sh\""));
     let st = Station::parse(&text, &fx.dir.join("station.toml"), &dirs).unwrap();
     assert!(st.services[0].binary.is_absolute() && st.services[0].binary.ends_with("sh"));
 }
@@ -667,10 +668,11 @@ fn a_v4l2_camera_names_its_device() {
     assert_eq!(cam.device.as_deref(), Some(Path::new("/dev/video2")));
 }
 
-/// Service `p` (lines 5-7 under `station`) with a policy table on lines 8-9 (+ `extra`).
+/// Service `p` (lines 5-8 under `station`) with a policy table on lines 9-10 (+ `extra`). Its
+/// role is "external": a policy's camera and robot-state reads are not what these tests are about.
 fn policy_svc(name: &str, checkpoint: &str, extra: &str) -> String {
     format!(
-        "[[service]]\nname = \"{name}\"\nbinary = \"camera\"\n[service.policy]\ncheckpoint = \"{checkpoint}\"\n{extra}"
+        "[[service]]\nname = \"{name}\"\nbinary = \"tool\"\nrole = \"external\"\n[service.policy]\ncheckpoint = \"{checkpoint}\"\n{extra}"
     )
 }
 
@@ -711,7 +713,7 @@ fn bad_policy_tables_name_line_and_field() {
         (
             "missing checkpoint directory",
             station(&policy_svc("policy", "policies/nope", "")),
-            9,
+            10,
             "service[0].policy.checkpoint",
             format!(
                 "checkpoint {} does not exist",
@@ -721,21 +723,21 @@ fn bad_policy_tables_name_line_and_field() {
         (
             "checkpoint is a file",
             station(&policy_svc("policy", "policies/file", "")),
-            9,
+            10,
             "service[0].policy.checkpoint",
             "is not a directory".into(),
         ),
         (
             "zero budget",
             station(&policy_svc("policy", "policies/a", "chunk_budget_ms = 0\n")),
-            10,
+            11,
             "service[0].policy.chunk_budget_ms",
             "must be > 0".into(),
         ),
         (
             "unknown field",
             station(&policy_svc("policy", "policies/a", "budget = 3\n")),
-            10,
+            11,
             "service[0].policy.budget",
             "unknown field".into(),
         ),
@@ -753,7 +755,7 @@ fn bad_policy_tables_name_line_and_field() {
                 policy_svc("one", "policies/a", ""),
                 policy_svc("two", "policies/a", "")
             )),
-            13,
+            15,
             "service[1].policy",
             "service `one` is already the station's policy".into(),
         ),

@@ -9,6 +9,7 @@
 
 mod fixed_str;
 mod messages;
+pub mod roles;
 mod topics;
 
 pub use fixed_str::FixedStr;

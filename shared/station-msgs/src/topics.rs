@@ -4,6 +4,26 @@
 use crate::messages::*;
 use core::marker::PhantomData;
 
+/// The fixed topic names, for tables that cannot call the constructors below (the role table
+/// of [`crate::roles`]).
+pub mod names {
+    pub const ARM_STATE: &str = "arm/state/v1";
+    pub const ARM_TARGET: &str = "arm/target/v1";
+    pub const HAND_STATE: &str = "hand/state/v1";
+    pub const HAND_TARGET: &str = "hand/target/v1";
+    pub const TELEOP_COMMAND: &str = "teleop/command/v1";
+    pub const POLICY_REQUEST: &str = "policy/request/v2";
+    pub const POLICY_CHUNK: &str = "policy/chunk/v2";
+    pub const EXECUTOR_CONTROL: &str = "executor/control/v1";
+    pub const EXECUTOR_STATUS: &str = "executor/status/v1";
+    pub const EPISODE_EVENT: &str = "episode/event/v1";
+    pub const SIM_ARM_STATE: &str = "sim/arm/state/v1";
+    pub const SIM_ARM_COMMAND: &str = "sim/arm/command/v1";
+    pub const SIM_HAND_STATE: &str = "sim/hand/state/v1";
+    pub const SIM_HAND_COMMAND: &str = "sim/hand/command/v1";
+    pub const SIM_WORLD_STATE: &str = "sim/world/state/v2";
+}
+
 /// How a topic's shared memory is sized. The publisher's data segment holds about
 /// `max_subscribers * buffer + history + max_loaned` samples, so these numbers are the memory bill.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -135,7 +155,18 @@ const STATE_QOS: Qos = Qos {
     max_subscribers: 8,
     max_publishers: 2,
 };
+/// A command topic has exactly one writer ([`crate::roles::TopicKind::Command`]): a second
+/// process that opens it as a publisher is refused by the transport, so two writers can never
+/// fight over what the robot is told. A restarted writer gets the port once its dead
+/// predecessor's node is cleaned up (the orchestrator does that before each restart).
 const COMMAND_QOS: Qos = Qos {
+    history: 1,
+    buffer: 8,
+    max_subscribers: 8,
+    max_publishers: 1,
+};
+/// Two writers: a restarted writer opens the topic while its dead predecessor's port lingers.
+const TWO_WRITER_QOS: Qos = Qos {
     history: 1,
     buffer: 8,
     max_subscribers: 8,
@@ -143,23 +174,23 @@ const COMMAND_QOS: Qos = Qos {
 };
 
 pub fn arm_state() -> Topic<ArmState> {
-    Topic::new("arm/state/v1".into(), STATE_QOS)
+    Topic::new(names::ARM_STATE.into(), STATE_QOS)
 }
 
 pub fn arm_target() -> Topic<ArmTarget> {
-    Topic::new("arm/target/v1".into(), COMMAND_QOS)
+    Topic::new(names::ARM_TARGET.into(), COMMAND_QOS)
 }
 
 pub fn hand_state() -> Topic<HandState> {
-    Topic::new("hand/state/v1".into(), STATE_QOS)
+    Topic::new(names::HAND_STATE.into(), STATE_QOS)
 }
 
 pub fn hand_target() -> Topic<HandTarget> {
-    Topic::new("hand/target/v1".into(), COMMAND_QOS)
+    Topic::new(names::HAND_TARGET.into(), COMMAND_QOS)
 }
 
 pub fn teleop_command() -> Topic<TeleopCommand> {
-    Topic::new("teleop/command/v1".into(), COMMAND_QOS)
+    Topic::new(names::TELEOP_COMMAND.into(), TWO_WRITER_QOS)
 }
 
 /// Two policy instances publish chunks during a swap; a killed one's port lingers until cleanup.
@@ -171,25 +202,25 @@ const POLICY_CHUNK_QOS: Qos = Qos {
 };
 
 pub fn policy_request() -> Topic<PolicyRequest> {
-    Topic::new("policy/request/v2".into(), COMMAND_QOS)
+    Topic::new(names::POLICY_REQUEST.into(), TWO_WRITER_QOS)
 }
 
 pub fn policy_chunk() -> Topic<ActionChunk> {
-    Topic::new("policy/chunk/v2".into(), POLICY_CHUNK_QOS)
+    Topic::new(names::POLICY_CHUNK.into(), POLICY_CHUNK_QOS)
 }
 
 /// Mode and live policy instance for the executor; history 1 so a restarted executor gets it.
 pub fn executor_control() -> Topic<ExecutorControl> {
-    Topic::new("executor/control/v1".into(), COMMAND_QOS)
+    Topic::new(names::EXECUTOR_CONTROL.into(), COMMAND_QOS)
 }
 
 pub fn executor_status() -> Topic<ExecutorStatus> {
-    Topic::new("executor/status/v1".into(), STATE_QOS)
+    Topic::new(names::EXECUTOR_STATUS.into(), STATE_QOS)
 }
 
 pub fn episode_event() -> Topic<EpisodeEvent> {
     Topic::new(
-        "episode/event/v1".into(),
+        names::EPISODE_EVENT.into(),
         Qos {
             history: 0,
             buffer: 32,
@@ -209,25 +240,25 @@ const HARDWARE_QOS: Qos = Qos {
 };
 
 pub fn sim_arm_state() -> Topic<ArmHardwareState> {
-    Topic::new("sim/arm/state/v1".into(), HARDWARE_QOS)
+    Topic::new(names::SIM_ARM_STATE.into(), HARDWARE_QOS)
 }
 
 pub fn sim_arm_command() -> Topic<ArmTorqueCommand> {
-    Topic::new("sim/arm/command/v1".into(), HARDWARE_QOS)
+    Topic::new(names::SIM_ARM_COMMAND.into(), HARDWARE_QOS)
 }
 
 pub fn sim_hand_state() -> Topic<HandHardwareState> {
-    Topic::new("sim/hand/state/v1".into(), HARDWARE_QOS)
+    Topic::new(names::SIM_HAND_STATE.into(), HARDWARE_QOS)
 }
 
 pub fn sim_hand_command() -> Topic<HandActuatorCommand> {
-    Topic::new("sim/hand/command/v1".into(), HARDWARE_QOS)
+    Topic::new(names::SIM_HAND_COMMAND.into(), HARDWARE_QOS)
 }
 
 /// The simulated world's pose for renderers (sim cameras): about 100 Hz, newest wins.
 pub fn sim_world_state() -> Topic<SimWorldState> {
     Topic::new(
-        "sim/world/state/v2".into(),
+        names::SIM_WORLD_STATE.into(),
         Qos {
             history: 1,
             buffer: 2,

@@ -1,7 +1,7 @@
 //! The lifecycle every station process shares (copper-rs style: one way to start, one heartbeat,
 //! one way to stop):
 //!
-//! 1. [`start`] reads `--station <file> --service <name> [--instance <N>]`, loads and validates
+//! 1. [`start`] reads `--station <file> --service <name> [--instance <N>]` (clap), loads and validates
 //!    the station file, installs the SIGINT/SIGTERM shutdown path, applies the service's real-time
 //!    settings and creates its iceoryx2 node and heartbeat publisher, both named
 //!    [`process_name`]`(service, instance)`;
@@ -22,10 +22,8 @@ use std::path::PathBuf;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ServiceError {
-    #[error(
-        "usage: {program} --station <station.toml> --service <name> [--instance <N>] [service args...]: {problem}"
-    )]
-    Usage { program: String, problem: String },
+    #[error("{0}")]
+    Usage(String),
     #[error(transparent)]
     Config(#[from] station_config::ConfigError),
     #[error("{file}: no service named {service:?}")]
@@ -39,16 +37,29 @@ pub enum ServiceError {
     },
 }
 
-/// The arguments every service gets from the orchestrator, and whatever the station file (or the
-/// orchestrator, for a policy: `--checkpoint`) adds after them.
-#[derive(Debug, Clone, PartialEq, Eq)]
+/// The arguments every service gets from the orchestrator. A service's settings are its role
+/// table in the station file; only a policy gets more (`--checkpoint`, `--instance`, from the
+/// orchestrator's hot swap), and only an `external` service gets the station file's `args`,
+/// after `--`.
+#[derive(Debug, Clone, PartialEq, Eq, clap::Parser)]
+#[command(about = "A process of the station, started by the orchestrator")]
 pub struct ServiceArgs {
+    /// The station file.
+    #[arg(long = "station", value_name = "STATION_TOML")]
     pub station_file: PathBuf,
+    /// This service's `name` in the station file.
+    #[arg(long)]
     pub service: String,
     /// Which process of the service this is: 1 for the first, N+1 for the one a hot swap starts
-    /// beside instance N. Names the node and the heartbeat ([`process_name`]). `--instance N`
-    /// stays in `extra` too.
+    /// beside instance N. Names the node and the heartbeat ([`process_name`]).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
     pub instance: u64,
+    /// The checkpoint folder a policy instance loads (a hot swap's); otherwise the one of
+    /// `[service.policy]`.
+    #[arg(long, value_name = "DIR")]
+    pub checkpoint: Option<PathBuf>,
+    /// An `external` service's own arguments (the station file's `args`).
+    #[arg(last = true)]
     pub extra: Vec<String>,
 }
 
@@ -77,50 +88,9 @@ pub fn split_process_name(name: &str) -> Option<(&str, u64)> {
 }
 
 impl ServiceArgs {
-    pub fn parse(mut args: impl Iterator<Item = String>) -> Result<Self, ServiceError> {
-        let program = args.next().unwrap_or_else(|| "service".into());
-        let usage = |problem: &str| ServiceError::Usage {
-            program: program.clone(),
-            problem: problem.into(),
-        };
-        let (mut station_file, mut service, mut instance, mut extra) = (None, None, 1, Vec::new());
-        while let Some(arg) = args.next() {
-            match arg.as_str() {
-                "--station" => {
-                    station_file = Some(PathBuf::from(
-                        args.next()
-                            .ok_or_else(|| usage("--station needs a value"))?,
-                    ))
-                }
-                "--service" => {
-                    service = Some(
-                        args.next()
-                            .ok_or_else(|| usage("--service needs a value"))?,
-                    )
-                }
-                "--instance" => {
-                    let value = args
-                        .next()
-                        .ok_or_else(|| usage("--instance needs a value"))?;
-                    instance = value
-                        .parse::<u64>()
-                        .ok()
-                        .filter(|&n| n >= 1)
-                        .ok_or_else(|| {
-                            usage(&format!("--instance must be a number >= 1, got {value:?}"))
-                        })?;
-                    // Also left for a service that reads its own arguments.
-                    extra.extend([arg, value]);
-                }
-                _ => extra.push(arg),
-            }
-        }
-        Ok(Self {
-            station_file: station_file.ok_or_else(|| usage("--station is missing"))?,
-            service: service.ok_or_else(|| usage("--service is missing"))?,
-            instance,
-            extra,
-        })
+    /// Parses a command line (program name first); the error is clap's usage message.
+    pub fn parse_from(args: impl IntoIterator<Item = String>) -> Result<Self, ServiceError> {
+        <Self as clap::Parser>::try_parse_from(args).map_err(|e| ServiceError::Usage(e.to_string()))
     }
 }
 
@@ -185,7 +155,7 @@ pub struct ServiceContext {
 
 /// Steps 1 of the lifecycle (see the crate docs). Errors name the file, service or topic.
 pub fn start() -> Result<ServiceContext, ServiceError> {
-    start_with(ServiceArgs::parse(std::env::args())?)
+    start_with(ServiceArgs::parse_from(std::env::args())?)
 }
 
 pub fn start_with(args: ServiceArgs) -> Result<ServiceContext, ServiceError> {
@@ -238,28 +208,40 @@ mod tests {
     use super::*;
 
     fn args(list: &[&str]) -> Result<ServiceArgs, ServiceError> {
-        ServiceArgs::parse(list.iter().map(|s| s.to_string()))
+        ServiceArgs::parse_from(list.iter().map(|s| s.to_string()))
     }
 
     #[test]
-    fn parses_station_service_and_extra_args() {
+    fn parses_station_service_and_an_external_services_args() {
         let a = args(&[
             "camera",
             "--station",
             "s.toml",
-            "--verbose",
             "--service",
             "cam",
+            "--",
+            "--verbose",
         ])
         .unwrap();
         assert_eq!(a.station_file, PathBuf::from("s.toml"));
         assert_eq!(a.service, "cam");
         assert_eq!(a.extra, vec!["--verbose".to_string()]);
-        assert_eq!(a.instance, 1);
+        assert_eq!((a.instance, a.checkpoint), (1, None));
+        let e = args(&[
+            "camera",
+            "--station",
+            "s.toml",
+            "--service",
+            "cam",
+            "--verbose",
+        ])
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("--verbose"), "{e}");
     }
 
     #[test]
-    fn instance_is_parsed_and_names_the_process() {
+    fn instance_and_checkpoint_are_parsed_and_name_the_process() {
         let a = args(&[
             "policy",
             "--station",
@@ -273,12 +255,14 @@ mod tests {
         ])
         .unwrap();
         assert_eq!(a.instance, 3);
-        assert_eq!(a.extra, ["--checkpoint", "/c", "--instance", "3"]);
+        assert_eq!(a.checkpoint, Some(PathBuf::from("/c")));
+        assert!(a.extra.is_empty());
         for bad in ["0", "x", "-1"] {
             let e = args(&["p", "--station", "s", "--service", "p", "--instance", bad])
                 .unwrap_err()
                 .to_string();
-            assert!(e.contains("--instance must be a number >= 1"), "{e}");
+            // clap reads "-1" as an unknown flag, so --instance then lacks its value.
+            assert!(e.contains("--instance") || e.contains("'-1'"), "{e}");
         }
         assert_eq!(process_name("policy", 1), "policy");
         assert_eq!(process_name("policy", 2), "policy#2");
@@ -293,8 +277,8 @@ mod tests {
         let e = args(&["camera", "--station", "s.toml"])
             .unwrap_err()
             .to_string();
-        assert!(e.contains("--service is missing"), "{e}");
+        assert!(e.contains("--service"), "{e}");
         let e = args(&["camera", "--service"]).unwrap_err().to_string();
-        assert!(e.contains("--service needs a value"), "{e}");
+        assert!(e.contains("--service"), "{e}");
     }
 }

@@ -1,7 +1,10 @@
 //! The shipped station files load and validate (`Station::load`) with dummy service binaries,
 //! so this runs on a machine without the hardware and without a build of the services.
 
-use station_config::{CameraSource, PixelFormat, RestartPolicy, Station};
+use station_config::{
+    ArmBackendKind, CameraSource, ExecutorStartMode, HandBackendKind, PixelFormat, RestartPolicy,
+    Scene, Station,
+};
 use std::path::{Path, PathBuf};
 
 fn configs() -> PathBuf {
@@ -44,11 +47,19 @@ fn simulated_station_validates() {
     assert_eq!(st.name, "sim-station");
     let sim = st.service("sim").expect("sim");
     assert_eq!(sim.binary, bins.0.join("sim"));
-    assert_eq!(sim.args, ["--scene", "bread", "--seed", "0"]);
+    assert!(sim.args.is_empty(), "a sim reads [service.sim], not args");
+    assert_eq!(st.scene, Some(Scene::Bread));
+    assert_eq!(
+        sim.sim.as_ref().map(|s| (s.seed, s.lockstep)),
+        Some((0, false))
+    );
     assert!(sim.critical);
     assert_eq!(sim.restart.policy, RestartPolicy::Never);
     let arm = st.service("arm").expect("arm");
-    assert_eq!(arm.args, ["--backend", "sim"]);
+    assert_eq!(
+        arm.arm.as_ref().map(|a| a.backend),
+        Some(ArmBackendKind::Sim)
+    );
     assert_eq!(arm.depends_on, ["sim"]);
     assert!(!arm.critical);
     // The policy is live from the start on the committed tiny checkpoint.
@@ -60,10 +71,16 @@ fn simulated_station_validates() {
         checkpoint.display()
     );
     let executor = st.service("executor").expect("executor");
-    assert_eq!(executor.args, ["--mode", "policy"]);
+    assert_eq!(
+        executor.executor.as_ref().map(|e| e.start_mode),
+        Some(ExecutorStartMode::Policy)
+    );
     assert_eq!(arm.restart.policy, RestartPolicy::Always);
     if let Some(hand) = st.service("hand") {
-        assert_eq!(hand.args, ["--backend", "sim"]);
+        assert_eq!(
+            hand.hand.as_ref().map(|h| h.backend),
+            Some(HandBackendKind::Sim)
+        );
         assert_eq!(hand.depends_on, ["sim"]);
     }
     // The sim starts before the arm.
@@ -95,16 +112,17 @@ fn franka_station_validates() {
     assert_eq!(st.name, "franka-station");
     assert!(st.service("sim").is_none(), "the robot PC runs no sim");
     let arm = st.service("arm").expect("arm");
-    assert_eq!(
-        arm.args,
-        ["--backend", "franka", "--robot-ip", "172.16.0.2"]
-    );
+    let table = arm.arm.as_ref().expect("[service.arm]");
+    assert_eq!(table.backend, ArmBackendKind::Franka);
+    assert_eq!(table.robot_ip, Some("172.16.0.2".parse().unwrap()));
     assert_eq!(arm.rt_priority, 80);
     assert!(!arm.cpu_affinity.is_empty());
     assert!(arm.depends_on.is_empty());
     let hand = st.service("hand").expect("hand");
-    assert_eq!(hand.args[0], "--backend");
-    assert_ne!(hand.args[1], "sim");
+    assert_eq!(
+        hand.hand.as_ref().map(|h| h.backend),
+        Some(HandBackendKind::Tendon)
+    );
     let cams: Vec<_> = st.cameras().collect();
     assert_eq!(cams.len(), 3);
     let mut devices = Vec::new();

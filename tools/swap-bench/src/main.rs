@@ -54,10 +54,10 @@ struct Args {
 
 fn station_text(lockstep: bool) -> String {
     let checkpoint = repo_root().join("configs/policies/tiny-untrained");
-    let sim_args = if lockstep {
-        r#"["--scene", "bread", "--seed", "3", "--lockstep", "--lockstep-timeout-ms", "100"]"#
+    let sim_table = if lockstep {
+        "seed = 3\nlockstep = true\nlockstep_timeout_ms = 100\n"
     } else {
-        r#"["--scene", "bread", "--seed", "3"]"#
+        "seed = 3\n"
     };
     // Priorities and CPUs as configs/station.toml: the 1 kHz loops and the executor on CPU 0,
     // cameras and policy on CPU 1. In lock-step the sim is unpaced (it steps as soon as the arm
@@ -67,14 +67,16 @@ fn station_text(lockstep: bool) -> String {
     let cpu0 = if lockstep { "[0, 1]" } else { "[0]" };
     let (sim_prio, executor_prio) = (rt(80), rt(70));
     let mut text = format!(
-        "\n[[service]]\nname = \"sim\"\nbinary = \"sim\"\nargs = {sim_args}\n\
-         critical = true\ncpu_affinity = {cpu0}\nrt_priority = {sim_prio}\nrestart = {{ policy = \"never\", max_restarts = 0 }}\n"
+        "\n[[service]]\nname = \"sim\"\nbinary = \"sim\"\n\
+         critical = true\ncpu_affinity = {cpu0}\nrt_priority = {sim_prio}\nrestart = {{ policy = \"never\", max_restarts = 0 }}\n\
+         [service.sim]\n{sim_table}"
     );
     for (name, prio) in [("arm", rt(80)), ("hand", rt(79))] {
         text += &format!(
-            "\n[[service]]\nname = \"{name}\"\nbinary = \"{name}\"\nargs = [\"--backend\", \"sim\"]\n\
+            "\n[[service]]\nname = \"{name}\"\nbinary = \"{name}\"\n\
              depends_on = [\"sim\"]\ncpu_affinity = {cpu0}\nrt_priority = {prio}\n\
-             restart = {{ policy = \"always\", backoff_initial_ms = 20, backoff_max_ms = 500, max_restarts = 100 }}\n"
+             restart = {{ policy = \"always\", backoff_initial_ms = 20, backoff_max_ms = 500, max_restarts = 100 }}\n\
+             [service.{name}]\nbackend = \"sim\"\n"
         );
     }
     for camera in ["wrist_top", "wrist_bottom", "overhead"] {
@@ -91,9 +93,10 @@ fn station_text(lockstep: bool) -> String {
          cpu_affinity = [1]\n\
          restart = {{ policy = \"always\", backoff_initial_ms = 200, backoff_max_ms = 5000, max_restarts = 20 }}\n\
          [service.policy]\ncheckpoint = \"{}\"\n\
-         \n[[service]]\nname = \"executor\"\nbinary = \"executor\"\nargs = [\"--mode\", \"policy\"]\n\
+         \n[[service]]\nname = \"executor\"\nbinary = \"executor\"\n\
          depends_on = [\"arm\", \"hand\"]\ncpu_affinity = {cpu0}\nrt_priority = {executor_prio}\n\
-         restart = {{ policy = \"always\", backoff_initial_ms = 20, backoff_max_ms = 500, max_restarts = 100 }}\n",
+         restart = {{ policy = \"always\", backoff_initial_ms = 20, backoff_max_ms = 500, max_restarts = 100 }}\n\
+         [service.executor]\nstart_mode = \"policy\"\n",
         checkpoint.display()
     );
     text
@@ -464,7 +467,7 @@ fn main() -> anyhow::Result<()> {
         .unwrap_or_else(|| repo_root().join("tools/swap-bench/out"));
     std::fs::create_dir_all(&out_dir)?;
 
-    let station = TestStation::new(&[]);
+    let station = TestStation::with_station_fields(&[], "scene = \"bread\"\n");
     let mut text = std::fs::read_to_string(&station.file)?;
     text += &station_text(args.lockstep);
     std::fs::write(&station.file, &text)?;

@@ -1,0 +1,193 @@
+//! The role tables of the station file (`[service.sim]`, `[service.arm]`, `[service.hand]`,
+//! `[service.executor]`; `[service.camera]` and `[service.policy]` live beside [`crate::Station`])
+//! and the closed vocabularies their fields take.
+
+use serde::Deserialize;
+use std::net::IpAddr;
+use std::time::Duration;
+
+/// A simulated world (`[station] scene`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Scene {
+    /// The arm alone on the table; no hand.
+    Arm,
+    Table,
+    Bread,
+    Bottles,
+    Battery,
+}
+
+impl Scene {
+    pub const ALL: [Scene; 5] = [
+        Scene::Arm,
+        Scene::Table,
+        Scene::Bread,
+        Scene::Bottles,
+        Scene::Battery,
+    ];
+
+    pub const fn name(self) -> &'static str {
+        match self {
+            Scene::Arm => "arm",
+            Scene::Table => "table",
+            Scene::Bread => "bread",
+            Scene::Bottles => "bottles",
+            Scene::Battery => "battery",
+        }
+    }
+
+    pub fn has_hand(self) -> bool {
+        self != Scene::Arm
+    }
+}
+
+/// `[service.sim]`: the simulated robot world.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SimSpec {
+    /// The episode's seed: start pose, object poses, task config, distractors.
+    pub seed: u64,
+    /// Step only when the controllers answered the last state (tests, evaluation): simulated
+    /// time then does not depend on how fast this machine is.
+    pub lockstep: bool,
+    /// In lock-step, also wait for the hand's command.
+    pub lockstep_hand: bool,
+    /// How long a lock-step tick waits for its command before it counts a miss and steps.
+    pub lockstep_timeout: Duration,
+    /// Stop after this many steps (tests, benchmarks); `None` runs until shutdown.
+    pub max_steps: Option<u64>,
+}
+
+impl Default for SimSpec {
+    fn default() -> Self {
+        Self {
+            seed: 0,
+            lockstep: false,
+            lockstep_hand: false,
+            lockstep_timeout: Duration::from_millis(100),
+            max_steps: None,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ArmBackendKind {
+    /// The sim's arm (`sim/arm/*`).
+    Sim,
+    /// A Franka Panda over FCI (`robot_ip`).
+    Franka,
+}
+
+/// `[service.arm]`: the 1 kHz Cartesian impedance controller.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ArmSpec {
+    pub backend: ArmBackendKind,
+    /// The robot's FCI address; set exactly when `backend = "franka"`.
+    pub robot_ip: Option<IpAddr>,
+    /// A missing state for this long is reported (the hardware's own reflex acts after 20 ms).
+    pub state_timeout: Duration,
+    /// How long a (re)started controller waits for the robot's first state.
+    pub first_state_timeout: Duration,
+}
+
+impl Default for ArmSpec {
+    fn default() -> Self {
+        Self {
+            backend: ArmBackendKind::Sim,
+            robot_ip: None,
+            state_timeout: Duration::from_millis(5),
+            first_state_timeout: Duration::from_secs(5),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum HandBackendKind {
+    /// The sim's hand (`sim/hand/*`).
+    Sim,
+    /// The real tendon-driven hand.
+    Tendon,
+}
+
+/// `[service.hand]`: the hand's joint-space controller.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct HandSpec {
+    pub backend: HandBackendKind,
+    pub state_timeout: Duration,
+    pub first_state_timeout: Duration,
+}
+
+impl Default for HandSpec {
+    fn default() -> Self {
+        Self {
+            backend: HandBackendKind::Sim,
+            state_timeout: Duration::from_millis(5),
+            first_state_timeout: Duration::from_secs(5),
+        }
+    }
+}
+
+/// What the executor plays when it starts (and after a restart with no remembered mode).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ExecutorStartMode {
+    Policy,
+    Teleop,
+    Hold,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BlendKind {
+    None,
+    Linear,
+    Exponential,
+}
+
+/// `[service.executor]`: the action scheduler.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExecutorSpec {
+    pub start_mode: ExecutorStartMode,
+    /// The next chunk is requested once this action (1-based) of the newest chunk was played.
+    pub request_after: usize,
+    pub blend: BlendKind,
+    /// Time constant of the exponential blend, in actions.
+    pub blend_tau_actions: f64,
+    /// The action grid.
+    pub rate_hz: f64,
+    /// A request no chunk answered within this time is sent again.
+    pub starvation: Duration,
+    /// A teleop command older than this is not followed: the executor holds.
+    pub teleop_timeout: Duration,
+}
+
+impl Default for ExecutorSpec {
+    fn default() -> Self {
+        Self {
+            start_mode: ExecutorStartMode::Hold,
+            request_after: 10,
+            blend: BlendKind::Linear,
+            blend_tau_actions: 5.0,
+            rate_hz: 15.0,
+            starvation: Duration::from_secs(1),
+            teleop_timeout: Duration::from_millis(200),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PolicyDevice {
+    Cpu,
+    Cuda,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PolicyDtype {
+    F32,
+    Bf16,
+    F16,
+}

@@ -1,0 +1,179 @@
+//! Roles, role tables and the data-flow graph of a station file.
+
+use station_config::{ArmBackendKind, ConfigError, ExecutorStartMode, Graph, Role, Scene, Station};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// A temp dir with dummy executables named after the roles and an empty `iceoryx2.toml`.
+struct Fixture(PathBuf);
+
+impl Fixture {
+    fn new() -> Fixture {
+        use std::os::unix::fs::PermissionsExt;
+        static NEXT: AtomicUsize = AtomicUsize::new(0);
+        let dir = std::env::temp_dir().join(format!(
+            "station-config-roles-{}-{}",
+            std::process::id(),
+            NEXT.fetch_add(1, Ordering::Relaxed)
+        ));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(dir.join("bin")).unwrap();
+        for name in ["sim", "arm", "hand", "executor", "camera", "stand-in"] {
+            let p = dir.join("bin").join(name);
+            std::fs::write(&p, "#!/bin/sh\n").unwrap();
+            std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o755)).unwrap();
+        }
+        std::fs::write(dir.join("iceoryx2.toml"), "").unwrap();
+        Fixture(dir)
+    }
+
+    fn load(&self, body: &str) -> Result<Station, ConfigError> {
+        let path = self.0.join("station.toml");
+        let text = format!(
+            "[station]\nname = \"t\"\niceoryx2_config = \"iceoryx2.toml\"\nscene = \"bread\"\n{body}"
+        );
+        std::fs::write(&path, text).unwrap();
+        Station::load(&path, &[self.0.join("bin")])
+    }
+}
+
+impl Drop for Fixture {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+const ROBOT: &str = "
+[[service]]
+name = \"sim\"
+binary = \"sim\"
+[[service]]
+name = \"arm\"
+binary = \"arm\"
+[[service]]
+name = \"hand\"
+binary = \"hand\"
+";
+
+#[test]
+fn roles_come_from_the_binary_or_the_table_and_tables_get_defaults() {
+    let f = Fixture::new();
+    let st = f
+        .load(&format!(
+            "{ROBOT}[[service]]\nname = \"exe\"\nbinary = \"executor\"\n\
+             [[service]]\nname = \"x\"\nbinary = \"stand-in\"\nargs = [\"--fast\"]\n"
+        ))
+        .unwrap();
+    let roles: Vec<Role> = st.services.iter().map(|s| s.role).collect();
+    assert_eq!(
+        roles,
+        [
+            Role::Sim,
+            Role::Arm,
+            Role::Hand,
+            Role::Executor,
+            Role::External
+        ]
+    );
+    assert_eq!(st.scene, Some(Scene::Bread));
+    let arm = st.service("arm").unwrap().arm.clone().unwrap();
+    assert_eq!(arm.backend, ArmBackendKind::Sim);
+    let exe = st.service("exe").unwrap().executor.clone().unwrap();
+    assert_eq!(exe.start_mode, ExecutorStartMode::Hold);
+    assert_eq!(st.service("x").unwrap().args, ["--fast"]);
+    assert!(st.service("sim").unwrap().arm.is_none());
+}
+
+#[test]
+fn a_table_of_another_role_is_refused_at_its_line() {
+    let f = Fixture::new();
+    let e = f
+        .load(&format!("{ROBOT}[service.sim]\nseed = 1\n"))
+        .unwrap_err();
+    assert_eq!(e.field, "service[2].sim");
+    assert!(e.message.contains("this service's role is `hand`"), "{e}");
+    assert_eq!(e.line, 15, "{e}");
+}
+
+#[test]
+fn a_franka_arm_needs_its_address_and_a_sim_arm_has_none() {
+    let f = Fixture::new();
+    let e = f
+        .load(
+            &format!("{ROBOT}[service.arm]\nbackend = \"franka\"\n")
+                .replace("[[service]]\nname = \"hand\"\nbinary = \"hand\"\n", ""),
+        )
+        .unwrap_err();
+    assert_eq!(e.field, "service[1].arm.robot_ip", "{e}");
+    let e = f
+        .load(&format!(
+            "[[service]]\nname = \"arm\"\nbinary = \"arm\"\n[service.arm]\nrobot_ip = \"10.0.0.2\"\n{ROBOT}"
+        ))
+        .unwrap_err();
+    assert_eq!(e.field, "service[0].arm.robot_ip", "{e}");
+}
+
+#[test]
+fn a_station_with_a_sim_needs_a_scene_and_the_arm_scene_has_no_hand() {
+    let f = Fixture::new();
+    let path = f.0.join("station.toml");
+    std::fs::write(
+        &path,
+        format!("[station]\nname = \"t\"\niceoryx2_config = \"iceoryx2.toml\"\n{ROBOT}"),
+    )
+    .unwrap();
+    let e = Station::load(&path, &[f.0.join("bin")]).unwrap_err();
+    assert_eq!(e.field, "station.scene", "{e}");
+    std::fs::write(
+        &path,
+        format!(
+            "[station]\nname = \"t\"\niceoryx2_config = \"iceoryx2.toml\"\nscene = \"arm\"\n{ROBOT}"
+        ),
+    )
+    .unwrap();
+    let e = Station::load(&path, &[f.0.join("bin")]).unwrap_err();
+    assert_eq!((e.field.as_str(), e.line), ("station.scene", 4), "{e}");
+    assert!(e.message.contains("has no hand"), "{e}");
+}
+
+#[test]
+fn the_graph_links_each_reader_to_its_writer() {
+    let f = Fixture::new();
+    let st = f
+        .load(&format!(
+            "{ROBOT}[[service]]\nname = \"exe\"\nbinary = \"executor\"\n\
+             [[service]]\nname = \"cam\"\nbinary = \"camera\"\n[service.camera]\nname = \"top\"\n\
+             source = \"sim\"\nwidth = 8\nheight = 8\nrate_hz = 15\npixel_format = \"rgb8\"\n"
+        ))
+        .unwrap();
+    let g = Graph::of(&st);
+    let edge = |from: &str, to: &str, topic: &str| {
+        g.edges.iter().any(|e| {
+            g.nodes[e.from].name == from && g.nodes[e.to].name == to && e.topic.name() == topic
+        })
+    };
+    assert!(edge("exe", "arm", "arm/target/v1"));
+    assert!(edge("exe", "hand", "hand/target/v1"));
+    assert!(edge("arm", "sim", "sim/arm/command/v1"));
+    assert!(edge("sim", "arm", "sim/arm/state/v1"));
+    assert!(edge("sim", "cam", "sim/world/state/v2"));
+    assert!(edge("orchestrator", "exe", "executor/control/v1"));
+    // One writer a command topic.
+    for topic in ["arm/target/v1", "hand/target/v1", "executor/control/v1"] {
+        let writers: Vec<&str> = g
+            .nodes
+            .iter()
+            .filter(|n| n.publishes.iter().any(|t| t.name() == topic))
+            .map(|n| n.name.as_str())
+            .collect();
+        assert_eq!(writers.len(), 1, "{topic}: {writers:?}");
+    }
+    // Nobody reads the camera here: its topic is published and has no edge.
+    assert!(
+        !g.edges
+            .iter()
+            .any(|e| e.topic.name() == "camera/top/frame/v1")
+    );
+    let dot = g.to_dot("t");
+    assert!(dot.contains("label=\"arm/target/v1\", style=bold"), "{dot}");
+}
