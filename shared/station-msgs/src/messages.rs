@@ -345,9 +345,9 @@ impl ExecutorMode {
     }
 }
 
-/// Tells the executor which mode to run and which policy instance is live. Published with
-/// history 1 by the orchestrator (live instance) and `station-cmd` (mode), so an executor that
-/// (re)starts gets the latest of each; it applies them in `stamp_ns` order.
+/// Tells the executor which policy instance is live (and, optionally, a mode). Published with
+/// history 1 by the orchestrator, its one writer, so an executor that (re)starts gets the latest;
+/// it applies them in `stamp_ns` order. Modes by hand are [`ExecutorRequest`]s.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[type_name("station.ExecutorControl.v1")]
@@ -370,7 +370,7 @@ impl ExecutorControl {
 /// What the executor is doing, published on every 15 Hz tick.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
-#[type_name("station.ExecutorStatus.v1")]
+#[type_name("station.ExecutorStatus.v2")]
 pub struct ExecutorStatus {
     pub seq: u64,
     pub stamp_ns: u64,
@@ -385,7 +385,8 @@ pub struct ExecutorStatus {
     /// `seq` of the chunk playing now, and its index of the action just played.
     pub playing_chunk_seq: u64,
     pub playing_action: u32,
-    pub _pad: u32,
+    /// The [`ExecutorSource`] code of the tick's targets.
+    pub source: u32,
     pub chunks_received: u64,
     /// Chunks of other instances (shadows, a stopped one) that were ignored.
     pub chunks_ignored: u64,
@@ -395,6 +396,12 @@ pub struct ExecutorStatus {
     pub actions_dropped: u64,
     /// Ticks spent holding for lack of a fresh chunk.
     pub starved_ticks: u64,
+    /// `request_id` of the newest [`ExecutorRequest`] handled (0: none yet).
+    pub request_id: u64,
+    /// Its [`RequestOutcome`] code.
+    pub request_outcome: u32,
+    /// 1 in policy mode before the first chunk of this stint has arrived: holding, not starved.
+    pub waiting_first_chunk: u32,
 }
 
 /// Recording events: start, stop, label, discard.
@@ -871,6 +878,114 @@ impl OrchestratorStatus {
 }
 
 stamped!(OrchestratorStatus);
+
+/// Where the executor's targets of a tick came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum ExecutorSource {
+    /// The last target (or the observed pose before any), at zero velocity.
+    Hold = 0,
+    Chunk = 1,
+    Teleop = 2,
+    /// A target set by hand ([`ExecutorRequest`]), held until the mode changes.
+    Manual = 3,
+}
+
+impl ExecutorSource {
+    pub const fn from_code(code: u32) -> Option<Self> {
+        Some(match code {
+            0 => ExecutorSource::Hold,
+            1 => ExecutorSource::Chunk,
+            2 => ExecutorSource::Teleop,
+            3 => ExecutorSource::Manual,
+            _ => return None,
+        })
+    }
+
+    pub const fn label(self) -> &'static str {
+        match self {
+            ExecutorSource::Hold => "hold",
+            ExecutorSource::Chunk => "chunk",
+            ExecutorSource::Teleop => "teleop",
+            ExecutorSource::Manual => "manual",
+        }
+    }
+}
+
+/// What an [`ExecutorRequest`] asks for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum RequestKind {
+    /// Play `mode` (an [`ExecutorMode`] code).
+    Mode = 1,
+    /// Hold the arm at `ee_target_in_base` (the executor goes to hold mode).
+    ArmPose = 2,
+    /// Hold the hand at `hand_rad` (the executor goes to hold mode).
+    HandPose = 3,
+}
+
+impl RequestKind {
+    pub const fn from_code(code: u32) -> Option<Self> {
+        Some(match code {
+            1 => RequestKind::Mode,
+            2 => RequestKind::ArmPose,
+            3 => RequestKind::HandPose,
+            _ => return None,
+        })
+    }
+}
+
+/// A command by hand (`station-cmd`) to the executor, the one writer of the robot's targets. Any
+/// number of clients may send; the executor answers in [`ExecutorStatus::request_id`] and
+/// [`ExecutorStatus::request_outcome`]. A client may send the same request again until it is
+/// answered: the executor handles each `request_id` once.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("station.ExecutorRequest.v1")]
+pub struct ExecutorRequest {
+    pub seq: u64,
+    pub stamp_ns: u64,
+    /// Chosen by the client (its pid in the high half), never 0.
+    pub request_id: u64,
+    /// A [`RequestKind`] code.
+    pub kind: u32,
+    /// For [`RequestKind::Mode`]: an [`ExecutorMode`] code.
+    pub mode: u32,
+    pub ee_target_in_base: Pose,
+    pub hand_rad: [f64; HAND_ACTUATED],
+}
+
+/// What the executor did with an [`ExecutorRequest`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum RequestOutcome {
+    Taken = 1,
+    /// An unknown kind or mode code.
+    UnknownCode = 2,
+    /// A pose or joint angle that is not finite, or an orientation that is no rotation.
+    BadTarget = 3,
+}
+
+impl RequestOutcome {
+    pub const fn from_code(code: u32) -> Option<Self> {
+        Some(match code {
+            1 => RequestOutcome::Taken,
+            2 => RequestOutcome::UnknownCode,
+            3 => RequestOutcome::BadTarget,
+            _ => return None,
+        })
+    }
+
+    pub const fn label(self) -> &'static str {
+        match self {
+            RequestOutcome::Taken => "taken",
+            RequestOutcome::UnknownCode => "refused: unknown request or mode code",
+            RequestOutcome::BadTarget => "refused: the target is not finite or not a rotation",
+        }
+    }
+}
+
+stamped!(ExecutorRequest);
 
 #[cfg(test)]
 mod tests {

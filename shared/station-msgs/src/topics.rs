@@ -15,7 +15,7 @@ pub mod names {
     pub const POLICY_REQUEST: &str = "policy/request/v2";
     pub const POLICY_CHUNK: &str = "policy/chunk/v2";
     pub const EXECUTOR_CONTROL: &str = "executor/control/v1";
-    pub const EXECUTOR_STATUS: &str = "executor/status/v1";
+    pub const EXECUTOR_STATUS: &str = "executor/status/v2";
     pub const EPISODE_EVENT: &str = "episode/event/v1";
     pub const SIM_ARM_STATE: &str = "sim/arm/state/v1";
     pub const SIM_ARM_COMMAND: &str = "sim/arm/command/v1";
@@ -218,6 +218,20 @@ pub fn executor_status() -> Topic<ExecutorStatus> {
     Topic::new(names::EXECUTOR_STATUS.into(), STATE_QOS)
 }
 
+/// Commands by hand to the executor (`station-cmd`): any few clients, no history (a request is
+/// for the executor running when it is sent; the client resends until it is answered).
+pub fn executor_request() -> Topic<ExecutorRequest> {
+    Topic::new(
+        "executor/request/v1".into(),
+        Qos {
+            history: 0,
+            buffer: 8,
+            max_subscribers: 4,
+            max_publishers: 4,
+        },
+    )
+}
+
 pub fn episode_event() -> Topic<EpisodeEvent> {
     Topic::new(
         names::EPISODE_EVENT.into(),
@@ -289,6 +303,7 @@ mod tests {
             policy_chunk().name().to_string(),
             executor_control().name().to_string(),
             executor_status().name().to_string(),
+            executor_request().name().to_string(),
             episode_event().name().to_string(),
             sim_arm_state().name().to_string(),
             sim_arm_command().name().to_string(),
