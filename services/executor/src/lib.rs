@@ -1,13 +1,19 @@
 //! The executor (action scheduler, DESIGN section 2): owns what the robot is told. On a 15 Hz
 //! grid it plays policy chunks (made absolute with each chunk's own base pose, stale actions
-//! dropped, overlaps blended), forwards teleop commands, or holds; it asks the policy for the
-//! next chunk after the 10th action and takes chunks only from the live policy instance.
+//! dropped, overlaps blended), forwards teleop commands, or holds (on targets set by hand, if
+//! any); it asks the policy for the next chunk after the 10th action and takes chunks only from
+//! the live policy instance. It is the one writer of `arm/target` and `hand/target`: commands by
+//! hand come to it as requests (`executor/request`).
 //!
 //! - [`schedule`]: the pure scheduler, driven by an injected clock;
 //! - [`Executor`]: its ports on iceoryx2, one [`Executor::step`] per tick;
+//! - [`mode_memory`]: the requested mode, kept across a restart of the executor;
 //! - [`run_loop`]: the absolute-deadline loop of the `executor` binary.
 
+pub mod mode_memory;
 pub mod schedule;
+
+pub use mode_memory::ModeMemory;
 
 pub use schedule::{
     Blend, ChunkOutcome, ChunkRejection, ConfigError, Counters, MAX_CHUNKS, Scheduler,
@@ -16,12 +22,12 @@ pub use schedule::{
 
 use station_ipc::{Ipc, IpcError, Publisher, Subscriber, shutdown};
 use station_msgs::{
-    ActionChunk, ArmState, ArmTarget, ExecutorControl, ExecutorStatus, HandState, HandTarget,
-    PolicyRequest, TeleopCommand, monotonic_ns,
+    ActionChunk, ArmState, ArmTarget, ExecutorControl, ExecutorRequest, ExecutorStatus, HandState,
+    HandTarget, PolicyRequest, RequestOutcome, TeleopCommand, Topic, monotonic_ns,
 };
 use station_rt::{PeriodicTimer, Tick};
 use station_service::Health;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ExecutorError {
@@ -29,6 +35,41 @@ pub enum ExecutorError {
     Ipc(#[from] IpcError),
     #[error("executor: {0}")]
     Config(#[from] ConfigError),
+    #[error(
+        "executor: cannot become the one writer of {topic} within {} ms (is another process \
+         publishing it?): {source}",
+        WRITER_OPEN_TIMEOUT.as_millis()
+    )]
+    Writer { topic: String, source: IpcError },
+}
+
+/// How long a (re)started executor tries to open a single-writer topic while a dead
+/// predecessor's port is being cleaned.
+const WRITER_OPEN_TIMEOUT: Duration = Duration::from_secs(3);
+
+/// Opens the publisher of a topic that admits one writer (`max_publishers: 1`). A killed
+/// predecessor's port stays until its node is cleaned (the orchestrator does it before a
+/// restart; this does it too, for dead nodes only), so a failed open is retried briefly.
+fn open_single_writer<T>(ipc: &Ipc, topic: &Topic<T>) -> Result<Publisher<T>, ExecutorError>
+where
+    T: core::fmt::Debug + station_ipc::iceoryx2::prelude::ZeroCopySend + Copy + 'static,
+{
+    let deadline = Instant::now() + WRITER_OPEN_TIMEOUT;
+    loop {
+        match ipc.publisher(topic) {
+            Ok(p) => return Ok(p),
+            Err(source) if Instant::now() >= deadline => {
+                return Err(ExecutorError::Writer {
+                    topic: topic.name().to_string(),
+                    source,
+                });
+            }
+            Err(_) => {
+                let _ = station_ipc::resources::remove_dead_nodes(ipc.config(), None);
+                std::thread::sleep(Duration::from_millis(50));
+            }
+        }
+    }
 }
 
 /// Control messages read per tick; more in one period would be a runaway publisher.
@@ -42,11 +83,13 @@ pub struct Executor {
     arm_state: Subscriber<ArmState>,
     hand_state: Subscriber<HandState>,
     teleop: Subscriber<TeleopCommand>,
+    requests: Subscriber<ExecutorRequest>,
     arm_target: Publisher<ArmTarget>,
     hand_target: Publisher<HandTarget>,
     request: Publisher<PolicyRequest>,
     status: Publisher<ExecutorStatus>,
     last_output: Option<TickOutput>,
+    memory: Option<ModeMemory>,
 }
 
 impl Executor {
@@ -59,12 +102,24 @@ impl Executor {
             arm_state: ipc.subscriber(&station_msgs::arm_state())?,
             hand_state: ipc.subscriber(&station_msgs::hand_state())?,
             teleop: ipc.subscriber(&station_msgs::teleop_command())?,
-            arm_target: ipc.publisher(&station_msgs::arm_target())?,
-            hand_target: ipc.publisher(&station_msgs::hand_target())?,
+            requests: ipc.subscriber(&station_msgs::executor_request())?,
+            arm_target: open_single_writer(ipc, &station_msgs::arm_target())?,
+            hand_target: open_single_writer(ipc, &station_msgs::hand_target())?,
             request: ipc.publisher(&station_msgs::policy_request())?,
             status: ipc.publisher(&station_msgs::executor_status())?,
             last_output: None,
+            memory: None,
         })
+    }
+
+    /// Keeps the requested mode in `memory` from now on, written whenever it changes.
+    pub fn remember_mode(&mut self, memory: ModeMemory) {
+        self.memory = Some(memory);
+    }
+
+    /// Gives the mode memory back (to remove its file on a clean stop).
+    pub fn take_mode_memory(&mut self) -> Option<ModeMemory> {
+        self.memory.take()
     }
 
     pub fn scheduler(&self) -> &Scheduler {
@@ -153,6 +208,30 @@ impl Executor {
         }
         while let Some(c) = self.teleop.receive()? {
             self.scheduler.on_teleop(&c);
+        }
+        while let Some(r) = self.requests.receive()? {
+            match self.scheduler.on_request(&r) {
+                Some(RequestOutcome::Taken) | None => {}
+                Some(refused) => health.error_fmt(format_args!(
+                    "request {:#x} (kind {}, mode {}) {}",
+                    r.request_id,
+                    r.kind,
+                    r.mode,
+                    refused.label()
+                )),
+            }
+        }
+        // Off the hot path: only a tick whose mode changed writes.
+        let mode = self.scheduler.mode();
+        if let Some(memory) = &mut self.memory
+            && memory.changed(mode)
+            && let Err(e) = memory.save(mode)
+        {
+            health.error_fmt(format_args!(
+                "cannot keep mode {} in {}: {e}",
+                mode.label(),
+                memory.path().display()
+            ));
         }
         self.take_chunks(tick_ns, health)?;
         let out = self.scheduler.tick(tick_ns);

@@ -2,7 +2,7 @@
 //! `[service.executor]` table (start mode, request point, blend, grid rate, timeouts).
 
 use anyhow::Context;
-use executor::{Blend, Executor, SchedulerConfig, period_ns_of, run_loop};
+use executor::{Blend, Executor, ModeMemory, SchedulerConfig, period_ns_of, run_loop};
 use station_config::{BlendKind, ExecutorSpec, ExecutorStartMode};
 use station_msgs::{ExecutorMode, ServiceState};
 use std::process::ExitCode;
@@ -47,18 +47,38 @@ fn run() -> anyhow::Result<()> {
     let mut ctx = station_service::start()?;
     // Every executor service has its table (defaults filled in by the station file).
     let spec = ctx.spec.executor.clone().unwrap_or_default();
-    let config = scheduler_config(&spec).with_context(|| {
+    let mut config = scheduler_config(&spec).with_context(|| {
         format!(
             "{}: service {}: [service.executor]",
             ctx.station.path.display(),
             ctx.spec.name
         )
     })?;
+    // A mode requested before this process was restarted (kill -9, a crash) wins over the
+    // station file's.
+    let (memory, remembered) = ModeMemory::open(ModeMemory::path_for(
+        &ctx.station.ipc_root,
+        &ctx.station.ipc_prefix,
+        &ctx.process_name,
+    ));
+    if let Some(mode) = remembered {
+        println!(
+            "executor: back in {} mode, as requested before the restart ({})",
+            mode.label(),
+            memory.path().display()
+        );
+        config.mode = mode;
+    }
     let mut executor = Executor::new(&ctx.ipc, config)?;
+    executor.remember_mode(memory);
     ctx.health.ready();
     let result = run_loop(&mut executor, &mut ctx.health, None);
     ctx.health.set_state(ServiceState::Stopping);
     result?;
+    // A clean stop ends the station's run: the next executor starts in the station file's mode.
+    if let Some(memory) = executor.take_mode_memory() {
+        memory.remove();
+    }
     Ok(())
 }
 

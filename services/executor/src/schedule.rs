@@ -5,14 +5,22 @@
 //! absolute with the chunk's own base pose; actions whose time has passed when the chunk arrives
 //! are dropped. A new chunk is blended with the chunks still playing over their overlap
 //! (positions linearly, rotations by slerp, hand angles linearly). When nothing has an action for
-//! the tick, the executor holds the last target and counts the tick as starved.
+//! the tick, the executor holds the last target and counts the tick as starved; before the first
+//! chunk of a stint of policy mode it holds without counting (`waiting_first_chunk`).
+//!
+//! Targets set by hand ([`Scheduler::on_request`]) are a source of their own: the executor goes
+//! to hold mode and holds the manual arm pose and hand angles until the mode changes.
 
 use action_repr::{ReprError, decode_action_row, isometry_from_pose, pose_from_isometry};
 use nalgebra::Isometry3;
 use station_msgs::{
-    ActionChunk, ArmState, ArmTarget, CHUNK_ACTIONS, ExecutorControl, ExecutorMode, ExecutorStatus,
-    HAND_ACTUATED, HandState, HandTarget, PolicyRequest, TeleopCommand,
+    ActionChunk, ArmState, ArmTarget, CHUNK_ACTIONS, ExecutorControl, ExecutorMode,
+    ExecutorRequest, ExecutorStatus, HAND_ACTUATED, HandState, HandTarget, PolicyRequest,
+    RequestKind, RequestOutcome, TeleopCommand,
 };
+
+/// Where a tick's target came from (its code is `ExecutorStatus::source`).
+pub use station_msgs::ExecutorSource as Source;
 
 /// Chunks kept for blending: the newest and the ones it (and its predecessors) still blend with.
 pub const MAX_CHUNKS: usize = 4;
@@ -139,15 +147,6 @@ pub enum ChunkOutcome {
     Rejected(ChunkRejection),
 }
 
-/// Where a tick's target came from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Source {
-    Chunk,
-    Teleop,
-    /// The last target (or the observed pose before any), at zero velocity.
-    Hold,
-}
-
 /// Everything a tick publishes.
 #[derive(Debug, Clone, Copy)]
 pub struct TickOutput {
@@ -170,7 +169,14 @@ pub struct Counters {
     /// Control messages with an unknown mode code.
     pub controls_rejected: u64,
     pub teleop_rejected: u64,
+    /// Requests refused (unknown code, bad target).
+    pub requests_refused: u64,
+    /// Requests seen again (a client resending one not yet answered): ignored.
+    pub requests_repeated: u64,
 }
+
+/// Request ids remembered so that a resent request is handled once.
+const RECENT_REQUESTS: usize = 8;
 
 /// A chunk made absolute: one target per action.
 #[derive(Clone)]
@@ -241,6 +247,13 @@ pub struct Scheduler {
     observed_arm: Option<Isometry3<f64>>,
     observed_hand: Option<[f64; HAND_ACTUATED]>,
     teleop: Option<TeleopCommand>,
+    /// Targets set by hand, held in hold mode until the mode changes.
+    manual_arm: Option<Isometry3<f64>>,
+    manual_hand: Option<[f64; HAND_ACTUATED]>,
+    recent_requests: [u64; RECENT_REQUESTS],
+    recent_next: usize,
+    /// A chunk was taken in this stint of policy mode (before it, holding is not starving).
+    chunk_in_stint: bool,
     /// Time of the last request sent in this stint of policy mode.
     last_request_ns: Option<u64>,
     chunk_since_request: bool,
@@ -266,6 +279,11 @@ impl Scheduler {
             observed_arm: None,
             observed_hand: None,
             teleop: None,
+            manual_arm: None,
+            manual_hand: None,
+            recent_requests: [0; RECENT_REQUESTS],
+            recent_next: 0,
+            chunk_in_stint: false,
             last_request_ns: None,
             chunk_since_request: false,
             starved: false,
@@ -297,9 +315,10 @@ impl Scheduler {
         &self.status
     }
 
-    /// Applies a control message. Mode and live instance are separate settings (the orchestrator
-    /// sends one, `station-cmd` the other, each with a keep-marker for the other): each takes the
-    /// value of the newest message by `stamp_ns` that sets it, whatever order they arrive in.
+    /// Applies a control message. Mode and live instance are separate settings (each with a
+    /// keep-marker for the other): each takes the value of the newest message by `stamp_ns` that
+    /// sets it, whatever order they arrive in. A mode request ([`Self::on_request`]) counts as a
+    /// message of its stamp.
     pub fn on_control(&mut self, control: &ExecutorControl) {
         if control.mode != ExecutorControl::KEEP_MODE && control.stamp_ns >= self.mode_stamp_ns {
             match ExecutorMode::from_code(control.mode) {
@@ -320,6 +339,55 @@ impl Scheduler {
         }
     }
 
+    /// Handles a request by hand; `None` when its id was handled already (a client resending it
+    /// until it sees the answer) or is 0. The answer goes out in the status of the next tick.
+    pub fn on_request(&mut self, request: &ExecutorRequest) -> Option<RequestOutcome> {
+        let id = request.request_id;
+        if id == 0 || self.recent_requests.contains(&id) {
+            self.counters.requests_repeated += 1;
+            return None;
+        }
+        self.recent_requests[self.recent_next] = id;
+        self.recent_next = (self.recent_next + 1) % RECENT_REQUESTS;
+        let outcome = match RequestKind::from_code(request.kind) {
+            Some(RequestKind::Mode) => match ExecutorMode::from_code(request.mode) {
+                Some(mode) => {
+                    self.mode_stamp_ns = self.mode_stamp_ns.max(request.stamp_ns);
+                    self.set_mode(mode);
+                    RequestOutcome::Taken
+                }
+                None => RequestOutcome::UnknownCode,
+            },
+            Some(RequestKind::ArmPose) => match isometry_from_pose(&request.ee_target_in_base) {
+                Ok(pose) => {
+                    self.hold_by_hand(request.stamp_ns);
+                    self.manual_arm = Some(pose);
+                    RequestOutcome::Taken
+                }
+                Err(_) => RequestOutcome::BadTarget,
+            },
+            Some(RequestKind::HandPose) if request.hand_rad.iter().all(|q| q.is_finite()) => {
+                self.hold_by_hand(request.stamp_ns);
+                self.manual_hand = Some(request.hand_rad);
+                RequestOutcome::Taken
+            }
+            Some(RequestKind::HandPose) => RequestOutcome::BadTarget,
+            None => RequestOutcome::UnknownCode,
+        };
+        if outcome != RequestOutcome::Taken {
+            self.counters.requests_refused += 1;
+        }
+        self.status.request_id = id;
+        self.status.request_outcome = outcome as u32;
+        Some(outcome)
+    }
+
+    /// A target set by hand: hold mode, from the stamp of the request on.
+    fn hold_by_hand(&mut self, stamp_ns: u64) {
+        self.mode_stamp_ns = self.mode_stamp_ns.max(stamp_ns);
+        self.set_mode(ExecutorMode::Hold);
+    }
+
     fn set_mode(&mut self, mode: ExecutorMode) {
         if mode == self.mode {
             return;
@@ -330,7 +398,11 @@ impl Scheduler {
             self.chunks.clear();
             self.last_request_ns = None;
             self.chunk_since_request = false;
+            self.chunk_in_stint = false;
         }
+        // Targets by hand are held in hold mode only; another mode's source takes over.
+        self.manual_arm = None;
+        self.manual_hand = None;
         self.mode = mode;
     }
 
@@ -419,6 +491,7 @@ impl Scheduler {
         }
         self.chunks.push(playing);
         self.chunk_since_request = true;
+        self.chunk_in_stint = true;
         self.status.actions_dropped += start_index as u64;
         ChunkOutcome::Taken {
             dropped: start_index,
@@ -459,7 +532,8 @@ impl Scheduler {
                         request = Some(self.request(t_ns));
                     }
                 } else {
-                    starved = true;
+                    // Before the first chunk of the stint the hold is expected, not starvation.
+                    starved = self.chunk_in_stint;
                 }
                 if request.is_none() && retry {
                     request = Some(self.request(t_ns));
@@ -479,14 +553,19 @@ impl Scheduler {
                 }
                 _ => starved = true,
             },
-            ExecutorMode::Hold => {}
+            ExecutorMode::Hold => {
+                if self.manual_arm.is_some() || self.manual_hand.is_some() {
+                    source = Source::Manual;
+                }
+            }
         }
         let (arm, hand) = match target {
             Some((arm, hand)) => (Some(arm), Some(hand)),
-            // Hold: the last target, or what the robot is doing before any.
+            // Hold: a target set by hand, else the last target, or what the robot is doing
+            // before any.
             None => (
-                self.last_arm.or(self.observed_arm),
-                self.last_hand.or(self.observed_hand),
+                self.manual_arm.or(self.last_arm).or(self.observed_arm),
+                self.manual_hand.or(self.last_hand).or(self.observed_hand),
             ),
         };
         let starvation_began = starved && !self.starved;
@@ -576,6 +655,8 @@ impl Scheduler {
         s.mode = self.mode as u32;
         s.starved = starved as u32;
         s.live_policy_instance = self.live_instance;
+        s.source = source as u32;
+        s.waiting_first_chunk = (self.mode == ExecutorMode::Policy && !self.chunk_in_stint) as u32;
         (
             s.playing_policy_instance,
             s.playing_chunk_seq,

@@ -4,8 +4,8 @@ use action_repr::{encode_action_row, isometry_from_pose, pose_from_isometry};
 use executor::{Blend, ChunkOutcome, Scheduler, SchedulerConfig, Source};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use station_msgs::{
-    ActionChunk, ArmState, CHUNK_ACTIONS, ExecutorControl, ExecutorMode, HandState, Pose,
-    TeleopCommand,
+    ActionChunk, ArmState, CHUNK_ACTIONS, ExecutorControl, ExecutorMode, ExecutorRequest,
+    HandState, Pose, RequestKind, RequestOutcome, TeleopCommand,
 };
 
 const P: u64 = 66_666_667;
@@ -255,8 +255,8 @@ fn starving_holds_the_last_target() {
         began += out.starvation_began as u32;
     }
     assert_eq!(began, 1, "starvation is reported once when it begins");
-    // The first tick, before any chunk, starved too.
-    assert_eq!(s.status().starved_ticks, 1 + 11);
+    // The first tick, before any chunk, waited for it: not starved.
+    assert_eq!(s.status().starved_ticks, 11);
     assert_eq!(s.status().actions_played, 48);
 }
 
@@ -269,7 +269,43 @@ fn a_lost_request_is_sent_again_after_the_starvation_time() {
         .filter(|&k| s.tick(at(k)).request.is_some())
         .collect();
     assert_eq!(requests, vec![0, 10, 20]);
-    assert!(s.status().starved == 1 && s.status().starved_ticks == 25);
+    // No chunk has come yet: the executor waits for the first, it does not starve.
+    let st = s.status();
+    assert_eq!(
+        (st.starved, st.starved_ticks, st.waiting_first_chunk),
+        (0, 0, 1)
+    );
+}
+
+#[test]
+fn policy_mode_waits_quietly_for_its_first_chunk_and_starves_after() {
+    let mut s = Scheduler::new(config(Blend::None)).unwrap();
+    for k in 0..5 {
+        let out = s.tick(at(k));
+        assert_eq!((out.source, out.status.starved), (Source::Hold, 0));
+        assert!(!out.starvation_began);
+        assert_eq!(out.status.waiting_first_chunk, 1);
+    }
+    s.on_chunk(&constant(1, 1, at(5), at_x(0.3), 0.0), at(5));
+    let out = s.tick(at(5));
+    assert_eq!(
+        (out.source, out.status.waiting_first_chunk),
+        (Source::Chunk, 0)
+    );
+    // The chunk runs out: that is starvation.
+    let out = s.tick(at(5 + 48));
+    assert_eq!((out.source, out.status.starved), (Source::Hold, 1));
+    assert!(out.starvation_began);
+    // A new stint of policy mode waits for its first chunk again.
+    for (k, mode) in [(60, ExecutorMode::Hold), (61, ExecutorMode::Policy)] {
+        s.on_control(&ExecutorControl {
+            stamp_ns: at(k),
+            mode: mode as u32,
+            ..Default::default()
+        });
+    }
+    let out = s.tick(at(61));
+    assert_eq!((out.status.starved, out.status.waiting_first_chunk), (0, 1));
 }
 
 #[test]
@@ -462,6 +498,158 @@ fn teleop_is_forwarded_and_a_stale_command_holds() {
     assert_eq!(s.tick(at(6)).source, Source::Hold);
 }
 
+fn arm_request(id: u64, position_m: [f64; 3]) -> ExecutorRequest {
+    ExecutorRequest {
+        request_id: id,
+        stamp_ns: at(0),
+        kind: RequestKind::ArmPose as u32,
+        ee_target_in_base: Pose {
+            position_m,
+            orientation_xyzw: [1.0, 0.0, 0.0, 0.0],
+        },
+        ..Default::default()
+    }
+}
+
+#[test]
+fn a_target_set_by_hand_is_held_in_hold_mode() {
+    let mut cfg = config(Blend::None);
+    cfg.mode = ExecutorMode::Hold;
+    let mut s = Scheduler::new(cfg).unwrap();
+    let observed = Pose {
+        position_m: [0.3, 0.0, 0.5],
+        orientation_xyzw: [0.0, 0.0, 0.0, 1.0],
+    };
+    s.on_arm_state(&ArmState {
+        ee_in_base: observed,
+        ..Default::default()
+    });
+    s.on_hand_state(&HandState {
+        actuated_rad: [0.2; 16],
+        ..Default::default()
+    });
+    let out = s.tick(at(0));
+    assert_eq!(out.source, Source::Hold);
+    assert_eq!(out.arm.unwrap().ee_target_in_base, observed);
+
+    let request = arm_request(7, [0.45, 0.1, 0.3]);
+    assert_eq!(s.on_request(&request), Some(RequestOutcome::Taken));
+    for k in 1..=3 {
+        let out = s.tick(at(k));
+        assert_eq!((out.source, out.status.starved), (Source::Manual, 0));
+        assert_eq!(out.status.source, Source::Manual as u32);
+        assert_eq!(
+            out.arm.unwrap().ee_target_in_base,
+            request.ee_target_in_base
+        );
+        // The hand holds what it did.
+        assert_eq!(out.hand.unwrap().actuated_rad, [0.2; 16]);
+        assert_eq!((out.status.request_id, out.status.request_outcome), (7, 1));
+        assert!(out.request.is_none(), "hold asks the policy for nothing");
+    }
+    // The same request again (a client resending it) is not handled twice.
+    assert_eq!(s.on_request(&request), None);
+    // The hand by hand too: both are held.
+    let hand = ExecutorRequest {
+        request_id: 8,
+        kind: RequestKind::HandPose as u32,
+        hand_rad: [0.9; 16],
+        ..Default::default()
+    };
+    assert_eq!(s.on_request(&hand), Some(RequestOutcome::Taken));
+    let out = s.tick(at(4));
+    assert_eq!(out.hand.unwrap().actuated_rad, [0.9; 16]);
+    assert_eq!(
+        out.arm.unwrap().ee_target_in_base,
+        request.ee_target_in_base
+    );
+    assert_eq!(out.status.request_id, 8);
+}
+
+#[test]
+fn a_target_by_hand_takes_the_executor_out_of_policy_or_teleop_into_hold() {
+    let mut s = started(Blend::None);
+    s.on_chunk(&constant(1, 1, at(1), at_x(0.3), 0.0), at(1));
+    assert_eq!(s.tick(at(1)).source, Source::Chunk);
+    assert_eq!(
+        s.on_request(&arm_request(1, [0.5, 0.0, 0.4])),
+        Some(RequestOutcome::Taken)
+    );
+    assert_eq!(s.mode(), ExecutorMode::Hold);
+    let out = s.tick(at(2));
+    assert_eq!(out.source, Source::Manual);
+    assert_eq!(
+        out.arm.unwrap().ee_target_in_base.position_m,
+        [0.5, 0.0, 0.4]
+    );
+    // Another mode by request: the manual target is let go.
+    let teleop = ExecutorRequest {
+        request_id: 2,
+        stamp_ns: at(3),
+        kind: RequestKind::Mode as u32,
+        mode: ExecutorMode::Teleop as u32,
+        ..Default::default()
+    };
+    assert_eq!(s.on_request(&teleop), Some(RequestOutcome::Taken));
+    assert_eq!(s.mode(), ExecutorMode::Teleop);
+    let out = s.tick(at(3));
+    assert_eq!(out.source, Source::Hold, "no teleop command yet");
+    // Back to hold: the last target is held, not the old manual one.
+    let hold = ExecutorRequest {
+        request_id: 3,
+        mode: ExecutorMode::Hold as u32,
+        ..teleop
+    };
+    s.on_request(&hold);
+    assert_eq!(s.tick(at(4)).source, Source::Hold);
+    // A mode control older than the requests does not undo them.
+    s.on_control(&ExecutorControl {
+        stamp_ns: at(1),
+        mode: ExecutorMode::Policy as u32,
+        ..Default::default()
+    });
+    assert_eq!(s.mode(), ExecutorMode::Hold);
+}
+
+#[test]
+fn bad_requests_are_refused_and_change_nothing() {
+    let mut cfg = config(Blend::None);
+    cfg.mode = ExecutorMode::Teleop;
+    let mut s = Scheduler::new(cfg).unwrap();
+    let mut bad_pose = arm_request(1, [f64::NAN, 0.0, 0.3]);
+    assert_eq!(s.on_request(&bad_pose), Some(RequestOutcome::BadTarget));
+    bad_pose.request_id = 2;
+    bad_pose.ee_target_in_base.position_m = [0.4, 0.0, 0.3];
+    bad_pose.ee_target_in_base.orientation_xyzw = [0.0; 4];
+    assert_eq!(s.on_request(&bad_pose), Some(RequestOutcome::BadTarget));
+    let mut hand = ExecutorRequest {
+        request_id: 3,
+        kind: RequestKind::HandPose as u32,
+        ..Default::default()
+    };
+    hand.hand_rad[5] = f64::INFINITY;
+    assert_eq!(s.on_request(&hand), Some(RequestOutcome::BadTarget));
+    let unknown = ExecutorRequest {
+        request_id: 4,
+        kind: 99,
+        ..Default::default()
+    };
+    assert_eq!(s.on_request(&unknown), Some(RequestOutcome::UnknownCode));
+    let bad_mode = ExecutorRequest {
+        request_id: 5,
+        kind: RequestKind::Mode as u32,
+        mode: 42,
+        ..Default::default()
+    };
+    assert_eq!(s.on_request(&bad_mode), Some(RequestOutcome::UnknownCode));
+    assert_eq!(s.mode(), ExecutorMode::Teleop);
+    assert_eq!(s.counters().requests_refused, 5);
+    let out = s.tick(at(0));
+    assert_eq!((out.status.request_id, out.status.request_outcome), (5, 2));
+    // Id 0 is no request.
+    assert_eq!(s.on_request(&arm_request(0, [0.4, 0.0, 0.3])), None);
+}
+
 #[test]
 fn a_chunk_with_a_bad_row_is_refused_whole() {
     let mut s = started(Blend::None);
@@ -469,7 +657,11 @@ fn a_chunk_with_a_bad_row_is_refused_whole() {
     c.actions[20][4] = f32::NAN;
     assert!(matches!(s.on_chunk(&c, at(1)), ChunkOutcome::Rejected(_)));
     let out = s.tick(at(1));
-    assert_eq!((out.source, out.status.starved), (Source::Hold, 1));
+    // Still waiting for a first chunk it can play.
+    assert_eq!(
+        (out.source, out.status.starved, out.status.waiting_first_chunk),
+        (Source::Hold, 0, 1)
+    );
     let mut c = constant(1, 2, at(1), at_x(0.3), 0.0);
     c.action_period_ns = 0;
     assert!(matches!(s.on_chunk(&c, at(2)), ChunkOutcome::Rejected(_)));
