@@ -1,24 +1,23 @@
 //! `station-cmd`: command the running station's arm and hand by hand, and watch the arm.
 //!
-//! It opens an iceoryx2 node of its own with the station's settings, publishes targets as the
-//! executor would (15 Hz, stamped CLOCK_MONOTONIC) and reads `arm/state`; on exit it removes its
-//! own node (and the station's last file only when no station runs), nothing else.
+//! It opens an iceoryx2 node of its own with the station's settings. Targets and modes are
+//! requests to the executor (`executor/request`), the one writer of the robot's targets: the
+//! executor holds a target set by hand (in hold mode) and answers in `executor/status`; this
+//! tool then reads `arm/state` (or `hand/state`) to show the robot getting there. On exit it
+//! removes its own node (and the station's last file only when no station runs), nothing else.
 
 use anyhow::{Context, bail};
 use clap::{Parser, Subcommand};
 use control_bench::{format_pose, load_station, rpy_to_quat, wait_latest, with_node};
 use station_ipc::{Ipc, shutdown};
 use station_msgs::{
-    ArmState, ArmTarget, ControlMode, ExecutorControl, ExecutorMode, HAND_ACTUATED, HandTarget,
-    Pose, monotonic_ns,
+    ArmState, ControlMode, ExecutorMode, ExecutorRequest, ExecutorStatus, HAND_ACTUATED, Pose,
+    RequestKind, RequestOutcome, monotonic_ns,
 };
 use station_rt::PeriodicTimer;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
-
-/// The rate targets are sent at (the policy / teleop rate the arm interpolates from).
-const TARGET_RATE_HZ: f64 = 15.0;
 /// The arm controller's workspace box (arm-control `WorkspaceBox::default`): targets outside are
 /// clamped to it by the controller.
 const WORKSPACE_MIN: [f64; 3] = [0.2, -0.5, 0.05];
@@ -39,7 +38,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Move the end effector to X Y Z (metres, base frame); orientation as now unless --rpy.
+    /// Move the end effector to X Y Z (metres, base frame); orientation as now unless --rpy. The
+    /// executor goes to hold mode and holds the target.
     #[command(allow_negative_numbers = true)]
     ArmPose {
         x: f64,
@@ -48,7 +48,7 @@ enum Command {
         /// Roll pitch yaw in radians (extrinsic x, y, z).
         #[arg(long, num_args = 3, value_names = ["R", "P", "Y"], allow_negative_numbers = true)]
         rpy: Option<Vec<f64>>,
-        /// How long to keep sending the target (the arm holds it afterwards).
+        /// How long to watch the arm get there (the executor holds the target afterwards).
         #[arg(long, default_value_t = 3.0)]
         seconds: f64,
     },
@@ -71,7 +71,7 @@ enum Command {
         seconds: f64,
     },
     /// Tell the executor what to play: `teleop`, `policy` or `hold` (the live policy instance is
-    /// left as it is).
+    /// left as it is). The executor keeps the mode across its own restart.
     Mode {
         #[arg(value_parser = ["teleop", "policy", "hold"])]
         mode: String,
@@ -172,7 +172,6 @@ fn drive_arm(ipc: &Ipc, now: &ArmState, target: Pose, seconds: f64) -> anyhow::R
             );
         }
     }
-    let publisher = ipc.publisher(&station_msgs::arm_target())?;
     let states = ipc.subscriber(&station_msgs::arm_state())?;
     println!(
         "from    {}  ({})",
@@ -180,36 +179,29 @@ fn drive_arm(ipc: &Ipc, now: &ArmState, target: Pose, seconds: f64) -> anyhow::R
         mode_name(now.mode)
     );
     println!("target  {}", format_pose(&target));
-    let mut msg = ArmTarget {
-        ee_target_in_base: target,
-        ..Default::default()
-    };
-    let mut timer = PeriodicTimer::new(Duration::from_secs_f64(1.0 / TARGET_RATE_HZ));
+    send_request(
+        ipc,
+        ExecutorRequest {
+            kind: RequestKind::ArmPose as u32,
+            ee_target_in_base: target,
+            ..Default::default()
+        },
+    )?;
     let start = Instant::now();
-    let mut last_print = Instant::now();
+    let mut timer = PeriodicTimer::new(Duration::from_millis(500));
     let mut latest = *now;
     while start.elapsed().as_secs_f64() < seconds.max(0.0) && !shutdown::requested() {
-        msg.seq += 1;
-        msg.stamp_ns = monotonic_ns();
-        if let Err(e) = publisher.send(&msg) {
-            eprintln!("station-cmd: target not sent: {e}");
-        }
+        timer.wait();
         if let Some(s) = states.latest()? {
             latest = *s;
         }
-        if last_print.elapsed() >= Duration::from_millis(500) {
-            last_print = Instant::now();
-            println!(
-                "{:5.1} s  {}  ({})",
-                start.elapsed().as_secs_f64(),
-                format_pose(&latest.ee_in_base),
-                mode_name(latest.mode)
-            );
-        }
-        timer.wait();
+        println!(
+            "{:5.1} s  {}  ({})",
+            start.elapsed().as_secs_f64(),
+            format_pose(&latest.ee_in_base),
+            mode_name(latest.mode)
+        );
     }
-    // Give the interpolation (one 15 Hz period behind) and the impedance law a moment to settle.
-    std::thread::sleep(Duration::from_millis(300));
     if let Some(s) = states.latest()? {
         latest = *s;
     }
@@ -222,11 +214,10 @@ fn drive_arm(ipc: &Ipc, now: &ArmState, target: Pose, seconds: f64) -> anyhow::R
         .sum::<f64>()
         .sqrt();
     println!(
-        "now     {}  ({}), {:.1} mm from the target; sent {} targets, the arm holds the last",
+        "now     {}  ({}), {:.1} mm from the target; the executor holds it",
         format_pose(&latest.ee_in_base),
         mode_name(latest.mode),
         e * 1000.0,
-        msg.seq
     );
     Ok(())
 }
@@ -263,29 +254,23 @@ fn hand_pose(words: &[String]) -> anyhow::Result<[f64; HAND_ACTUATED]> {
 }
 
 fn drive_hand(ipc: &Ipc, actuated: [f64; HAND_ACTUATED], seconds: f64) -> anyhow::Result<()> {
-    let publisher = ipc.publisher(&station_msgs::hand_target())?;
     let states = ipc.subscriber(&station_msgs::hand_state())?;
     if wait_latest(&states, Duration::from_millis(500))?.is_none() {
-        eprintln!(
-            "station-cmd: warning: no hand/state/v1 yet: is a hand controller running? Sending anyway."
-        );
+        eprintln!("station-cmd: warning: no hand/state/v1 yet: is a hand controller running?");
     }
     println!("hand target {actuated:.2?}");
-    let mut msg = HandTarget {
-        actuated_rad: actuated,
-        ..Default::default()
-    };
-    let mut timer = PeriodicTimer::new(Duration::from_secs_f64(1.0 / TARGET_RATE_HZ));
+    send_request(
+        ipc,
+        ExecutorRequest {
+            kind: RequestKind::HandPose as u32,
+            hand_rad: actuated,
+            ..Default::default()
+        },
+    )?;
     let start = Instant::now();
     while start.elapsed().as_secs_f64() < seconds.max(0.0) && !shutdown::requested() {
-        msg.seq += 1;
-        msg.stamp_ns = monotonic_ns();
-        if let Err(e) = publisher.send(&msg) {
-            eprintln!("station-cmd: target not sent: {e}");
-        }
-        timer.wait();
+        std::thread::sleep(Duration::from_millis(20));
     }
-    std::thread::sleep(Duration::from_millis(300));
     match states.latest()? {
         Some(s) => {
             let worst = s
@@ -295,11 +280,11 @@ fn drive_hand(ipc: &Ipc, actuated: [f64; HAND_ACTUATED], seconds: f64) -> anyhow
                 .map(|(a, b)| (a - b).abs())
                 .fold(0.0, f64::max);
             println!(
-                "hand now {:.2?}, worst joint {worst:.3} rad from the target; sent {} targets",
-                s.actuated_rad, msg.seq
+                "hand now {:.2?}, worst joint {worst:.3} rad from the target; the executor holds it",
+                s.actuated_rad
             );
         }
-        None => println!("sent {} targets; no hand/state/v1 seen", msg.seq),
+        None => println!("no hand/state/v1 seen"),
     }
     Ok(())
 }
@@ -340,8 +325,60 @@ fn watch(ipc: &Ipc, limit: Option<Duration>) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// How long `mode` waits for the executor's status to show the new mode.
-const MODE_CONFIRM: Duration = Duration::from_secs(2);
+/// How long a request waits for the executor's answer; it is sent again every
+/// [`REQUEST_RESEND`] meanwhile (the executor handles each request once).
+const REQUEST_CONFIRM: Duration = Duration::from_secs(2);
+const REQUEST_RESEND: Duration = Duration::from_millis(250);
+
+/// Sends `request` (id and stamp filled in here) to the executor until its status answers it;
+/// that status. A refusal is an error that says why.
+fn send_request(ipc: &Ipc, mut request: ExecutorRequest) -> anyhow::Result<ExecutorStatus> {
+    let publisher = ipc.publisher(&station_msgs::executor_request())?;
+    let statuses = ipc.subscriber(&station_msgs::executor_status())?;
+    let before = statuses.latest()?.map(|s| *s);
+    request.stamp_ns = monotonic_ns();
+    // The pid tells this client's requests from another's; the clock, this one's from each other.
+    request.request_id = (u64::from(std::process::id()) << 32) | (request.stamp_ns & 0xffff_ffff);
+    request.request_id = request.request_id.max(1);
+    let start = Instant::now();
+    let mut next_send = start;
+    while start.elapsed() < REQUEST_CONFIRM && !shutdown::requested() {
+        if Instant::now() >= next_send {
+            request.seq += 1;
+            if let Err(e) = publisher.send(&request) {
+                eprintln!("station-cmd: request not sent: {e}");
+            }
+            next_send += REQUEST_RESEND;
+        }
+        while let Some(s) = statuses.receive()? {
+            if s.request_id != request.request_id {
+                continue;
+            }
+            let outcome = RequestOutcome::from_code(s.request_outcome);
+            if outcome != Some(RequestOutcome::Taken) {
+                bail!(
+                    "the executor refused the request: {}",
+                    outcome.map_or("unknown outcome", |o| o.label())
+                );
+            }
+            let mode =
+                |s: &ExecutorStatus| ExecutorMode::from_code(s.mode).map_or("?", |m| m.label());
+            match before {
+                Some(b) if b.mode != s.mode => {
+                    println!("executor: {} mode -> {} mode", mode(&b), mode(&s))
+                }
+                _ => println!("executor: {} mode", mode(&s)),
+            }
+            return Ok(*s);
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    bail!(
+        "no executor/status/v2 answered the request within {} s: is an executor running \
+         (`orchestrator status`)?",
+        REQUEST_CONFIRM.as_secs()
+    )
+}
 
 fn set_mode(ipc: &Ipc, name: &str) -> anyhow::Result<()> {
     let mode = match name {
@@ -350,40 +387,19 @@ fn set_mode(ipc: &Ipc, name: &str) -> anyhow::Result<()> {
         "hold" => ExecutorMode::Hold,
         other => bail!("mode {other:?}: expected teleop, policy or hold"),
     };
-    let publisher = ipc.publisher(&station_msgs::executor_control())?;
-    let statuses = ipc.subscriber(&station_msgs::executor_status())?;
-    let msg = ExecutorControl {
-        seq: 1,
-        stamp_ns: monotonic_ns(),
-        mode: mode as u32,
-        _pad: 0,
-        live_policy_instance: ExecutorControl::KEEP_INSTANCE,
-    };
-    publisher
-        .send(&msg)
-        .map_err(|e| anyhow::anyhow!("executor control not sent: {e}"))?;
-    // The message stays in the topic's history only while this publisher lives (the orchestrator
-    // keeps the mode and re-sends it, so a restarted executor gets it too): wait until the
-    // executor shows it took the mode (or give up and say so).
-    let start = Instant::now();
-    while start.elapsed() < MODE_CONFIRM && !shutdown::requested() {
-        if let Some(s) = statuses.latest()?
-            && s.stamp_ns >= msg.stamp_ns
-            && s.mode == mode as u32
-        {
-            println!(
-                "executor in {} mode (live policy instance {}, starved {})",
-                mode.label(),
-                s.live_policy_instance,
-                s.starved
-            );
-            return Ok(());
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    bail!(
-        "sent mode {}, but no executor/status/v1 showed it within {} s: is an executor running?",
+    let s = send_request(
+        ipc,
+        ExecutorRequest {
+            kind: RequestKind::Mode as u32,
+            mode: mode as u32,
+            ..Default::default()
+        },
+    )?;
+    println!(
+        "executor in {} mode (live policy instance {}, starved {}); it keeps it across a restart",
         mode.label(),
-        MODE_CONFIRM.as_secs()
-    )
+        s.live_policy_instance,
+        s.starved
+    );
+    Ok(())
 }
