@@ -3,8 +3,11 @@
 //! processes leave in shared memory, stops everything in reverse order, and hot-swaps the policy
 //! (`swap`).
 
+mod cleanup;
 pub mod down;
 pub mod graph;
+mod process;
+mod report;
 pub mod status;
 pub mod supervisor;
 pub mod swap;

@@ -1,10 +1,12 @@
-//! `orchestrator swap <service> <checkpoint>` (DESIGN section 3): the client, and the parts of the
-//! swap that `up` runs which need no process: the shadow comparison of chunk pairs and the checks
-//! of a request.
+//! `orchestrator swap <service> <checkpoint>` (DESIGN section 3): the client, the parts of the
+//! swap that `up` runs which need no process (the shadow comparison of chunk pairs and the checks
+//! of a request), and in [`machine`] the state machine `up` runs.
 //!
 //! The client publishes one [`SwapRequest`] on `orchestrator/swap/request` and prints the
 //! [`SwapProgress`] lines `up` answers under its request id until the last one says whether the
 //! new instance is live.
+
+pub(crate) mod machine;
 
 use crate::{load_station, status::fetch_status, with_cli_node};
 use anyhow::{Context, bail};
