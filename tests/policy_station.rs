@@ -9,7 +9,7 @@
 //! - kill -9 of the policy: the executor holds, the orchestrator restarts the policy, chunks
 //!   flow again;
 //! - a mode set by hand (`station-cmd mode hold`) survives a kill -9 of the executor: the
-//!   orchestrator remembers it and re-sends it.
+//!   executor remembers it itself.
 
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
@@ -364,7 +364,7 @@ fn a_mode_set_by_hand_survives_an_executor_restart() {
     exec.wait(Duration::from_secs(10), "published as a new process", |s| {
         s.seq < before.seq
     });
-    // Controls are re-sent every 200 ms: within a second the new executor holds, and stays so.
+    // The new executor starts in the mode it kept, and stays so.
     std::thread::sleep(Duration::from_secs(1));
     for _ in 0..10 {
         let s = exec.now();
