@@ -18,21 +18,23 @@ const START: Duration = Duration::from_secs(60);
 
 /// Sim (lock-step), arm and hand controllers, and the executor in hold mode.
 fn manual_station() -> TestStation {
-    let station = TestStation::new(&[]);
+    let station = TestStation::with_station_fields(&[], "scene = \"bread\"\n");
     let mut text = std::fs::read_to_string(&station.file).unwrap();
     text += "\n[[service]]\nname = \"sim\"\nbinary = \"sim\"\n\
-             args = [\"--scene\", \"bread\", \"--seed\", \"3\", \"--lockstep\", \"--lockstep-timeout-ms\", \"100\"]\n\
-             critical = true\nrestart = { policy = \"never\", max_restarts = 0 }\n";
+             critical = true\nrestart = { policy = \"never\", max_restarts = 0 }\n\
+             [service.sim]\nseed = 3\nlockstep = true\nlockstep_timeout_ms = 100\n";
     for name in ["arm", "hand"] {
         text += &format!(
-            "\n[[service]]\nname = \"{name}\"\nbinary = \"{name}\"\nargs = [\"--backend\", \"sim\"]\n\
+            "\n[[service]]\nname = \"{name}\"\nbinary = \"{name}\"\n\
              depends_on = [\"sim\"]\n\
-             restart = {{ policy = \"always\", backoff_initial_ms = 20, backoff_max_ms = 500, max_restarts = 5 }}\n"
+             restart = {{ policy = \"always\", backoff_initial_ms = 20, backoff_max_ms = 500, max_restarts = 5 }}\n\
+             [service.{name}]\nbackend = \"sim\"\n"
         );
     }
-    text += "\n[[service]]\nname = \"executor\"\nbinary = \"executor\"\nargs = [\"--mode\", \"hold\"]\n\
+    text += "\n[[service]]\nname = \"executor\"\nbinary = \"executor\"\n\
              depends_on = [\"arm\", \"hand\"]\n\
-             restart = { policy = \"always\", backoff_initial_ms = 20, backoff_max_ms = 500, max_restarts = 5 }\n";
+             restart = { policy = \"always\", backoff_initial_ms = 20, backoff_max_ms = 500, max_restarts = 5 }\n\
+             [service.executor]\nstart_mode = \"hold\"\n";
     std::fs::write(&station.file, text).unwrap();
     station
 }

@@ -659,7 +659,11 @@ fn a_chunk_with_a_bad_row_is_refused_whole() {
     let out = s.tick(at(1));
     // Still waiting for a first chunk it can play.
     assert_eq!(
-        (out.source, out.status.starved, out.status.waiting_first_chunk),
+        (
+            out.source,
+            out.status.starved,
+            out.status.waiting_first_chunk
+        ),
         (Source::Hold, 0, 1)
     );
     let mut c = constant(1, 2, at(1), at_x(0.3), 0.0);
