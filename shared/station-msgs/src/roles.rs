@@ -78,6 +78,8 @@ pub enum TopicId {
     PolicyChunk,
     ExecutorControl,
     ExecutorStatus,
+    /// Mode changes and targets set by hand (`station-cmd`): any number of tool processes.
+    ExecutorRequest,
     EpisodeEvent,
     SimArmState,
     SimArmCommand,
@@ -101,6 +103,7 @@ impl TopicId {
             TopicId::PolicyChunk => names::POLICY_CHUNK,
             TopicId::ExecutorControl => names::EXECUTOR_CONTROL,
             TopicId::ExecutorStatus => names::EXECUTOR_STATUS,
+            TopicId::ExecutorRequest => names::EXECUTOR_REQUEST,
             TopicId::EpisodeEvent => names::EPISODE_EVENT,
             TopicId::SimArmState => names::SIM_ARM_STATE,
             TopicId::SimArmCommand => names::SIM_ARM_COMMAND,
@@ -118,7 +121,9 @@ impl TopicId {
             | TopicId::ExecutorControl
             | TopicId::SimArmCommand
             | TopicId::SimHandCommand => TopicKind::Command,
-            TopicId::PolicyRequest | TopicId::EpisodeEvent => TopicKind::Request,
+            TopicId::PolicyRequest | TopicId::ExecutorRequest | TopicId::EpisodeEvent => {
+                TopicKind::Request
+            }
             _ => TopicKind::State,
         }
     }
@@ -231,6 +236,8 @@ pub const EXECUTOR: Ports = Ports {
         opt(TopicId::ExecutorControl),
         opt(TopicId::PolicyChunk),
         opt(TopicId::TeleopCommand),
+        // From tools outside the station file (station-cmd), so never a publisher here.
+        opt(TopicId::ExecutorRequest),
     ],
 };
 

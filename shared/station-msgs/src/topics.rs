@@ -16,6 +16,7 @@ pub mod names {
     pub const POLICY_CHUNK: &str = "policy/chunk/v2";
     pub const EXECUTOR_CONTROL: &str = "executor/control/v1";
     pub const EXECUTOR_STATUS: &str = "executor/status/v2";
+    pub const EXECUTOR_REQUEST: &str = "executor/request/v1";
     pub const EPISODE_EVENT: &str = "episode/event/v1";
     pub const SIM_ARM_STATE: &str = "sim/arm/state/v1";
     pub const SIM_ARM_COMMAND: &str = "sim/arm/command/v1";
@@ -222,7 +223,7 @@ pub fn executor_status() -> Topic<ExecutorStatus> {
 /// for the executor running when it is sent; the client resends until it is answered).
 pub fn executor_request() -> Topic<ExecutorRequest> {
     Topic::new(
-        "executor/request/v1".into(),
+        names::EXECUTOR_REQUEST.into(),
         Qos {
             history: 0,
             buffer: 8,
