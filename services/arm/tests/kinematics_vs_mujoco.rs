@@ -1,5 +1,5 @@
 //! Our Panda forward kinematics and geometric Jacobian against MuJoCo's own, on the very model the
-//! sim steps (`services/sim/models/panda.xml`, site `flange` on link 7): random configurations
+//! sim steps (`shared/sim-scene/models/panda.xml`, site `flange` on link 7): random configurations
 //! within the joint limits, MuJoCo's `mj_kinematics` + `mj_comPos` + `mj_jacSite`.
 //!
 //! Frames: the sim's base is the world frame, so MuJoCo's `site_xpos`, `site_xmat`, `jacp` and

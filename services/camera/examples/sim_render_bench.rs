@@ -5,14 +5,14 @@
 
 use camera::FrameFormat;
 use camera::sim_source::SimRenderer;
-use sim::{Scene, World, WorldConfig};
+use sim_scene::{Scene, SceneInstance, WorldConfig};
 use station_msgs::{PixelFormat, SimWorldState, monotonic_ns};
 
 fn main() {
     let frames: usize = std::env::args()
         .nth(1)
         .map_or(100, |a| a.parse().expect("frames"));
-    let mut world = World::new(WorldConfig {
+    let mut world = SceneInstance::new(WorldConfig {
         scene: Scene::Bread,
         seed: 0,
     })
@@ -28,7 +28,7 @@ fn main() {
             for i in 0..frames {
                 // Move joint 1 a little each frame, as a running arm would.
                 world.data_mut().qpos_mut()[0] = 0.3 * (i as f64 * 0.05).sin();
-                world.world_state(&mut state);
+                world.world_state(0, &mut state);
                 let t0 = monotonic_ns();
                 r.render(&state, &mut out).unwrap();
                 times.push((monotonic_ns() - t0) as f64 / 1e6);

@@ -1,12 +1,12 @@
 //! Source `"sim"`: frames rendered from the simulated world, one process per camera as for real
 //! cameras. The physics process (`sim`) never renders; it publishes its kinematic state on
 //! `sim/world/state/v2` ([`SimWorldState`], 100 Hz). This source builds the same world as the sim
-//! through the same code path (`sim::World::new`, i.e. `sim::model::build`): the state's seed
-//! gives the task config (table and floor colours, lighting, distractor bodies) and the fixtures,
-//! so the model, its `qpos` layout and its colours are the sim's. A state with another seed (a new
-//! episode) rebuilds that world; the renderer notices the new model and remakes its scene and GPU
-//! context by itself (mujoco-rs `sync_data`). It keeps its own `MjData`, and on each
-//! frame poses it from the newest state (`qpos`, then `mj_kinematics` + `mj_camlight`) and renders
+//! through the same code path (`sim_scene::SceneInstance::new`, which the sim's world is built on,
+//! i.e. `sim_scene::model::build`): the state's seed gives the task config (table and floor
+//! colours, lighting, distractor bodies) and the fixtures, so the model, its `qpos` layout and its
+//! colours are the sim's. A state with another seed (a new episode) rebuilds that world; the
+//! renderer notices the new model and remakes its scene and GPU context by itself (mujoco-rs
+//! `sync_data`). It keeps its own `MjData`, and on each frame poses it from the newest state (`qpos`, then `mj_kinematics` + `mj_camlight`) and renders
 //! the model's camera named like the station's camera (`wrist_top`, `wrist_bottom`, `overhead`)
 //! with MuJoCo's offscreen renderer on EGL (Mesa llvmpipe on the CPU when there is no GPU). The
 //! renderer opens its EGL display on an EGL *device* (`EGL_EXT_platform_device`; Mesa's software
@@ -20,7 +20,7 @@
 use crate::{FrameFormat, FrameSource, SourceError};
 use mujoco_rs::prelude::*;
 use mujoco_rs::renderer::MjRenderer;
-use sim::{Scene, World, WorldConfig};
+use sim_scene::{Scene, SceneInstance, WorldConfig};
 use station_config::CameraSpec;
 use station_ipc::{Ipc, Subscriber};
 use station_msgs::{PixelFormat, SimWorldState, monotonic_ns, sim_world_state};
@@ -37,7 +37,7 @@ fn device_error(camera: &str, message: String) -> SourceError {
 pub struct SimRenderer {
     camera: String,
     format: FrameFormat,
-    world: World,
+    world: SceneInstance,
     renderer: MjRenderer,
 }
 
@@ -50,7 +50,7 @@ impl SimRenderer {
     /// pay for the shader compiles.
     pub fn new(camera: &str, scene: Scene, format: FrameFormat) -> Result<Self, SourceError> {
         let err = |m: String| device_error(camera, m);
-        let world = World::new(WorldConfig { scene, seed: 0 })
+        let world = SceneInstance::new(WorldConfig { scene, seed: 0 })
             .map_err(|e| err(format!("loading scene {:?}: {e}", scene.name())))?;
         let model = world.model();
         let cam_id = model
@@ -59,7 +59,7 @@ impl SimRenderer {
                 err(format!(
                     "scene {:?} has no MuJoCo camera named {camera:?} (it has {:?})",
                     scene.name(),
-                    sim::model::CAMERA_NAMES
+                    sim_scene::model::CAMERA_NAMES
                 ))
             })?;
         let global = &model.vis().global;
@@ -67,7 +67,7 @@ impl SimRenderer {
         if format.width > max_w || format.height > max_h {
             return Err(err(format!(
                 "{}x{} is larger than the model's offscreen buffer {max_w}x{max_h} \
-                 (services/sim/models/common.xml <global offwidth offheight>)",
+                 (shared/sim-scene/models/common.xml <global offwidth offheight>)",
                 format.width, format.height
             )));
         }
@@ -101,8 +101,8 @@ impl SimRenderer {
         self.world.config().scene
     }
 
-    /// The world this renderer poses (tests read body poses from it).
-    pub fn world(&self) -> &World {
+    /// The scene this renderer poses (tests read body poses from it).
+    pub fn world(&self) -> &SceneInstance {
         &self.world
     }
 
@@ -183,7 +183,7 @@ impl SimCameraSource {
         ipc: &Ipc,
         scene: station_config::Scene,
     ) -> Result<Self, SourceError> {
-        let renderer = SimRenderer::new(&spec.name, sim::scene_of(scene), format)?;
+        let renderer = SimRenderer::new(&spec.name, sim_scene::model::scene_of(scene), format)?;
         let states = ipc
             .subscriber(&sim_world_state())
             .map_err(|e| device_error(&spec.name, format!("{}: {e}", sim_world_state().name())))?;

@@ -3,27 +3,27 @@
 
 use camera::FrameFormat;
 use camera::sim_source::SimRenderer;
-use sim::{Scene, World, WorldConfig};
+use sim_scene::{Scene, SceneInstance, WorldConfig};
 use station_msgs::{PixelFormat, SimWorldState};
 
 const CAMERAS: [&str; 3] = ["wrist_top", "wrist_bottom", "overhead"];
 
 /// The world state the sim would publish for `scene` at `seed`, with arm joint `j` moved by `dq`.
 fn state(scene: Scene, seed: u64, moved: Option<(usize, f64)>) -> SimWorldState {
-    let mut world = World::new(WorldConfig { scene, seed }).unwrap();
+    let mut world = SceneInstance::new(WorldConfig { scene, seed }).unwrap();
     if let Some((j, dq)) = moved {
         let jid = world
             .model()
             .name_to_id(
                 mujoco_rs::prelude::MjtObjBase::mjOBJ_JOINT,
-                sim::model::ARM_JOINT_NAMES[j],
+                sim_scene::model::ARM_JOINT_NAMES[j],
             )
             .unwrap();
         let adr = world.model().jnt_qposadr()[jid] as usize;
         world.data_mut().qpos_mut()[adr] += dq;
     }
     let mut s = SimWorldState::default();
-    world.world_state(&mut s);
+    world.world_state(0, &mut s);
     s.stamp_ns = 1;
     s
 }
@@ -93,7 +93,14 @@ fn every_camera_renders_a_real_picture_and_the_wrist_moves_with_the_arm() {
 /// The first seed (of 200) whose task config has the table colour `name`.
 fn seed_with_table(name: &str) -> u64 {
     (0..200)
-        .find(|&s| sim::model::build(Scene::Bread, s).unwrap().1.table.name == name)
+        .find(|&s| {
+            sim_scene::model::build(Scene::Bread, s)
+                .unwrap()
+                .1
+                .table
+                .name
+                == name
+        })
         .unwrap_or_else(|| panic!("no {name} table among 200 seeds"))
 }
 
@@ -120,7 +127,7 @@ fn the_task_config_shows_in_the_overhead_frame_and_a_seed_renders_alike() {
     assert_eq!(r.world().config().seed, dark);
     assert_eq!(
         r.world().task_config(),
-        World::new(WorldConfig {
+        SceneInstance::new(WorldConfig {
             scene: Scene::Bread,
             seed: dark
         })

@@ -7,7 +7,7 @@ use station_msgs::{ControlMode, HAND_ACTUATED, HAND_JOINTS, HandHardwareState, H
 /// Actuated joints in `HandTarget::actuated_rad` / `HandActuatorCommand::tau_nm` order.
 pub use station_msgs::HAND_ACTUATED_NAMES as ACTUATED_NAMES;
 
-/// Joint limits of the model (`services/sim/models/hand.xml`, abduction from the `hand_abd`
+/// Joint limits of the model (`shared/sim-scene/models/hand.xml`, abduction from the `hand_abd`
 /// class in `common.xml`); a test compares them with the XML.
 pub const Q_MIN: [f64; HAND_ACTUATED] = [
     0.0, -0.2, -0.1, -0.1, // thumb

@@ -234,8 +234,8 @@ fn xml_range(hand: &str, common: &str, name: &str) -> (f64, f64) {
 
 #[test]
 fn the_limit_constants_match_the_model_xml() {
-    let hand = include_str!("../../sim/models/hand.xml");
-    let common = include_str!("../../sim/models/common.xml");
+    let hand = include_str!("../../../shared/sim-scene/models/hand.xml");
+    let common = include_str!("../../../shared/sim-scene/models/common.xml");
     assert_eq!(
         hand::law::ACTUATED_NAMES,
         sim::model::HAND_ACTUATED_NAMES,

@@ -4,24 +4,22 @@
 //! (`HandHardwareState`) and applies the newest `sim/arm/command/v1` (`ArmTorqueCommand`) and
 //! `sim/hand/command/v1` (`HandActuatorCommand`).
 //!
-//! - [`model`]: the embedded MJCF files and scenes, and the one builder of a seed's model;
-//!   [`task`]: the task config drawn from the seed (table, background, lighting, distractors);
+//! - [`model`], [`task`], [`rng`] (re-exported from `sim-scene`, which the cameras share): the
+//!   embedded MJCF files and scenes, the one builder of a seed's model, the task config drawn
+//!   from the seed (table, background, lighting, distractors), the seeded draws;
 //!   [`world`]: stepping, commands, the brake reflex, states; [`service`]: arguments and the
 //!   1 kHz (or lock-step) loop over iceoryx2.
 
 // Joint arrays of the model, the messages and the gains run in parallel: index loops read best.
 #![allow(clippy::needless_range_loop)]
 
-pub mod model;
-pub mod rng;
 pub mod service;
-pub mod task;
 pub mod world;
 
-pub use model::Scene;
 pub use service::{SimArgs, run_loop, scene_of};
-pub use task::TaskConfig;
-pub use world::{PoseMismatch, StepFault, World, WorldConfig};
+pub use sim_scene::{PoseMismatch, Scene, SceneError, SceneInstance, TaskConfig, WorldConfig};
+pub use sim_scene::{model, rng, task};
+pub use world::{StepFault, World};
 
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
@@ -30,6 +28,8 @@ pub enum SimError {
         scene: &'static str,
         message: String,
     },
+    #[error(transparent)]
+    Scene(#[from] SceneError),
     #[error("sim arguments: {0}")]
     Args(String),
     #[error(transparent)]

@@ -40,17 +40,8 @@ impl Default for SimArgs {
     }
 }
 
-/// The sim's scene for the station file's: one list, matched exhaustively so the two cannot
-/// drift apart.
-pub fn scene_of(scene: station_config::Scene) -> Scene {
-    match scene {
-        station_config::Scene::Arm => Scene::Arm,
-        station_config::Scene::Table => Scene::Table,
-        station_config::Scene::Bread => Scene::Bread,
-        station_config::Scene::Bottles => Scene::Bottles,
-        station_config::Scene::Battery => Scene::Battery,
-    }
-}
+/// The sim's scene for the station file's (in `sim-scene`, which the sim cameras share).
+pub use sim_scene::model::scene_of;
 
 impl SimArgs {
     pub fn new(scene: Scene, spec: &SimSpec) -> Self {

@@ -5,15 +5,17 @@
 //! written into caller-owned messages, and MuJoCo's `mj_step` works inside its preallocated arena.
 
 use crate::SimError;
-use crate::model::{self, Scene};
-use crate::rng::Rng;
-use crate::task::TaskConfig;
 use mujoco_rs::prelude::*;
+use sim_scene::model::{self, Scene};
+use sim_scene::{SceneInstance, TaskConfig};
 use station_msgs::{
     ARM_JOINTS, ArmHardwareState, ArmTorqueCommand, ControlMode, HAND_ACTUATED, HAND_JOINTS,
-    HandActuatorCommand, HandHardwareState, MAX_QPOS, SimWorldState,
+    HandActuatorCommand, HandHardwareState, SimWorldState,
 };
 use std::sync::Arc;
+
+pub use sim_scene::model::{ARM_Q_MAX, ARM_Q_MIN, ARM_READY_Q, ARM_START_NOISE_RAD, ARM_TAU_MAX};
+pub use sim_scene::{PoseMismatch, WorldConfig};
 
 /// Physics step (the model's `timestep`): one hardware tick.
 pub const STEP_S: f64 = 0.001;
@@ -21,23 +23,11 @@ pub const STEP_S: f64 = 0.001;
 /// Steps without a fresh command after which a device brakes: 20 ms.
 pub const BRAKE_AFTER_STEPS: u64 = 20;
 
-/// The arm's start pose before randomisation (the Franka "ready" pose).
-pub const ARM_READY_Q: [f64; ARM_JOINTS] = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
-/// Half-width of the uniform noise added to each arm joint at reset.
-pub const ARM_START_NOISE_RAD: f64 = 0.1;
-
 /// The brake: a stiff joint-space PD to the pose where the device stopped, the robot's own.
 const ARM_BRAKE_KP: [f64; ARM_JOINTS] = [600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0];
 const ARM_BRAKE_KD: [f64; ARM_JOINTS] = [50.0, 50.0, 50.0, 50.0, 20.0, 15.0, 5.0];
 const HAND_BRAKE_KP: f64 = 3.0;
 const HAND_BRAKE_KD: f64 = 0.03;
-
-/// Panda limits (DESIGN section 5).
-pub const ARM_Q_MIN: [f64; ARM_JOINTS] = [
-    -2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973,
-];
-pub const ARM_Q_MAX: [f64; ARM_JOINTS] = [2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973];
-pub const ARM_TAU_MAX: [f64; ARM_JOINTS] = [87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0];
 
 /// Why a step failed. `Copy` and allocation-free, so the loop can report it without the heap.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
@@ -45,33 +35,6 @@ pub enum StepFault {
     /// MuJoCo found a non-finite acceleration (and reset the data): the simulation blew up.
     #[error("simulation unstable at step {step}: bad acceleration (MuJoCo reset the state)")]
     Unstable { step: u64 },
-}
-
-/// Why a [`SimWorldState`] cannot pose this world. `Copy` and allocation-free, like [`StepFault`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
-pub enum PoseMismatch {
-    #[error("the sim runs scene {theirs:?}, this model is scene {ours:?}")]
-    Scene {
-        ours: &'static str,
-        theirs: station_msgs::FixedStr<32>,
-    },
-    #[error(
-        "scene {scene:?}: the sim's state has nq = {theirs}, this model {ours} (another model version?)"
-    )]
-    Nq {
-        scene: &'static str,
-        ours: usize,
-        theirs: u32,
-    },
-    #[error("scene {scene:?}: resetting to the sim's seed failed")]
-    Reset { scene: &'static str },
-}
-
-/// What the world is built from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct WorldConfig {
-    pub scene: Scene,
-    pub seed: u64,
 }
 
 /// One device's command intake, watchdog and brake (the arm's and the hand's work alike).
@@ -151,10 +114,8 @@ struct HandIndex {
 
 /// The simulated world.
 pub struct World {
-    config: WorldConfig,
-    task: TaskConfig,
-    data: MjData<Arc<MjModel>>,
-    model: Arc<MjModel>,
+    /// The scene at its seed's start, then stepped.
+    scene: SceneInstance,
     arm_qadr: [usize; ARM_JOINTS],
     arm_dadr: [usize; ARM_JOINTS],
     arm_act: [usize; ARM_JOINTS],
@@ -173,24 +134,14 @@ fn id(model: &MjModel, scene: Scene, kind: MjtObjBase, name: &str) -> Result<usi
 }
 
 impl World {
-    /// Builds the world of `config.seed`: its task config, the model that shows it
-    /// ([`model::build`]), and the reset start pose.
+    /// Builds the world of `config.seed`: its scene at the seed's start pose
+    /// ([`SceneInstance::new`]), the joint and actuator indices, and the devices.
     pub fn new(config: WorldConfig) -> Result<Self, SimError> {
-        let (model, task) = model::build(config.scene, config.seed)?;
-        let model = Arc::new(model);
+        let scene_instance = SceneInstance::new(config)?;
+        let model = scene_instance.model();
         let scene = config.scene;
-        let nq = model.ffi().nq as usize;
-        if nq > MAX_QPOS {
-            return Err(SimError::Model {
-                scene: scene.name(),
-                message: format!(
-                    "nq = {nq} does not fit SimWorldState (station_msgs::MAX_QPOS = {MAX_QPOS}): \
-                     raise MAX_QPOS and bump the message's version"
-                ),
-            });
-        }
-        let joint = |name: &str| id(&model, scene, MjtObjBase::mjOBJ_JOINT, name);
-        let actuator = |name: &str| id(&model, scene, MjtObjBase::mjOBJ_ACTUATOR, name);
+        let joint = |name: &str| id(model, scene, MjtObjBase::mjOBJ_JOINT, name);
+        let actuator = |name: &str| id(model, scene, MjtObjBase::mjOBJ_ACTUATOR, name);
         let qadr = |j: usize| model.jnt_qposadr()[j] as usize;
         let dadr = |j: usize| model.jnt_dofadr()[j] as usize;
 
@@ -221,19 +172,15 @@ impl World {
                 h.act[i] = actuator(&format!("{name}_motor"))?;
             }
             for (i, name) in model::FINGERTIP_SENSOR_NAMES.iter().enumerate() {
-                let s = id(&model, scene, MjtObjBase::mjOBJ_SENSOR, name)?;
+                let s = id(model, scene, MjtObjBase::mjOBJ_SENSOR, name)?;
                 h.touch_adr[i] = model.sensor_adr()[s] as usize;
             }
             Some(h)
         } else {
             None
         };
-        let data = MjData::new(model.clone());
         let mut world = World {
-            config,
-            task,
-            data,
-            model,
+            scene: scene_instance,
             arm_qadr,
             arm_dadr,
             arm_act,
@@ -243,7 +190,8 @@ impl World {
             step: 0,
             bad_qacc_seen: 0,
         };
-        world.reset(config.seed)?;
+        let q0 = world.arm_q();
+        world.start(q0);
         Ok(world)
     }
 
@@ -251,85 +199,61 @@ impl World {
     /// Another seed has another task config, so another model: the world is rebuilt (this
     /// allocates; a reset to the same seed does not).
     pub fn reset(&mut self, seed: u64) -> Result<(), SimError> {
-        if seed != self.config.seed {
+        if seed != self.scene.config().seed {
             *self = World::new(WorldConfig {
-                scene: self.config.scene,
+                scene: self.scene.config().scene,
                 seed,
             })?;
             return Ok(());
         }
-        self.data.reset();
-        let mut rng = Rng::new(seed);
-        let mut q0 = [0.0; ARM_JOINTS];
-        for i in 0..ARM_JOINTS {
-            q0[i] = (ARM_READY_Q[i] + rng.symmetric(ARM_START_NOISE_RAD))
-                .clamp(ARM_Q_MIN[i] + 0.05, ARM_Q_MAX[i] - 0.05);
-            self.data.qpos_mut()[self.arm_qadr[i]] = q0[i];
-        }
-        let scene = self.config.scene;
-        for name in scene.objects() {
-            let j = id(&self.model, scene, MjtObjBase::mjOBJ_JOINT, name)?;
-            let a = self.model.jnt_qposadr()[j] as usize;
-            let (dx, dy, dyaw) = scene.object_noise();
-            let yaw = rng.symmetric(dyaw);
-            let qpos = self.data.qpos_mut();
-            qpos[a] += rng.symmetric(dx);
-            qpos[a + 1] += rng.symmetric(dy);
-            // Yaw about the world z, composed on the model's own orientation.
-            let (c, s) = ((yaw / 2.0).cos(), (yaw / 2.0).sin());
-            let [w, x, y, z] = [qpos[a + 3], qpos[a + 4], qpos[a + 5], qpos[a + 6]];
-            qpos[a + 3] = c * w - s * z;
-            qpos[a + 4] = c * x - s * y;
-            qpos[a + 5] = c * y + s * x;
-            qpos[a + 6] = c * z + s * w;
-        }
-        for name in scene.fixtures() {
-            let b = id(&self.model, scene, MjtObjBase::mjOBJ_BODY, name)?;
-            let m = self.model.body_mocapid()[b];
-            if m >= 0 {
-                let p = &mut self.data.mocap_pos_mut()[m as usize];
-                p[0] += rng.symmetric(model::FIXTURE_NOISE_M[0]);
-                p[1] += rng.symmetric(model::FIXTURE_NOISE_M[1]);
-            }
-        }
-        self.data.forward();
+        let q0 = self.scene.reset(seed)?;
+        self.start(q0);
+        Ok(())
+    }
+
+    /// The devices and the step count at the start pose (the scene is already there).
+    fn start(&mut self, arm_q0: [f64; ARM_JOINTS]) {
         self.step = 0;
-        self.bad_qacc_seen = self.data.ffi().warning[5].number;
-        self.arm = Device::new(q0);
+        self.bad_qacc_seen = self.scene.data().ffi().warning[5].number;
+        self.arm = Device::new(arm_q0);
         let hand_q = self.hand_actuated_q();
         self.hand_dev = Device::new(hand_q);
-        Ok(())
     }
 
     fn hand_actuated_q(&self) -> [f64; HAND_ACTUATED] {
         let mut q = [0.0; HAND_ACTUATED];
         if let Some(h) = &self.hand {
             for i in 0..HAND_ACTUATED {
-                q[i] = self.data.qpos()[h.act_qadr[i]];
+                q[i] = self.scene.data().qpos()[h.act_qadr[i]];
             }
         }
         q
     }
 
     pub fn config(&self) -> WorldConfig {
-        self.config
+        self.scene.config()
     }
 
     /// The task config this world was built with (table, background, lighting, distractors).
     pub fn task_config(&self) -> &TaskConfig {
-        &self.task
+        self.scene.task_config()
     }
 
     pub fn model(&self) -> &MjModel {
-        &self.model
+        self.scene.model()
     }
 
     pub fn data(&self) -> &MjData<Arc<MjModel>> {
-        &self.data
+        self.scene.data()
     }
 
     pub fn data_mut(&mut self) -> &mut MjData<Arc<MjModel>> {
-        &mut self.data
+        self.scene.data_mut()
+    }
+
+    /// The scene this world steps.
+    pub fn scene(&self) -> &SceneInstance {
+        &self.scene
     }
 
     pub fn has_hand(&self) -> bool {
@@ -342,7 +266,7 @@ impl World {
     }
 
     pub fn time_s(&self) -> f64 {
-        self.data.ffi().time
+        self.scene.data().ffi().time
     }
 
     /// Hands the newest arm command to the hardware; applied at the next step.
@@ -362,7 +286,7 @@ impl World {
     pub fn arm_q(&self) -> [f64; ARM_JOINTS] {
         let mut q = [0.0; ARM_JOINTS];
         for i in 0..ARM_JOINTS {
-            q[i] = self.data.qpos()[self.arm_qadr[i]];
+            q[i] = self.scene.data().qpos()[self.arm_qadr[i]];
         }
         q
     }
@@ -370,7 +294,7 @@ impl World {
     pub fn arm_dq(&self) -> [f64; ARM_JOINTS] {
         let mut dq = [0.0; ARM_JOINTS];
         for i in 0..ARM_JOINTS {
-            dq[i] = self.data.qvel()[self.arm_dadr[i]];
+            dq[i] = self.scene.data().qvel()[self.arm_dadr[i]];
         }
         dq
     }
@@ -385,14 +309,12 @@ impl World {
 
     /// Position of a site in the world (base) frame, metres.
     pub fn site_pos(&self, name: &str) -> Option<[f64; 3]> {
-        let s = self.model.name_to_id(MjtObjBase::mjOBJ_SITE, name)?;
-        Some(self.data.site_xpos()[s])
+        self.scene.site_pos(name)
     }
 
     /// Position of a body in the world frame.
     pub fn body_pos(&self, name: &str) -> Option<[f64; 3]> {
-        let b = self.model.name_to_id(MjtObjBase::mjOBJ_BODY, name)?;
-        Some(self.data.xpos()[b])
+        self.scene.body_pos(name)
     }
 
     /// One 1 ms hardware tick: take the newest commands, run the watchdogs, set the actuators
@@ -408,27 +330,27 @@ impl World {
                 self.arm.tau[i]
             };
             // MuJoCo clamps to ctrlrange (+-87 / +-12 Nm) itself.
-            self.data.ctrl_mut()[self.arm_act[i]] = tau;
+            self.scene.data_mut().ctrl_mut()[self.arm_act[i]] = tau;
         }
         if let Some(h) = &self.hand {
             let mut hq = [0.0; HAND_ACTUATED];
             for i in 0..HAND_ACTUATED {
-                hq[i] = self.data.qpos()[h.act_qadr[i]];
+                hq[i] = self.scene.data().qpos()[h.act_qadr[i]];
             }
             self.hand_dev.update(self.step, &hq);
             for i in 0..HAND_ACTUATED {
                 let tau = if self.hand_dev.braked {
                     HAND_BRAKE_KP * (self.hand_dev.hold[i] - hq[i])
-                        - HAND_BRAKE_KD * self.data.qvel()[h.act_dadr[i]]
+                        - HAND_BRAKE_KD * self.scene.data().qvel()[h.act_dadr[i]]
                 } else {
                     self.hand_dev.tau[i]
                 };
-                self.data.ctrl_mut()[h.act[i]] = tau;
+                self.scene.data_mut().ctrl_mut()[h.act[i]] = tau;
             }
         }
-        self.data.step();
+        self.scene.data_mut().step();
         self.step += 1;
-        let bad = self.data.ffi().warning[5].number;
+        let bad = self.scene.data().ffi().warning[5].number;
         if bad != self.bad_qacc_seen {
             self.bad_qacc_seen = bad;
             return Err(StepFault::Unstable { step: self.step });
@@ -441,7 +363,7 @@ impl World {
         out.seq = self.step;
         out.q_rad = self.arm_q();
         out.dq_rad_s = self.arm_dq();
-        let qfrc = self.data.qfrc_actuator();
+        let qfrc = self.scene.data().qfrc_actuator();
         for i in 0..ARM_JOINTS {
             out.tau_measured_nm[i] = qfrc[self.arm_dadr[i]];
         }
@@ -451,52 +373,14 @@ impl World {
 
     /// Writes the world's kinematic state for renderers (`stamp_ns` is the caller's).
     pub fn world_state(&self, out: &mut SimWorldState) {
-        let qpos = self.data.qpos();
-        let nq = qpos.len().min(MAX_QPOS);
-        out.seq = self.step;
-        out.scene.set(self.config.scene.name());
-        out.seed = self.config.seed;
-        out.nq = nq as u32;
-        out.qpos[..nq].copy_from_slice(&qpos[..nq]);
-        out.qpos[nq..].fill(0.0);
-    }
-
-    /// Poses this world as `state` says (a renderer's copy of the sim's world): rebuilds it for
-    /// the sim's seed if that changed (task config and fixtures come from the seed), copies
-    /// `qpos`, and computes the body, geom, camera and light poses (`mj_kinematics` +
-    /// `mj_camlight`; no dynamics). Errors name what does not match.
-    pub fn pose_from(&mut self, state: &SimWorldState) -> Result<(), PoseMismatch> {
-        let scene = self.config.scene;
-        if state.scene.as_str() != scene.name() {
-            return Err(PoseMismatch::Scene {
-                ours: scene.name(),
-                theirs: state.scene,
-            });
-        }
-        if state.seed != self.config.seed {
-            // Rare: once per new episode seed. Its distractors change nq, so this comes first.
-            self.reset(state.seed).map_err(|_| PoseMismatch::Reset {
-                scene: scene.name(),
-            })?;
-        }
-        let nq = self.data.qpos().len();
-        if state.nq as usize != nq {
-            return Err(PoseMismatch::Nq {
-                scene: scene.name(),
-                ours: nq,
-                theirs: state.nq,
-            });
-        }
-        self.data.qpos_mut().copy_from_slice(state.qpos());
-        self.data.kinematics();
-        self.data.camlight();
-        Ok(())
+        self.scene.world_state(self.step, out);
     }
 
     /// Writes the hand's hardware state; false (and `out` untouched) when the scene has no hand.
     pub fn hand_state(&self, out: &mut HandHardwareState) -> bool {
         let Some(h) = &self.hand else { return false };
-        let (qpos, qvel, sensors) = (self.data.qpos(), self.data.qvel(), self.data.sensordata());
+        let data = self.scene.data();
+        let (qpos, qvel, sensors) = (data.qpos(), data.qvel(), data.sensordata());
         out.seq = self.step;
         for i in 0..HAND_JOINTS {
             out.joints_rad[i] = qpos[h.joint_qadr[i]];
@@ -516,6 +400,7 @@ impl World {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use station_msgs::MAX_QPOS;
 
     #[test]
     fn a_world_state_poses_another_copy_of_the_world() {
@@ -533,7 +418,7 @@ mod tests {
         assert_eq!(s.nq as usize, sim.data().qpos().len());
         assert!(s.nq as usize <= MAX_QPOS);
         // A renderer's copy, loaded with another seed: takes the sim's seed (fixture poses) and pose.
-        let mut copy = World::new(WorldConfig {
+        let mut copy = SceneInstance::new(WorldConfig {
             scene: Scene::Bottles,
             seed: 0,
         })
@@ -549,7 +434,7 @@ mod tests {
                 "{body}: {a:?} vs {b:?}"
             );
         }
-        let mut other = World::new(WorldConfig {
+        let mut other = SceneInstance::new(WorldConfig {
             scene: Scene::Table,
             seed: 5,
         })

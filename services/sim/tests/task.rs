@@ -4,7 +4,7 @@
 
 use mujoco_rs::prelude::*;
 use sim::task::{DISTRACTOR_EPISODE_FRACTION, Distractor, Shape};
-use sim::{Scene, TaskConfig, World, WorldConfig, model};
+use sim::{Scene, SceneInstance, TaskConfig, World, WorldConfig, model};
 use station_msgs::SimWorldState;
 
 const TASK_SCENES: [Scene; 3] = [Scene::Bread, Scene::Bottles, Scene::Battery];
@@ -231,7 +231,12 @@ fn a_renderers_copy_takes_the_sims_seed_with_its_distractors() {
                 .is_empty()
         })
         .unwrap();
-    let mut copy = world(Scene::Bread, other);
+    // A renderer's copy (the sim cameras pose a `SceneInstance`).
+    let mut copy = SceneInstance::new(WorldConfig {
+        scene: Scene::Bread,
+        seed: other,
+    })
+    .unwrap();
     assert_ne!(copy.data().qpos().len(), s.nq as usize);
     copy.pose_from(&s).unwrap();
     assert_eq!(copy.task_config(), sim.task_config());

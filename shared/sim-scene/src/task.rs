@@ -2,7 +2,7 @@
 //! background (the floor's texture and colour), the lighting, and the distractors.
 //!
 //! The mimic-one data protocol (paper, "Data collection" 1.1-1.3, DESIGN section 1) varies per
-//! episode the robot's start pose and the task objects' positions (done at reset, `world.rs`),
+//! episode the robot's start pose and the task objects' positions (done at reset, [`crate::instance`]),
 //! adds distractors "in approximately 50% of the episodes", and calls a "task config" the
 //! setting: "(a) table color or type; (b) Background; (c) Lighting conditions". The paper names
 //! what varies, never by how much: every range below is ours, and says why it is what it is.
@@ -12,10 +12,9 @@
 //! ([`crate::model::build`]). Numbers are written with Rust's shortest round-trip formatting,
 //! so the compiled model holds exactly the drawn values.
 
-use crate::SimError;
-use crate::model::{FIXTURE_NOISE_M, Scene};
+use crate::SceneError;
+use crate::model::{ARM_READY_Q, FIXTURE_NOISE_M, Scene};
 use crate::rng::Rng;
-use crate::world::ARM_READY_Q;
 use mujoco_rs::prelude::*;
 use std::f64::consts::PI;
 use std::fmt::{self, Write as _};
@@ -438,7 +437,7 @@ pub struct Workspace {
 impl Workspace {
     /// Measures the room in `scene`'s model without distractors (`plain`). Scenes without task
     /// objects (arm, table) get no distractors: they serve the benchmarks and controller tests.
-    pub fn of(scene: Scene, plain: &MjModel) -> Result<Self, SimError> {
+    pub fn of(scene: Scene, plain: &MjModel) -> Result<Self, SceneError> {
         let mut room = Workspace {
             task_areas: Vec::new(),
             corridors: Vec::new(),
@@ -452,7 +451,7 @@ impl Workspace {
         let palm = start_palm_xy(scene, plain)?;
         let body_of = |kind, name: &str| {
             let id = lookup(scene, plain, kind, name)?;
-            Ok::<usize, SimError>(match kind {
+            Ok::<usize, SceneError>(match kind {
                 MjtObjBase::mjOBJ_JOINT => plain.jnt_bodyid()[id] as usize,
                 _ => id,
             })
@@ -498,8 +497,8 @@ impl Workspace {
     }
 }
 
-fn lookup(scene: Scene, m: &MjModel, kind: MjtObjBase, name: &str) -> Result<usize, SimError> {
-    m.name_to_id(kind, name).ok_or_else(|| SimError::Model {
+fn lookup(scene: Scene, m: &MjModel, kind: MjtObjBase, name: &str) -> Result<usize, SceneError> {
+    m.name_to_id(kind, name).ok_or_else(|| SceneError::Model {
         scene: scene.name(),
         message: format!("no {kind:?} named {name:?}"),
     })
@@ -523,7 +522,7 @@ fn area(m: &MjModel, b: usize, noise: [f64; 2]) -> Rect {
 }
 
 /// The palm's xy at the ready pose (the start pose before its noise).
-fn start_palm_xy(scene: Scene, m: &MjModel) -> Result<[f64; 2], SimError> {
+fn start_palm_xy(scene: Scene, m: &MjModel) -> Result<[f64; 2], SceneError> {
     let mut data = MjData::new(m);
     for (i, name) in crate::model::ARM_JOINT_NAMES.iter().enumerate() {
         let j = lookup(scene, m, MjtObjBase::mjOBJ_JOINT, name)?;

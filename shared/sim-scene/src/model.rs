@@ -5,10 +5,11 @@
 //! included): the sim's world and every camera renderer's copy come from it, so a seed gives
 //! them bit-identical models.
 
-use crate::SimError;
+use crate::SceneError;
 use crate::task::{TaskConfig, Workspace};
 use mujoco_rs::prelude::*;
 use mujoco_rs::wrappers::MjVfs;
+use station_msgs::ARM_JOINTS;
 use std::sync::Once;
 use std::sync::atomic::{AtomicU64, Ordering};
 
@@ -104,8 +105,32 @@ impl Scene {
     }
 }
 
+/// The scene of the station file's `[station] scene`: one list, matched exhaustively so the two
+/// cannot drift apart.
+pub fn scene_of(scene: station_config::Scene) -> Scene {
+    match scene {
+        station_config::Scene::Arm => Scene::Arm,
+        station_config::Scene::Table => Scene::Table,
+        station_config::Scene::Bread => Scene::Bread,
+        station_config::Scene::Bottles => Scene::Bottles,
+        station_config::Scene::Battery => Scene::Battery,
+    }
+}
+
 /// Half-widths of the uniform noise the reset adds to each fixture's (mocap) x, y (m).
 pub const FIXTURE_NOISE_M: [f64; 2] = [0.04, 0.03];
+
+/// The arm's start pose before randomisation (the Franka "ready" pose).
+pub const ARM_READY_Q: [f64; ARM_JOINTS] = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
+/// Half-width of the uniform noise added to each arm joint at reset.
+pub const ARM_START_NOISE_RAD: f64 = 0.1;
+
+/// Panda limits (DESIGN section 5).
+pub const ARM_Q_MIN: [f64; ARM_JOINTS] = [
+    -2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973,
+];
+pub const ARM_Q_MAX: [f64; ARM_JOINTS] = [2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973];
+pub const ARM_TAU_MAX: [f64; ARM_JOINTS] = [87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0];
 
 /// The MuJoCo cameras of every scene, named like the station's cameras (`[service.camera] name`).
 pub const CAMERA_NAMES: [&str; 3] = ["wrist_top", "wrist_bottom", "overhead"];
@@ -142,8 +167,8 @@ static MUJOCO_WARNINGS: AtomicU64 = AtomicU64::new(0);
 static LOG_HANDLER: Once = Once::new();
 
 /// MuJoCo messages go to stderr with a `sim: mujoco` prefix. Model-compile errors come back from
-/// the loader as [`SimError::Model`]; a warning is counted ([`mujoco_warnings`]) and the world
-/// also turns the step warnings it cares about into errors (see `World::step`). MuJoCo's fatal
+/// the loader as [`SceneError::Model`]; a warning is counted ([`mujoco_warnings`]) and the sim's
+/// world also turns the step warnings it cares about into errors (its `World::step`). MuJoCo's fatal
 /// `mju_error` (a broken invariant, never a model error) cannot unwind into Rust: the handler
 /// prints it and mujoco-rs ends the process with status 1, which the orchestrator sees.
 fn mujoco_log(message: &MjLogMessage) {
@@ -177,7 +202,7 @@ pub fn mujoco_warnings() -> u64 {
 /// Compiles `scene` for episode `seed`: draws its task config (table, background, lighting,
 /// distractors placed clear of the task) and compiles the model that shows it. Deterministic: a
 /// seed gives the same config and a bit-identical model on every call and machine.
-pub fn build(scene: Scene, seed: u64) -> Result<(MjModel, TaskConfig), SimError> {
+pub fn build(scene: Scene, seed: u64) -> Result<(MjModel, TaskConfig), SceneError> {
     // The distractors' room is measured on the scene without them.
     let plain = compile(scene, &TaskConfig::plain())?;
     let task = TaskConfig::draw(seed, &Workspace::of(scene, &plain)?);
@@ -186,14 +211,14 @@ pub fn build(scene: Scene, seed: u64) -> Result<(MjModel, TaskConfig), SimError>
 }
 
 /// Compiles a scene in its plain look ([`TaskConfig::plain`]: no randomisation, no distractors).
-pub fn load(scene: Scene) -> Result<MjModel, SimError> {
+pub fn load(scene: Scene) -> Result<MjModel, SceneError> {
     compile(scene, &TaskConfig::plain())
 }
 
 /// Compiles a scene from the embedded MJCF files and the task config's `task.xml`.
-fn compile(scene: Scene, task: &TaskConfig) -> Result<MjModel, SimError> {
+fn compile(scene: Scene, task: &TaskConfig) -> Result<MjModel, SceneError> {
     install_mujoco_log_handler();
-    let err = |message: String| SimError::Model {
+    let err = |message: String| SceneError::Model {
         scene: scene.name(),
         message,
     };
@@ -222,9 +247,9 @@ fn compile(scene: Scene, task: &TaskConfig) -> Result<MjModel, SimError> {
 }
 
 /// Compiles MJCF text (used by tests to check that a broken model is an error, not an abort).
-pub fn load_xml(xml: &str) -> Result<MjModel, SimError> {
+pub fn load_xml(xml: &str) -> Result<MjModel, SceneError> {
     install_mujoco_log_handler();
-    MjModel::from_xml_string(xml).map_err(|e| SimError::Model {
+    MjModel::from_xml_string(xml).map_err(|e| SceneError::Model {
         scene: "(xml)",
         message: e.to_string(),
     })
