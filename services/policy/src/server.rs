@@ -6,9 +6,6 @@ use crate::history::StampedRing;
 use crate::model::ChunkModel;
 use action_repr::encode_state_row_pose;
 use candle_core::Tensor;
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, StandardNormal};
 use station_msgs::{
     ACTION_DIM, ActionChunk, ArmState, CHUNK_ACTIONS, CameraFrameHeader, HAND_ACTUATED, HandState,
     OBS_HORIZON, PolicyRequest, Pose, monotonic_ns,
@@ -365,14 +362,14 @@ impl<M: ChunkModel> PolicyServer<M> {
         Ok(chunk)
     }
 
-    /// The sampler's initial noise for a request, reproducible from (seed, request).
+    /// The sampler's initial noise for a request, reproducible from (seed, request): SplitMix64's
+    /// stream is fixed on every platform and version, so two instances of one checkpoint answer
+    /// one request identically (shadow divergence 0).
     fn noise(&self, request_seq: u64, device: &candle_core::Device) -> Result<Tensor, ServeError> {
-        let mut rng = ChaCha8Rng::seed_from_u64(
+        let values = policy_model::checkpoint::seeded_normal(
             self.settings.noise_seed ^ request_seq.wrapping_mul(0x9E37_79B9_7F4A_7C15),
+            CHUNK_ACTIONS * ACTION_DIM,
         );
-        let values: Vec<f32> = (0..CHUNK_ACTIONS * ACTION_DIM)
-            .map(|_| StandardNormal.sample(&mut rng))
-            .collect();
         Ok(Tensor::from_vec(
             values,
             (1, CHUNK_ACTIONS, ACTION_DIM),

@@ -3,17 +3,20 @@
 
 use action_repr::nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
 use action_repr::*;
+use rand_core::{RngCore, SeedableRng};
+use rand_xoshiro::SplitMix64;
 use station_msgs::Pose;
 
-/// A small deterministic generator (xorshift64*): the tests need no crate for randomness.
-struct Rng(u64);
+/// Seeded draws (SplitMix64, the workspace's one family), so a failing case replays.
+struct Rng(SplitMix64);
 
 impl Rng {
+    fn new(seed: u64) -> Self {
+        Rng(SplitMix64::seed_from_u64(seed))
+    }
+
     fn uniform(&mut self) -> f64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        (self.0.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 11) as f64 / (1u64 << 53) as f64
+        (self.0.next_u64() >> 11) as f64 / (1u64 << 53) as f64
     }
 
     fn range(&mut self, lo: f64, hi: f64) -> f64 {
@@ -45,7 +48,7 @@ fn pose_error(a: &Isometry3<f64>, b: &Isometry3<f64>) -> (f64, f64) {
 
 #[test]
 fn relative_and_absolute_round_trip() {
-    let mut rng = Rng(7);
+    let mut rng = Rng::new(7);
     for _ in 0..1000 {
         let (base, pose) = (rng.pose(), rng.pose());
         let rel = relative(&base, &pose);
@@ -63,7 +66,7 @@ fn relative_and_absolute_round_trip() {
 
 #[test]
 fn rot6d_round_trip_and_layout() {
-    let mut rng = Rng(11);
+    let mut rng = Rng::new(11);
     for _ in 0..1000 {
         let r = rng.pose().rotation;
         let d = rot6d_from_quaternion(&r);
@@ -80,7 +83,7 @@ fn rot6d_round_trip_and_layout() {
 
 #[test]
 fn rows_round_trip() {
-    let mut rng = Rng(13);
+    let mut rng = Rng::new(13);
     for _ in 0..200 {
         let (base, pose) = (rng.pose(), rng.pose());
         let hand: [f64; 16] = std::array::from_fn(|_| rng.range(-0.3, 1.6));
@@ -119,7 +122,7 @@ fn assert_proper_rotation(m: &Matrix3<f64>) {
 
 #[test]
 fn gram_schmidt_of_a_perturbed_6d_is_a_proper_rotation() {
-    let mut rng = Rng(17);
+    let mut rng = Rng::new(17);
     for _ in 0..1000 {
         let mut d = rot6d_from_quaternion(&rng.pose().rotation);
         let scale = rng.range(0.3, 3.0);

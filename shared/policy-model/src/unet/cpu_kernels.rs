@@ -659,20 +659,15 @@ mod tests {
     //! The fused CPU kernels against the stock-candle path that other devices run.
     use super::*;
     use candle_core::Device;
+    use rand_core::{RngCore, SeedableRng};
+    use rand_xoshiro::SplitMix64;
 
     fn rand(shape: &[usize], seed: u64) -> Tensor {
-        // Small LCG: deterministic, no rand dependency.
+        // Uniform in [-2, 2) from SplitMix64, the workspace's seeded draws.
         let n: usize = shape.iter().product();
-        let mut s = seed
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
+        let mut rng = SplitMix64::seed_from_u64(seed);
         let v: Vec<f32> = (0..n)
-            .map(|_| {
-                s = s
-                    .wrapping_mul(6364136223846793005)
-                    .wrapping_add(1442695040888963407);
-                ((s >> 40) as f32 / (1u64 << 24) as f32) * 4.0 - 2.0
-            })
+            .map(|_| ((rng.next_u64() >> 40) as f32 / (1u64 << 24) as f32) * 4.0 - 2.0)
             .collect();
         Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
     }
