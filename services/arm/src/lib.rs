@@ -55,13 +55,13 @@ pub fn isometry_to_pose(iso: &Isometry3<f64>) -> Pose {
 /// A target from the wire, with the controller's gains unless it asks for others.
 fn to_stamped_target(msg: &ArmTarget, defaults: ImpedanceGains) -> StampedTarget {
     let mut gains = defaults;
-    if msg.stiffness_translation_n_m > 0.0 {
-        gains.translational_stiffness = msg.stiffness_translation_n_m;
-        gains.translational_damping = 2.0 * msg.stiffness_translation_n_m.sqrt();
+    if msg.stiffness_translation_n_per_m > 0.0 {
+        gains.translational_stiffness = msg.stiffness_translation_n_per_m;
+        gains.translational_damping = 2.0 * msg.stiffness_translation_n_per_m.sqrt();
     }
-    if msg.stiffness_rotation_nm_rad > 0.0 {
-        gains.rotational_stiffness = msg.stiffness_rotation_nm_rad;
-        gains.rotational_damping = 2.0 * msg.stiffness_rotation_nm_rad.sqrt();
+    if msg.stiffness_rotation_nm_per_rad > 0.0 {
+        gains.rotational_stiffness = msg.stiffness_rotation_nm_per_rad;
+        gains.rotational_damping = 2.0 * msg.stiffness_rotation_nm_per_rad.sqrt();
     }
     StampedTarget {
         stamp_ns: msg.stamp_ns,
@@ -246,7 +246,7 @@ mod tests {
     fn target_stiffness_overrides_only_when_given() {
         let defaults = ImpedanceGains::DEFAULT;
         let msg = ArmTarget {
-            stiffness_translation_n_m: 500.0,
+            stiffness_translation_n_per_m: 500.0,
             ..Default::default()
         };
         let t = to_stamped_target(&msg, defaults);

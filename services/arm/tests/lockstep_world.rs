@@ -193,8 +193,8 @@ impl Rig {
                 seq: self.target_seq,
                 stamp_ns,
                 ee_target_in_base: pose,
-                stiffness_translation_n_m: stiffness_translation,
-                stiffness_rotation_nm_rad: 0.0,
+                stiffness_translation_n_per_m: stiffness_translation,
+                stiffness_rotation_nm_per_rad: 0.0,
             })
             .expect("target sent");
     }

@@ -558,8 +558,8 @@ impl Scheduler {
                 stamp_ns: t_ns,
                 ee_target_in_base: pose_from_isometry(&pose),
                 // Zero: the controller's own gains.
-                stiffness_translation_n_m: 0.0,
-                stiffness_rotation_nm_rad: 0.0,
+                stiffness_translation_n_per_m: 0.0,
+                stiffness_rotation_nm_per_rad: 0.0,
             }
         });
         let hand = hand.map(|q| {

@@ -211,9 +211,10 @@ pub struct ArmTarget {
     pub seq: u64,
     pub stamp_ns: u64,
     pub ee_target_in_base: Pose,
-    /// Translational / rotational stiffness; zero means "keep the controller's defaults".
-    pub stiffness_translation_n_m: f64,
-    pub stiffness_rotation_nm_rad: f64,
+    /// Translational stiffness (N/m) and rotational stiffness (Nm/rad); zero means "keep the
+    /// controller's defaults".
+    pub stiffness_translation_n_per_m: f64,
+    pub stiffness_rotation_nm_per_rad: f64,
 }
 
 /// The hand as its controller observes it.
