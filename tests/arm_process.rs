@@ -706,8 +706,8 @@ fn a_controller_killed_mid_motion_is_braked_restarted_and_holds_until_a_fresh_ta
     );
     assert_eq!(tracking, 0, "the new controller resumed the old motion");
 
-    // What the robot does is the executor's to say (DESIGN section 2): a fresh target stream,
-    // and only that, moves it on, from the held pose to the goal.
+    // What the robot does is the executor's to say (docs/architecture.md section 1): a fresh target
+    // stream, and only that, moves it on, from the held pose to the goal.
     let resumed = Instant::now();
     let stream = TargetStream::start(&station, "arm_test_targets_2", goal_pose);
     rec.poll_until(

@@ -228,7 +228,8 @@ pub fn watch_topics(
     }
     let status = ipc.subscriber(&station_msgs::orchestrator_status())?;
     let mut status_tally = TopicTally::default();
-    // The fixed-size topics of the data flow (DESIGN section 2), read in place like the rest.
+    // The fixed-size topics of the data flow (docs/architecture.md section 2), read in place like
+    // the rest.
     let mut flows = vec![
         flow(ipc, &station_msgs::arm_state())?,
         flow(ipc, &station_msgs::arm_target())?,

@@ -795,7 +795,7 @@ impl Supervisor<'_> {
     }
 }
 
-/// The hot swap (DESIGN section 3), one step per loop iteration.
+/// The hot swap (docs/architecture.md section 5), one step per loop iteration.
 impl Supervisor<'_> {
     /// Tells the executor which instance to play (history 1: a restarted executor learns it too).
     fn publish_live_instance(&mut self) {

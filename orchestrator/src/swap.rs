@@ -1,6 +1,6 @@
-//! `orchestrator swap <service> <checkpoint>` (DESIGN section 3): the client, and the parts of the
-//! swap that `up` runs which need no process: the shadow comparison of chunk pairs and the checks
-//! of a request.
+//! `orchestrator swap <service> <checkpoint>` (docs/architecture.md section 5): the client, and the
+//! parts of the swap that `up` runs which need no process: the shadow comparison of chunk pairs and
+//! the checks of a request.
 //!
 //! The client publishes one [`SwapRequest`] on `orchestrator/swap/request` and prints the
 //! [`SwapProgress`] lines `up` answers under its request id until the last one says whether the

@@ -1,6 +1,6 @@
 """Reference fixtures for the relative pose / 6D rotation representation (shared/action-repr).
 
-An independent NumPy implementation of DESIGN section 1:
+An independent NumPy implementation of docs/architecture.md section 7:
   T_rel = R_t^T (T_k - T_t), R_rel = R_t^T R_k; back T = T_t + R_t T_rel, R = R_t R_rel;
   6D = the first two columns of R, [r1, r2]; back by Gram-Schmidt (r3 = r1 x r2).
 Rows are [t_rel (3), rot6d (6), hand (16)].

@@ -338,7 +338,7 @@ fn step_response(tag: &str, seed: u64, step: Vector3<f64>) -> StepFigures {
 
 /// A 5 cm step is reached and settles within 2 mm, with bounded overshoot and settling time.
 ///
-/// Where the bounds come from (DESIGN section 5 defaults, the pipeline's defaults):
+/// Where the bounds come from (docs/architecture.md section 6 defaults, the pipeline's defaults):
 /// - The setpoint is played back one 15 Hz period late and interpolated, and the guard limits it
 ///   to 0.5 m/s: the 5 cm arrive as a ramp of T = 0.1 s.
 /// - The law low-pass filters its target by 0.005 per tick: tau_f = 1 ms / -ln(0.995) = 0.1995 s.

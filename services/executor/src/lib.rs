@@ -1,7 +1,7 @@
-//! The executor (action scheduler, DESIGN section 2): owns what the robot is told. On a 15 Hz
-//! grid it plays policy chunks (made absolute with each chunk's own base pose, stale actions
-//! dropped, overlaps blended), forwards teleop commands, or holds; it asks the policy for the
-//! next chunk after the 10th action and takes chunks only from the live policy instance.
+//! The executor (action scheduler, docs/architecture.md section 1): owns what the robot is told. On
+//! a 15 Hz grid it plays policy chunks (made absolute with each chunk's own base pose, stale
+//! actions dropped, overlaps blended), forwards teleop commands, or holds; it asks the policy for
+//! the next chunk after the 10th action and takes chunks only from the live policy instance.
 //!
 //! - [`schedule`]: the pure scheduler, driven by an injected clock;
 //! - [`Executor`]: its ports on iceoryx2, one [`Executor::step`] per tick;

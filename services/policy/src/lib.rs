@@ -1,6 +1,7 @@
-//! The policy server (DESIGN sections 1, 2 and 7): reads the three cameras' frames in place and
-//! the arm and hand states, keeps the observation horizon (Ho = 2 at the policy rate), reuses the
-//! image embeddings of earlier steps, and answers each `policy/request` with a 48 x 25 chunk.
+//! The policy server (docs/architecture.md sections 1, 7 and 8): reads the three cameras' frames in
+//! place and the arm and hand states, keeps the observation horizon (Ho = 2 at the policy rate),
+//! reuses the image embeddings of earlier steps, and answers each `policy/request` with a 48 x 25
+//! chunk.
 
 pub mod history;
 pub mod model;

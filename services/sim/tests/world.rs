@@ -98,7 +98,7 @@ fn joint_and_torque_limits_match_the_design() {
             i + 1
         );
     }
-    // DESIGN section 5, spelled out.
+    // docs/architecture.md section 6, spelled out.
     assert_eq!(
         ARM_Q_MAX,
         [2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973]

@@ -1,4 +1,4 @@
-//! The pose representation of the mimic-one policy (DESIGN section 1).
+//! The pose representation of the mimic-one policy (docs/architecture.md section 7).
 //!
 //! - Relative poses: every pose is expressed in the frame of the last observed end-effector pose
 //!   `P_t = (T_t, R_t)`: `T_rel = R_t^T (T_k - T_t)`, `R_rel = R_t^T R_k`, and back

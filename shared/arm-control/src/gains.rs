@@ -12,7 +12,7 @@ pub struct ImpedanceGains {
 }
 
 impl ImpedanceGains {
-    /// DESIGN section 5 (SERL's dynamic-reconfigure defaults).
+    /// docs/architecture.md section 6 (SERL's dynamic-reconfigure defaults).
     pub const DEFAULT: Self = Self {
         translational_stiffness: 2000.0,
         translational_damping: 89.0,

@@ -9,7 +9,7 @@
 //!
 //! Left out of SERL on purpose: the integral term (its default gain is 0) and the extra joint-1
 //! nullspace stiffness (SERL multiplies joint 1's nullspace spring by a second gain, default
-//! 100; DESIGN asks for the plain 0.2 on every joint).
+//! 100; docs/architecture.md section 6 asks for the plain 0.2 on every joint).
 
 use nalgebra::{Isometry3, Matrix6, Vector3, Vector6};
 

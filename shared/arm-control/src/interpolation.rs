@@ -1,10 +1,10 @@
 //! 15 Hz stamped targets to a 1 kHz setpoint, and the watchdog that holds on a stale stream.
 //!
-//! Stamps are `CLOCK_MONOTONIC` nanoseconds (the message's stamp, DESIGN section 2). The
-//! setpoint at time `t` is interpolated between the last two targets (lerp position, slerp
-//! orientation, lerp gains) and held at the newest after its stamp. [`SetpointSource`] asks for
-//! the setpoint at `now - playback_delay` so that, when targets are stamped with the time they
-//! were sent, there is a segment to interpolate along instead of a 15 Hz staircase.
+//! Stamps are `CLOCK_MONOTONIC` nanoseconds (the message's stamp, docs/architecture.md section 2).
+//! The setpoint at time `t` is interpolated between the last two targets (lerp position, slerp
+//! orientation, lerp gains) and held at the newest after its stamp. [`SetpointSource`] asks for the
+//! setpoint at `now - playback_delay` so that, when targets are stamped with the time they were
+//! sent, there is a segment to interpolate along instead of a 15 Hz staircase.
 
 use nalgebra::Isometry3;
 

@@ -1,4 +1,5 @@
-//! Panda joint limits (Franka datasheet, DESIGN section 5; the menagerie model uses the same).
+//! Panda joint limits (Franka datasheet, docs/architecture.md section 6; the menagerie model uses
+//! the same).
 
 /// Lower joint position limits, rad.
 pub const Q_MIN: [f64; 7] = [

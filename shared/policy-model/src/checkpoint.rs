@@ -188,7 +188,7 @@ fn open_safetensors(path: &Path) -> Result<MmapedSafetensors, PolicyError> {
         return Err(PolicyError::io(path, e));
     }
     // SAFETY: the file is mapped read-only; a checkpoint must not be rewritten while a policy
-    // process has it open (new checkpoints go to new folders; DESIGN section 3).
+    // process has it open (new checkpoints go to new folders; docs/architecture.md section 8).
     unsafe { MmapedSafetensors::new(path) }.map_err(|e| PolicyError::Weights {
         path: path.to_path_buf(),
         message: e.to_string(),

@@ -1,4 +1,4 @@
-//! The mimic-one diffusion policy (DESIGN section 1 and 7) in candle.
+//! The mimic-one diffusion policy (docs/architecture.md sections 7 and 8) in candle.
 
 pub mod preprocess;
 pub mod vision;

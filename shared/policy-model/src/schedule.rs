@@ -1,5 +1,6 @@
 //! DDPM noise schedule (training) and the DDIM sampler (inference), as diffusers'
-//! `DDPMScheduler` / `DDIMScheduler` compute them with the policy's settings (DESIGN section 7).
+//! `DDPMScheduler` / `DDIMScheduler` compute them with the policy's settings (docs/architecture.md
+//! section 8).
 
 use candle_core::{Result, Tensor};
 use serde::{Deserialize, Serialize};

@@ -2,7 +2,7 @@
 //!
 //! Tensor names are the PyTorch state_dict names of `tools/reference/unet_reference.py`, so a
 //! torch-made safetensors file loads as is. The forward pass is written for CPU inference speed
-//! with rewrites that are exact in real arithmetic (DESIGN section 11):
+//! with rewrites that are exact in real arithmetic (docs/architecture.md section 9):
 //! - activations live channel-major as `[C, B, T]`, so every convolution is one 2-D matmul of a
 //!   weight laid out at load time as `[C_out, C_in*K + 1]` (bias folded in as the last column)
 //!   with an im2col buffer `[C_in*K + 1, B*T]` (last row ones);

@@ -1,5 +1,6 @@
 //! CLIP ViT vision encoder (the image tower of Hugging Face's `CLIPVisionModel`), embedding =
-//! `post_layernorm(last_hidden_state[:, 0])`, the pooled CLS token (DESIGN section 1 and 7).
+//! `post_layernorm(last_hidden_state[:, 0])`, the pooled CLS token (docs/architecture.md section
+//! 8).
 //!
 //! Written here rather than taken from `candle_transformers::models::clip`, which fixes the
 //! LayerNorm epsilon and the activation, silently puts a random `class_embedding` in place of a

@@ -124,8 +124,8 @@ fn expected_tensors_are_the_state_dict() {
 
 #[test]
 fn mimic_one_parameter_count() {
-    // Counts of the PyTorch reference module. DESIGN section 11's 107.78 M is the UNet with
-    // 512-d image embeddings; with the 768-d pooled CLIP output the conditioning grows.
+    // Counts of the PyTorch reference module. docs/architecture.md section 9's 107.78 M is the UNet
+    // with 512-d image embeddings; with the 768-d pooled CLIP output the conditioning grows.
     let count = |g: usize| -> usize {
         expected_tensors(&UnetConfig::mimic_one(), 25, g)
             .iter()

@@ -125,7 +125,7 @@ pub const ARM_READY_Q: [f64; ARM_JOINTS] = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571
 /// Half-width of the uniform noise added to each arm joint at reset.
 pub const ARM_START_NOISE_RAD: f64 = 0.1;
 
-/// Panda limits (DESIGN section 5).
+/// Panda limits (docs/architecture.md section 6).
 pub const ARM_Q_MIN: [f64; ARM_JOINTS] = [
     -2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973,
 ];

@@ -1,11 +1,12 @@
 //! The task config of an episode, drawn from its seed: the table (colour and surface), the
 //! background (the floor's texture and colour), the lighting, and the distractors.
 //!
-//! The mimic-one data protocol (paper, "Data collection" 1.1-1.3, DESIGN section 1) varies per
-//! episode the robot's start pose and the task objects' positions (done at reset, [`crate::instance`]),
-//! adds distractors "in approximately 50% of the episodes", and calls a "task config" the
-//! setting: "(a) table color or type; (b) Background; (c) Lighting conditions". The paper names
-//! what varies, never by how much: every range below is ours, and says why it is what it is.
+//! The mimic-one data protocol (paper, "Data collection" 1.1-1.3, docs/architecture.md section 7)
+//! varies per episode the robot's start pose and the task objects' positions (done at reset,
+//! [`crate::instance`]), adds distractors "in approximately 50% of the episodes", and calls a "task
+//! config" the setting: "(a) table color or type; (b) Background; (c) Lighting conditions". The
+//! paper names what varies, never by how much: every range below is ours, and says why it is what
+//! it is.
 //!
 //! A config becomes MJCF text ([`TaskConfig::mjcf`], the file `task.xml` every scene includes)
 //! so that the sim and every camera renderer compile the very same model from a seed

@@ -255,7 +255,8 @@ pub struct TeleopCommand {
     pub buttons: u32,
 }
 
-/// Horizon and size of one action chunk (DESIGN section 1): 48 actions of 3 + 6 + 16 numbers.
+/// Horizon and size of one action chunk (docs/architecture.md section 7): 48 actions of 3 + 6 + 16
+/// numbers.
 pub const CHUNK_ACTIONS: usize = 48;
 pub const ACTION_DIM: usize = 25;
 pub const OBS_HORIZON: usize = 2;

@@ -28,6 +28,6 @@ pub const CASES: [(&str, &str); 6] = [
     ("chunk", "chunk as the server runs it (encode 3 + sample)"),
 ];
 
-/// Inference budget of one chunk, DESIGN section 1: a new chunk is requested after the 10th of 48
-/// actions; 10 actions at 15 Hz = 667 ms.
+/// Inference budget of one chunk, docs/architecture.md section 7: a new chunk is requested after
+/// the 10th of 48 actions; 10 actions at 15 Hz = 667 ms.
 pub const CHUNK_BUDGET_MS: f64 = 10.0 / 15.0 * 1000.0;
