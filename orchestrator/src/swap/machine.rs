@@ -1,4 +1,4 @@
-//! The hot swap as `up` runs it: a state machine, one step per turn of the
+//! The hot swap (docs/architecture.md section 5) as `up` runs it: a state machine, one step per turn of the
 //! supervision loop, so supervision never waits on it. `Starting -> [Shadow ->] Switching ->
 //! StoppingOld`, or, on any failure before the executor played the new instance, the candidate is
 //! stopped and the old one stays live.

@@ -1,4 +1,4 @@
-//! `orchestrator swap <service> <checkpoint>` (DESIGN section 3): the client, the parts of the
+//! `orchestrator swap <service> <checkpoint>` (docs/architecture.md section 5): the client, the parts of the
 //! swap that `up` runs which need no process (the shadow comparison of chunk pairs and the checks
 //! of a request), and in [`machine`] the state machine `up` runs.
 //!

@@ -1,4 +1,4 @@
-//! The executor (action scheduler, DESIGN section 2): owns what the robot is told. On a 15 Hz
+//! The executor (action scheduler, docs/architecture.md section 1): owns what the robot is told. On a 15 Hz
 //! grid it plays policy chunks (made absolute with each chunk's own base pose, stale actions
 //! dropped, overlaps blended), forwards teleop commands, or holds (on targets set by hand, if
 //! any); it asks the policy for the next chunk after the 10th action and takes chunks only from

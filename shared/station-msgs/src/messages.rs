@@ -211,9 +211,10 @@ pub struct ArmTarget {
     pub seq: u64,
     pub stamp_ns: u64,
     pub ee_target_in_base: Pose,
-    /// Translational / rotational stiffness; zero means "keep the controller's defaults".
-    pub stiffness_translation_n_m: f64,
-    pub stiffness_rotation_nm_rad: f64,
+    /// Translational stiffness (N/m) and rotational stiffness (Nm/rad); zero means "keep the
+    /// controller's defaults".
+    pub stiffness_translation_n_per_m: f64,
+    pub stiffness_rotation_nm_per_rad: f64,
 }
 
 /// The hand as its controller observes it.
@@ -254,7 +255,8 @@ pub struct TeleopCommand {
     pub buttons: u32,
 }
 
-/// Horizon and size of one action chunk (DESIGN section 1): 48 actions of 3 + 6 + 16 numbers.
+/// Horizon and size of one action chunk (docs/architecture.md section 7): 48 actions of 3 + 6 + 16
+/// numbers.
 pub const CHUNK_ACTIONS: usize = 48;
 pub const ACTION_DIM: usize = 25;
 pub const OBS_HORIZON: usize = 2;
