@@ -263,7 +263,7 @@ fn a_started_controller_reports_no_missing_state_while_the_sim_runs() {
             orch.log()
         );
         if let Some(b) = arm_beats.latest().unwrap() {
-            if ready.is_none() && b.state == ServiceState::Ready as u32 {
+            if ready.is_none() && b.state == ServiceState::Active as u32 {
                 ready = Some((Instant::now(), b.stamp_ns));
             }
             arm_beat = Some(*b);

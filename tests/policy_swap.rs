@@ -101,7 +101,7 @@ fn the_real_policy_swaps_to_a_new_checkpoint_and_refuses_a_corrupt_one() {
     let seen = seen.expect("the old policy keeps its heartbeat");
     assert_eq!(
         (seen.pid, seen.state),
-        (old_pid, ServiceState::Ready as u32)
+        (old_pid, ServiceState::Active as u32)
     );
 
     // A good one (seed 7) is swapped in.

@@ -6,7 +6,8 @@ use anyhow::bail;
 use station_config::Station;
 use station_ipc::Ipc;
 use station_msgs::{
-    OrchestratorStatus, ServiceStatus, Stamped, SupervisedState, SwapPhase, monotonic_ns,
+    OrchestratorStatus, ServiceState, ServiceStatus, Stamped, SupervisedState, SwapPhase,
+    monotonic_ns,
 };
 use station_service::process_name;
 use std::path::Path;
@@ -63,10 +64,11 @@ pub fn format_status(status: &OrchestratorStatus, now_ns: u64) -> String {
         human_bytes(status.shm_total_bytes)
     );
     out += &format!(
-        "{:<24} {:>7} {:<12} {:>9} {:>8} {:>9} {:>10} {:>10} {:>8} {:>9}  {}\n",
+        "{:<24} {:>7} {:<12} {:<12} {:>9} {:>8} {:>9} {:>10} {:>10} {:>8} {:>9}  {}\n",
         "SERVICE",
         "PID",
         "STATE",
+        "LIFECYCLE",
         "UPTIME",
         "RESTARTS",
         "RATE Hz",
@@ -78,6 +80,12 @@ pub fn format_status(status: &OrchestratorStatus, now_ns: u64) -> String {
     );
     for s in status.services() {
         let state = SupervisedState::from_code(s.state).map_or("?", |s| s.label());
+        // The process's own lifecycle state, from its heartbeat; none without a process.
+        let lifecycle = if s.pid > 0 {
+            ServiceState::from_code(s.lifecycle).map_or("?", |s| s.label())
+        } else {
+            "-"
+        };
         let uptime = if s.started_ns > 0 {
             human_ns(now_ns.saturating_sub(s.started_ns))
         } else {
@@ -85,7 +93,7 @@ pub fn format_status(status: &OrchestratorStatus, now_ns: u64) -> String {
         };
         let critical = if s.critical != 0 { "*" } else { "" };
         out += &format!(
-            "{:<24} {:>7} {:<12} {:>9} {:>8} {:>9.1} {:>10} {:>10} {:>8} {:>9}  {}\n",
+            "{:<24} {:>7} {:<12} {:<12} {:>9} {:>8} {:>9.1} {:>10} {:>10} {:>8} {:>9}  {}\n",
             format!("{}{critical}", s.name),
             if s.pid > 0 {
                 s.pid.to_string()
@@ -93,6 +101,7 @@ pub fn format_status(status: &OrchestratorStatus, now_ns: u64) -> String {
                 "-".into()
             },
             state,
+            lifecycle,
             uptime,
             s.restarts,
             s.loop_rate_hz,
@@ -347,5 +356,15 @@ mod tests {
         assert!(cam.contains(" 7 "), "{cam}");
         let arm = line("arm");
         assert!(!arm.contains("ago"), "no error, no age: {arm}");
+        assert!(table.contains(" LIFECYCLE "), "{table}");
+        assert!(
+            !arm.contains("active"),
+            "no process, no lifecycle state: {arm}"
+        );
+        status.services[1].pid = 42;
+        status.services[1].lifecycle = ServiceState::Active as u32;
+        let table = format_status(&status, monotonic_ns());
+        let arm = table.lines().find(|l| l.starts_with("arm")).unwrap();
+        assert!(arm.contains(" active "), "{arm}");
     }
 }

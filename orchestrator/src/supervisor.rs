@@ -541,7 +541,7 @@ impl Supervisor<'_> {
             SupervisedState::Starting => {
                 if svc
                     .last_beat
-                    .is_some_and(|b| b.state == ServiceState::Ready as u32)
+                    .is_some_and(|b| b.state == ServiceState::Active as u32)
                 {
                     svc.state = SupervisedState::Ready;
                     svc.was_ready = true;
@@ -723,6 +723,7 @@ impl Supervisor<'_> {
                 started_ns: if svc.pid > 0 { svc.started_ns } else { 0 },
                 restarts: svc.restarts,
                 critical: svc.spec.critical as u32,
+                lifecycle: beat.state,
                 loop_rate_hz: beat.loop_rate_hz,
                 latency_p50_ns: beat.latency_p50_ns,
                 latency_p99_ns: beat.latency_p99_ns,
@@ -1054,7 +1055,7 @@ impl Supervisor<'_> {
             SwapPhase::Starting => {
                 let Some(beat) = swap
                     .last_beat
-                    .filter(|b| b.state == ServiceState::Ready as u32)
+                    .filter(|b| b.state == ServiceState::Active as u32)
                 else {
                     if waited > swap.timeout {
                         let why = format!(

@@ -1,59 +1,39 @@
 //! The arm controller: every hardware state (1 kHz) is answered with impedance torques toward
 //! the interpolated 15 Hz target, through the safety checks of `arm-control`, and published as
-//! `arm/state`. The loop allocates nothing and never waits on anything but the hardware.
+//! `arm/state`. It runs as a [`HardwareLoop`] of `station-service`, which paces it by the
+//! hardware's states and keeps its heartbeat; the loop allocates nothing and never waits on
+//! anything but the hardware.
 
 pub mod backend;
 
-use arm_control::nalgebra::{
-    Isometry3, Matrix6, Quaternion, Translation3, UnitQuaternion, Vector6,
-};
+use action_repr::{isometry_from_pose, pose_from_isometry};
+use arm_control::nalgebra::{Isometry3, Matrix6, Vector6};
 use arm_control::{
     ArmControlPipeline, CartesianTarget, ImpedanceGains, PipelineConfig, StampedTarget, Vector7,
 };
-use backend::{ArmBackend, BackendError, HardwareState};
-use station_ipc::{Ipc, IpcError, Publisher, Subscriber};
-use station_msgs::{ArmState, ArmTarget, ControlMode, Pose, monotonic_ns};
+use station_ipc::{Ipc, IpcError, Subscriber};
+use station_msgs::{ArmHardwareState, ArmState, ArmTarget, ControlMode};
 use station_service::Health;
-use std::time::Duration;
+use station_service::hardware::{
+    BoxError, Controller, HardwareConfig, HardwareError, HardwareLoop,
+};
 
-/// The hardware sends a state every millisecond (the FCI's and the sim's 1 kHz).
-const PERIOD_NS: u64 = 1_000_000;
+pub use station_service::hardware::StepOutcome;
 
-#[derive(Debug, thiserror::Error)]
-pub enum ControllerError {
-    #[error(transparent)]
-    Backend(#[from] BackendError),
-    #[error("arm: {0}")]
-    Ipc(#[from] IpcError),
-    #[error(
-        "arm: no state from the {backend} backend within {waited_ms} ms (is the robot or the sim running?)"
-    )]
-    NoHardware {
-        backend: &'static str,
-        waited_ms: u128,
-    },
-    #[error("arm: controller configuration refused: {0}")]
-    Config(#[from] arm_control::ConfigError),
-}
+/// The arm's 1 kHz hardware: a state every millisecond, a missing one reported after 5 ms, 5 s
+/// for the first.
+pub const HARDWARE: HardwareConfig = HardwareConfig::khz("arm");
 
-pub fn pose_to_isometry(p: &Pose) -> Isometry3<f64> {
-    let [x, y, z, w] = p.orientation_xyzw;
-    Isometry3::from_parts(
-        Translation3::new(p.position_m[0], p.position_m[1], p.position_m[2]),
-        UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)),
-    )
-}
+/// The arm controller over backend `B`: `ArmLoop::configure(ipc, backend,
+/// ArmController::configure(ipc, config)?, HARDWARE)` opens the ports; activating it waits for the
+/// first hardware state and takes over from the pose found there: the target is the present pose
+/// and torques ramp from zero, so there is no jump (a restarted controller takes over from the
+/// sim's braked hold).
+pub type ArmLoop<B> = HardwareLoop<B, ArmController>;
 
-pub fn isometry_to_pose(iso: &Isometry3<f64>) -> Pose {
-    let q = iso.rotation.quaternion();
-    Pose {
-        position_m: [iso.translation.x, iso.translation.y, iso.translation.z],
-        orientation_xyzw: [q.i, q.j, q.k, q.w],
-    }
-}
-
-/// A target from the wire, with the controller's gains unless it asks for others.
-fn to_stamped_target(msg: &ArmTarget, defaults: ImpedanceGains) -> StampedTarget {
+/// A target from the wire, with the controller's gains unless it asks for others. `None` for a
+/// pose that is not finite or whose quaternion is not a unit one.
+fn to_stamped_target(msg: &ArmTarget, defaults: ImpedanceGains) -> Option<StampedTarget> {
     let mut gains = defaults;
     if msg.stiffness_translation_n_m > 0.0 {
         gains.translational_stiffness = msg.stiffness_translation_n_m;
@@ -63,90 +43,93 @@ fn to_stamped_target(msg: &ArmTarget, defaults: ImpedanceGains) -> StampedTarget
         gains.rotational_stiffness = msg.stiffness_rotation_nm_rad;
         gains.rotational_damping = 2.0 * msg.stiffness_rotation_nm_rad.sqrt();
     }
-    StampedTarget {
+    let pose = isometry_from_pose(&msg.ee_target_in_base).ok()?;
+    Some(StampedTarget {
         stamp_ns: msg.stamp_ns,
-        target: CartesianTarget::new(pose_to_isometry(&msg.ee_target_in_base), gains),
-    }
+        target: CartesianTarget::new(pose, gains),
+    })
 }
 
-/// What one call of [`ArmController::step`] did.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum StepOutcome {
-    Commanded {
-        mode: ControlMode,
-    },
-    /// No state arrived in time; nothing was commanded.
-    NoState,
-}
-
-pub struct ArmController<B: ArmBackend> {
-    backend: B,
+/// The arm's control law on the wire: `arm/target` in, `arm/state` out.
+pub struct ArmController {
+    config: PipelineConfig,
     pipeline: ArmControlPipeline,
-    gains: ImpedanceGains,
     targets: Subscriber<ArmTarget>,
-    state_pub: Publisher<ArmState>,
-    published: u64,
-    last_arrival_ns: u64,
-    last_tau: [f64; 7],
+    last_ee_in_base: Isometry3<f64>,
+    last_mode: ControlMode,
+    bad_poses: u64,
 }
 
-impl<B: ArmBackend> ArmController<B> {
-    /// Waits for the first hardware state and takes over from the pose found there: the target is
-    /// the present pose and torques ramp from zero, so there is no jump (a restarted controller
-    /// takes over from the sim's braked hold).
-    pub fn start(
-        ipc: &Ipc,
-        mut backend: B,
-        config: PipelineConfig,
-        first_state: Duration,
-    ) -> Result<Self, ControllerError> {
-        let state = backend
-            .next_state(first_state)?
-            .ok_or(ControllerError::NoHardware {
-                backend: backend.name(),
-                waited_ms: first_state.as_millis(),
+impl ArmController {
+    /// Opens `arm/target` and checks `config` (the pipeline is built at the zero
+    /// pose here, and again from the first state on activation).
+    pub fn configure(ipc: &Ipc, config: PipelineConfig) -> Result<Self, HardwareError> {
+        let ipc_err = |source| HardwareError::Ipc {
+            device: "arm",
+            source,
+        };
+        let pipeline = ArmControlPipeline::new(config, &Vector7::zeros(), &Vector7::zeros())
+            .map_err(|e| HardwareError::TakeOver {
+                device: "arm",
+                source: Box::new(e),
             })?;
-        let pipeline = ArmControlPipeline::new(config, &state.q, &Vector7::zeros())?;
         Ok(Self {
-            backend,
+            config,
             pipeline,
-            gains: config.gains,
-            targets: ipc.subscriber(&station_msgs::arm_target())?,
-            state_pub: ipc.publisher(&station_msgs::arm_state())?,
-            published: 0,
-            last_arrival_ns: 0,
-            last_tau: [0.0; 7],
+            targets: ipc
+                .subscriber(&station_msgs::arm_target())
+                .map_err(ipc_err)?,
+            last_ee_in_base: Isometry3::identity(),
+            last_mode: ControlMode::Hold,
+            bad_poses: 0,
         })
     }
 
-    /// One tick: wait for the hardware's state, take in new targets, command torques, publish
-    /// the arm state. `timeout` bounds the wait (a few periods).
-    pub fn step(
+    pub fn pipeline(&self) -> &ArmControlPipeline {
+        &self.pipeline
+    }
+
+    /// Targets refused so far: a bad pose (not finite, not a unit quaternion) or refused by the
+    /// pipeline (out of order, non-finite gains).
+    pub fn rejected_targets(&self) -> u64 {
+        self.bad_poses + self.pipeline.rejected_target_count()
+    }
+}
+
+impl Controller for ArmController {
+    type State = ArmHardwareState;
+    type Command = [f64; 7];
+    type Report = ArmState;
+
+    fn report_topic() -> station_msgs::Topic<ArmState> {
+        station_msgs::arm_state()
+    }
+
+    fn activate(&mut self, first: &ArmHardwareState) -> Result<(), BoxError> {
+        let q = Vector7::from_column_slice(&first.q_rad);
+        self.pipeline = ArmControlPipeline::new(self.config, &q, &Vector7::zeros())?;
+        Ok(())
+    }
+
+    fn control(
         &mut self,
-        health: &mut Health,
-        timeout: Duration,
-    ) -> Result<StepOutcome, ControllerError> {
-        let Some(state) = self.backend.next_state(timeout)? else {
-            health.error_fmt(format_args!(
-                "no state from the {} backend for {} ms",
-                self.backend.name(),
-                timeout.as_millis()
-            ));
-            return Ok(StepOutcome::NoState);
-        };
-        let arrival_ns = monotonic_ns();
+        state: &ArmHardwareState,
+        _health: &mut Health,
+    ) -> Result<[f64; 7], IpcError> {
         while let Some(target) = self.targets.receive()? {
-            // A refused target (NaN, out of order) is counted by the pipeline and dropped.
-            let _ = self
-                .pipeline
-                .push_target(to_stamped_target(&target, self.gains));
+            match to_stamped_target(&target, self.config.gains) {
+                // A target the pipeline refuses (out of order, NaN gains) is counted there.
+                Some(t) => {
+                    let _ = self.pipeline.push_target(t);
+                }
+                None => self.bad_poses += 1,
+            }
         }
-        let out = self
-            .pipeline
-            .tick(state.stamp_ns, &state.q, &state.dq, None);
-        self.backend.send_torque(&state, &out.torque_nm)?;
-        self.last_tau = out.torque_nm;
-        let mode = if state.braked {
+        let q = Vector7::from_column_slice(&state.q_rad);
+        let dq = Vector7::from_column_slice(&state.dq_rad_s);
+        let out = self.pipeline.tick(state.stamp_ns, &q, &dq, None);
+        self.last_ee_in_base = out.ee_in_base;
+        self.last_mode = if state.mode == ControlMode::Braked as u32 {
             ControlMode::Braked
         } else {
             match out.mode {
@@ -154,49 +137,25 @@ impl<B: ArmBackend> ArmController<B> {
                 arm_control::ControlMode::Hold => ControlMode::Hold,
             }
         };
-        self.publish_state(&state, &out.ee_in_base, mode)?;
-        let done_ns = monotonic_ns();
-        // Period error and deadline misses: from the gap since the last state arrived.
-        let gap_ns = (self.last_arrival_ns > 0).then(|| arrival_ns - self.last_arrival_ns);
-        self.last_arrival_ns = arrival_ns;
-        health.record_paced_iteration(done_ns - arrival_ns, gap_ns, PERIOD_NS);
-        health.tick(done_ns);
-        Ok(StepOutcome::Commanded { mode })
+        Ok(out.torque_nm)
     }
 
-    fn publish_state(
-        &mut self,
-        state: &HardwareState,
-        ee_in_base: &Isometry3<f64>,
-        mode: ControlMode,
-    ) -> Result<(), ControllerError> {
-        self.published += 1;
-        let msg = ArmState {
-            seq: self.published,
+    fn report(&mut self, seq: u64, state: &ArmHardwareState, command: &[f64; 7]) -> ArmState {
+        ArmState {
+            seq,
             stamp_ns: state.stamp_ns,
-            q_rad: state.q.into(),
-            dq_rad_s: state.dq.into(),
-            tau_nm: state.tau_measured.into(),
-            ee_in_base: isometry_to_pose(ee_in_base),
-            wrench_ext_in_base: external_wrench(&self.pipeline, state, &self.last_tau),
-            mode: mode as u32,
+            q_rad: state.q_rad,
+            dq_rad_s: state.dq_rad_s,
+            tau_nm: state.tau_measured_nm,
+            ee_in_base: pose_from_isometry(&self.last_ee_in_base),
+            wrench_ext_in_base: external_wrench(&self.pipeline, state, command),
+            mode: self.last_mode as u32,
             _pad: 0,
-        };
-        // A failed publish is counted by the publisher; control goes on.
-        let _ = self.state_pub.send(&msg);
-        Ok(())
+        }
     }
 
-    pub fn backend(&self) -> &B {
-        &self.backend
-    }
-
-    pub fn last_torque(&self) -> [f64; 7] {
-        self.last_tau
-    }
-
-    pub fn pipeline(&self) -> &ArmControlPipeline {
-        &self.pipeline
+    fn mode(&self) -> ControlMode {
+        self.last_mode
     }
 }
 
@@ -204,11 +163,13 @@ impl<B: ArmBackend> ArmController<B> {
 /// least squares `F = (J J^T)^-1 J tau_ext` (fixed-size, no allocation).
 fn external_wrench(
     pipeline: &ArmControlPipeline,
-    state: &HardwareState,
+    state: &ArmHardwareState,
     commanded: &[f64; 7],
 ) -> [f64; 6] {
-    let tau_ext = state.tau_measured - Vector7::from_column_slice(commanded);
-    let (_, jacobian) = pipeline.kinematics().tcp_pose_and_jacobian(&state.q);
+    let tau_ext =
+        Vector7::from_column_slice(&state.tau_measured_nm) - Vector7::from_column_slice(commanded);
+    let q = Vector7::from_column_slice(&state.q_rad);
+    let (_, jacobian) = pipeline.kinematics().tcp_pose_and_jacobian(&q);
     let jjt: Matrix6<f64> = jacobian * jacobian.transpose();
     match jjt.try_inverse() {
         Some(inv) => {
@@ -222,24 +183,13 @@ fn external_wrench(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use station_msgs::Pose;
 
-    #[test]
-    fn poses_round_trip() {
-        let pose = Pose {
+    fn pose(orientation_xyzw: [f64; 4]) -> Pose {
+        Pose {
             position_m: [0.4, -0.1, 0.3],
-            orientation_xyzw: [0.0, 1.0, 0.0, 0.0],
-        };
-        let back = isometry_to_pose(&pose_to_isometry(&pose));
-        for (a, b) in pose.position_m.iter().zip(back.position_m) {
-            assert!((a - b).abs() < 1e-12);
+            orientation_xyzw,
         }
-        let dot: f64 = pose
-            .orientation_xyzw
-            .iter()
-            .zip(back.orientation_xyzw)
-            .map(|(a, b)| a * b)
-            .sum();
-        assert!((dot.abs() - 1.0).abs() < 1e-12);
     }
 
     #[test]
@@ -247,13 +197,29 @@ mod tests {
         let defaults = ImpedanceGains::DEFAULT;
         let msg = ArmTarget {
             stiffness_translation_n_m: 500.0,
+            ee_target_in_base: pose([0.0, 1.0, 0.0, 0.0]),
             ..Default::default()
         };
-        let t = to_stamped_target(&msg, defaults);
+        let t = to_stamped_target(&msg, defaults).expect("a valid pose");
         assert_eq!(t.target.gains.translational_stiffness, 500.0);
         assert_eq!(
             t.target.gains.rotational_stiffness,
             defaults.rotational_stiffness
         );
+    }
+
+    #[test]
+    fn a_target_with_a_bad_pose_is_refused_before_the_pipeline() {
+        for bad in [
+            pose([0.0, 0.0, 0.0, 0.0]),
+            pose([f64::NAN, 0.0, 0.0, 1.0]),
+            pose([0.0, 0.0, 0.0, 2.0]),
+        ] {
+            let msg = ArmTarget {
+                ee_target_in_base: bad,
+                ..Default::default()
+            };
+            assert!(to_stamped_target(&msg, ImpedanceGains::DEFAULT).is_none());
+        }
     }
 }

@@ -2,26 +2,15 @@
 //! Cartesian impedance controller.
 
 use anyhow::{Context, bail};
-use arm::ArmController;
-use arm::backend::{ArmBackend, FrankaBackend, SimBackend};
+use arm::backend::{Backend, FrankaBackend, SimArm};
+use arm::{ArmController, ArmLoop};
 use arm_control::PipelineConfig;
+use station_msgs::ArmHardwareState;
 use std::net::IpAddr;
 use std::process::ExitCode;
-use std::time::Duration;
-
-/// How long a (re)started controller waits for the robot's first state.
-const FIRST_STATE: Duration = Duration::from_secs(5);
-/// A missing state for this long is reported; the hardware's own reflex acts after 20 ms.
-const STATE_TIMEOUT: Duration = Duration::from_millis(5);
 
 fn main() -> ExitCode {
-    match run() {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("arm: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    station_service::exit_code("arm", run())
 }
 
 enum BackendChoice {
@@ -66,7 +55,7 @@ fn run() -> anyhow::Result<()> {
         parse_args(&ctx.args.extra).with_context(|| format!("service {} args", ctx.spec.name))?;
     match choice {
         BackendChoice::Sim => {
-            let backend = SimBackend::open(&ctx.ipc)?;
+            let backend = SimArm::open_arm(&ctx.ipc)?;
             control(&mut ctx, backend)
         }
         BackendChoice::Franka(ip) => {
@@ -76,15 +65,14 @@ fn run() -> anyhow::Result<()> {
     }
 }
 
-fn control<B: ArmBackend>(
+fn control<B: Backend<State = ArmHardwareState, Command = [f64; 7]>>(
     ctx: &mut station_service::ServiceContext,
     backend: B,
 ) -> anyhow::Result<()> {
-    let mut controller =
-        ArmController::start(&ctx.ipc, backend, PipelineConfig::default(), FIRST_STATE)?;
-    // The 1 kHz loop: paced by the hardware's states, no allocation, no other wait.
-    ctx.health.run_until_shutdown(1000.0, |health| {
-        controller.step(health, STATE_TIMEOUT).map(drop)
-    })?;
+    let controller = ArmController::configure(&ctx.ipc, PipelineConfig::default())?;
+    let mut arm = ArmLoop::configure(&ctx.ipc, backend, controller, arm::HARDWARE)?;
+    // Activate (the first state), then the 1 kHz loop: paced by the hardware's states, no
+    // allocation, no other wait.
+    station_service::lifecycle::run(&mut ctx.health, &mut arm)?;
     Ok(())
 }

@@ -1,8 +1,9 @@
 //! The controller on the Franka backend against the fake FCI server: well-formed traffic, and
 //! the fake robot moves to the Cartesian target.
 
+use action_repr::pose_from_isometry;
 use arm::backend::FrankaBackend;
-use arm::{ArmController, StepOutcome, isometry_to_pose};
+use arm::{ArmController, ArmLoop, StepOutcome};
 use arm_control::{PandaKinematics, PipelineConfig, Vector7};
 use franka_fci::ClientConfig;
 use franka_fci::fake_server::{FakeFciServer, FakeRobotConfig};
@@ -10,6 +11,7 @@ use station_ipc::Ipc;
 use station_ipc::resources::ScratchDomain;
 use station_msgs::{ArmTarget, monotonic_ns};
 use station_service::Health;
+use station_service::hardware::HardwareConfig;
 use std::time::{Duration, Instant};
 
 #[test]
@@ -23,13 +25,15 @@ fn the_controller_tracks_a_cartesian_target_on_the_fake_robot_with_well_formed_p
         ..ClientConfig::default()
     };
     let backend = FrankaBackend::connect_with(server.address().ip(), config).unwrap();
-    let mut controller = ArmController::start(
-        &ipc,
-        backend,
-        PipelineConfig::default(),
-        Duration::from_secs(2),
-    )
-    .unwrap();
+    let hardware = HardwareConfig {
+        first_state_timeout: Duration::from_secs(2),
+        state_timeout: Duration::from_millis(20),
+        ..arm::HARDWARE
+    };
+    let arm = ArmController::configure(&ipc, PipelineConfig::default()).unwrap();
+    let mut controller = ArmLoop::configure(&ipc, backend, arm, hardware)
+        .and_then(|arm| arm.activated())
+        .unwrap();
     let targets = ipc.publisher(&station_msgs::arm_target()).unwrap();
 
     let kinematics = PandaKinematics::default();
@@ -46,16 +50,13 @@ fn the_controller_tracks_a_cartesian_target_on_the_fake_robot_with_well_formed_p
             let msg = ArmTarget {
                 seq: 1,
                 stamp_ns: monotonic_ns(),
-                ee_target_in_base: isometry_to_pose(&goal),
+                ee_target_in_base: pose_from_isometry(&goal),
                 ..Default::default()
             };
             targets.send(&msg).unwrap();
             next_target += Duration::from_millis(66);
         }
-        if let StepOutcome::Commanded { .. } = controller
-            .step(&mut health, Duration::from_millis(20))
-            .unwrap()
-        {
+        if let StepOutcome::Commanded { .. } = controller.step(&mut health).unwrap() {
             commanded += 1;
         }
     }

@@ -8,20 +8,18 @@
 
 #![allow(clippy::needless_range_loop)]
 
-use arm::backend::{ArmBackend, BackendError, HardwareState};
-use arm::{ArmController, StepOutcome, isometry_to_pose};
+use action_repr::pose_from_isometry;
+use arm::backend::{Backend, BackendError};
+use arm::{ArmController, ArmLoop, StepOutcome};
 use arm_control::nalgebra::{Isometry3, Translation3, Vector3};
-use arm_control::{PipelineConfig, Vector7, WorkspaceBox};
+use arm_control::{ArmControlPipeline, PipelineConfig, Vector7, WorkspaceBox};
 use sim::{Scene, World, WorldConfig};
 use station_ipc::resources::ScratchDomain;
 use station_ipc::{Ipc, Publisher, Subscriber};
 use station_msgs::{ArmHardwareState, ArmState, ArmTarget, ArmTorqueCommand, ControlMode, Pose};
 use station_service::Health;
+use station_service::hardware::HardwareConfig;
 use std::time::Duration;
-
-/// Sim time 0 is this on the controller's clock (keeps every stamp well away from 0).
-const CLOCK_OFFSET_NS: u64 = 1_000_000_000;
-const TICK_NS: u64 = 1_000_000;
 
 /// The world as the controller's hardware, in lock-step: `next_state` is the world's state now,
 /// `send_torque` hands the answer to the world and steps it.
@@ -38,6 +36,10 @@ struct WorldBackend {
     /// Ticks after which the world had not applied the command answering its state, or braked.
     not_applied: u64,
 }
+
+/// Sim time 0 is this on the controller's clock (keeps every stamp well away from 0).
+const CLOCK_OFFSET_NS: u64 = 1_000_000_000;
+const TICK_NS: u64 = 1_000_000;
 
 impl WorldBackend {
     fn new(seed: u64) -> Self {
@@ -67,34 +69,28 @@ impl WorldBackend {
     }
 }
 
-impl ArmBackend for WorldBackend {
+impl Backend for WorldBackend {
+    type State = ArmHardwareState;
+    type Command = [f64; 7];
+
     fn name(&self) -> &'static str {
         "world"
     }
 
-    fn next_state(&mut self, _timeout: Duration) -> Result<Option<HardwareState>, BackendError> {
+    fn next_state(&mut self, _timeout: Duration) -> Result<Option<ArmHardwareState>, BackendError> {
         if self.waiting_answer {
             self.unanswered += 1;
         }
         self.world.arm_state(&mut self.msg);
         self.states += 1;
         self.waiting_answer = true;
-        let s = &self.msg;
-        Ok(Some(HardwareState {
-            seq: s.seq,
+        Ok(Some(ArmHardwareState {
             stamp_ns: self.now_ns(),
-            q: Vector7::from_column_slice(&s.q_rad),
-            dq: Vector7::from_column_slice(&s.dq_rad_s),
-            tau_measured: Vector7::from_column_slice(&s.tau_measured_nm),
-            braked: s.mode == ControlMode::Braked as u32,
+            ..self.msg
         }))
     }
 
-    fn send_torque(
-        &mut self,
-        state: &HardwareState,
-        tau_nm: &[f64; 7],
-    ) -> Result<(), BackendError> {
+    fn send(&mut self, state: &ArmHardwareState, tau_nm: &[f64; 7]) -> Result<(), BackendError> {
         assert_eq!(
             state.seq,
             self.world.seq(),
@@ -127,7 +123,7 @@ impl ArmBackend for WorldBackend {
 
 /// Controller + world + the test's own ends of `arm/target` and `arm/state`.
 struct Rig {
-    controller: ArmController<WorldBackend>,
+    controller: ArmLoop<WorldBackend>,
     health: Health,
     targets: Publisher<ArmTarget>,
     states: Subscriber<ArmState>,
@@ -149,14 +145,17 @@ impl Rig {
             .subscriber(&station_msgs::arm_state())
             .expect("state subscriber");
         let health = Health::new(&ipc, "arm").expect("health");
-        let controller = ArmController::start(
-            &ipc,
-            WorldBackend::new(seed),
-            PipelineConfig::default(),
-            Duration::from_secs(1),
-        )
-        .expect("controller starts on the world's first state");
+        let hardware = HardwareConfig {
+            first_state_timeout: Duration::from_secs(1),
+            state_timeout: Duration::from_secs(1),
+            ..arm::HARDWARE
+        };
+        let arm = ArmController::configure(&ipc, PipelineConfig::default()).expect("arm ports");
+        let controller = ArmLoop::configure(&ipc, WorldBackend::new(seed), arm, hardware)
+            .and_then(|arm| arm.activated())
+            .expect("controller starts on the world's first state");
         let start_pose = controller
+            .controller()
             .pipeline()
             .kinematics()
             .tcp_in_base(&Vector7::from(controller.backend().world.arm_q()));
@@ -175,6 +174,10 @@ impl Rig {
 
     fn backend(&self) -> &WorldBackend {
         self.controller.backend()
+    }
+
+    fn pipeline(&self) -> &ArmControlPipeline {
+        self.controller.controller().pipeline()
     }
 
     fn now_ns(&self) -> u64 {
@@ -201,7 +204,7 @@ impl Rig {
 
     /// A pose at `position` with the start orientation.
     fn pose_at(&self, position: Vector3<f64>) -> Pose {
-        isometry_to_pose(&Isometry3::from_parts(
+        pose_from_isometry(&Isometry3::from_parts(
             Translation3::from(position),
             self.start_pose.rotation,
         ))
@@ -217,7 +220,7 @@ impl Rig {
     fn tick(&mut self) -> ControlMode {
         let outcome = self
             .controller
-            .step(&mut self.health, Duration::from_secs(1))
+            .step(&mut self.health)
             .expect("controller step");
         self.ticks += 1;
         match outcome {
@@ -476,7 +479,7 @@ fn targets_far_outside_the_workspace_keep_the_arm_in_its_box() {
             rig.send(pose, now, 0.0);
         }
     });
-    assert!(rig.controller.pipeline().guard_counters().position_clamped > 0);
+    assert!(rig.pipeline().guard_counters().position_clamped > 0);
 }
 
 #[test]
@@ -498,7 +501,7 @@ fn nan_targets_are_refused_and_the_arm_holds() {
     });
     let drift = (rig.flange() - Vector3::from(rig.start_pose.translation.vector)).norm();
     assert!(
-        rig.controller.pipeline().rejected_target_count() > 0,
+        rig.controller.controller().rejected_targets() > 0,
         "NaN targets were refused"
     );
     assert!(
@@ -524,7 +527,7 @@ fn a_one_metre_jump_is_limited_in_speed_and_kept_in_the_box() {
             rig.send(pose, now, 0.0);
         }
     });
-    assert!(rig.controller.pipeline().guard_counters().speed_limited > 0);
+    assert!(rig.pipeline().guard_counters().speed_limited > 0);
 }
 
 #[test]

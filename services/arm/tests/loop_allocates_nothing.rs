@@ -3,13 +3,12 @@
 //! plays the simulated robot in the same thread and counts every allocation that thread makes
 //! while the controller runs 3000 ticks.
 
-use arm::ArmController;
-use arm::backend::SimBackend;
+use arm::backend::SimArm;
+use arm::{ArmController, ArmLoop};
 use arm_control::PipelineConfig;
-use station_ipc::Ipc;
-use station_ipc::resources::ScratchDomain;
 use station_msgs::{ArmHardwareState, ArmTarget, ControlMode, monotonic_ns};
-use station_service::Health;
+use station_service::ScratchService;
+use station_service::hardware::{HardwareConfig, SimArmDevice};
 use std::time::Duration;
 
 /// The Panda's usual ready pose.
@@ -17,89 +16,83 @@ const READY_Q: [f64; 7] = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
 
 #[test]
 fn a_controller_tick_allocates_nothing() {
-    let domain = ScratchDomain::new("armalloc");
-    let ipc = Ipc::new("arm_alloc", &domain.settings).unwrap();
-    let mut health = Health::new(&ipc, "arm_alloc").unwrap();
+    let mut station = ScratchService::new("arm_alloc").unwrap();
+    let ipc = &station.ipc;
     // The test's side of the robot and of the station.
-    let robot_state = ipc.publisher(&station_msgs::sim_arm_state()).unwrap();
-    let robot_command = ipc.subscriber(&station_msgs::sim_arm_command()).unwrap();
+    let robot = SimArmDevice::open_arm(ipc).unwrap();
     let targets = ipc.publisher(&station_msgs::arm_target()).unwrap();
     let arm_states = ipc.subscriber(&station_msgs::arm_state()).unwrap();
-
-    let mut hardware = ArmHardwareState {
+    let state = |seq: u64| ArmHardwareState {
+        seq,
+        stamp_ns: monotonic_ns(),
         q_rad: READY_Q,
         mode: ControlMode::Tracking as u32,
         ..Default::default()
     };
-    let mut publish_state = |seq: u64| {
-        hardware.seq = seq;
-        hardware.stamp_ns = monotonic_ns();
-        robot_state.send(&hardware).unwrap();
+    let hardware = HardwareConfig {
+        first_state_timeout: Duration::from_secs(1),
+        ..arm::HARDWARE
     };
-    let backend = SimBackend::open(&ipc).unwrap();
+    let controller = ArmController::configure(ipc, PipelineConfig::default()).unwrap();
+    let backend = SimArm::open_arm(ipc).unwrap();
+    let mut arm = ArmLoop::configure(ipc, backend, controller, hardware).unwrap();
     // After the backend's reader exists: hardware topics keep no history.
-    publish_state(1);
-    let mut controller = ArmController::start(
-        &ipc,
-        backend,
-        PipelineConfig::default(),
-        Duration::from_secs(1),
-    )
-    .unwrap();
+    robot.send_state(&state(1)).unwrap();
+    arm.activate().unwrap();
+    let health = &mut station.health;
     // Warm-up. iceoryx2 sets up a writer's connection to a new reader in the writer's first send
     // after the reader appeared (allocating, and mapping the reader's queue): let every writer
     // here send once, the heartbeat included, before counting.
     std::thread::sleep(Duration::from_millis(101));
-    publish_state(2);
-    controller
-        .step(&mut health, Duration::from_millis(5))
+    let warm_up = robot
+        .drive(&mut arm, health, 1, |k| state(k + 2), |_| {})
         .unwrap();
+    assert_eq!(warm_up, 1);
     let start_pose = arm_states
         .latest()
         .unwrap()
         .expect("a first arm state")
         .ee_in_base;
-    targets
-        .send(&ArmTarget {
-            seq: 1,
+    let target = |seq: u64, dx: f64| {
+        let mut ee_target_in_base = start_pose;
+        ee_target_in_base.position_m[0] += dx;
+        ArmTarget {
+            seq,
             stamp_ns: monotonic_ns(),
-            ee_target_in_base: start_pose,
+            ee_target_in_base,
             ..Default::default()
-        })
-        .unwrap();
-    while robot_command.receive().unwrap().is_some() {}
+        }
+    };
+    targets.send(&target(1, 0.0)).unwrap();
 
-    let (mut commands, mut states) = (0u64, 0u64);
+    let mut states = 0u64;
     let ticks = 3000u64;
+    let mut commands = 0;
     let allocations = allocation_counter::measure(|| {
-        for k in 0..ticks {
-            publish_state(k + 3);
-            if k % 66 == 0 {
-                // A 15 Hz target, a few mm from the start pose.
-                let mut pose = start_pose;
-                pose.position_m[0] += 0.002 * ((k / 66) % 5) as f64;
-                targets
-                    .send(&ArmTarget {
-                        seq: k / 66 + 2,
-                        stamp_ns: monotonic_ns(),
-                        ee_target_in_base: pose,
-                        ..Default::default()
-                    })
-                    .unwrap();
-            }
-            controller
-                .step(&mut health, Duration::from_millis(5))
-                .unwrap();
-            while robot_command.receive().unwrap().is_some() {
-                commands += 1;
-            }
-            while arm_states.receive().unwrap().is_some() {
-                states += 1;
-            }
-            // Heartbeats are due every 100 ms: let some come due.
-            if k % 500 == 0 {
-                std::thread::sleep(Duration::from_millis(101));
-            }
+        commands = robot
+            .drive(
+                &mut arm,
+                health,
+                ticks,
+                |k| state(k + 3),
+                |k| {
+                    while arm_states.receive().unwrap().is_some() {
+                        states += 1;
+                    }
+                    // A 15 Hz target, a few mm from the start pose.
+                    if k % 66 == 0 {
+                        let dx = 0.002 * ((k / 66) % 5) as f64;
+                        targets.send(&target(k / 66 + 2, dx)).unwrap();
+                    }
+                    // Heartbeats are due every 100 ms: let some come due.
+                    if k % 500 == 1 {
+                        std::thread::sleep(Duration::from_millis(101));
+                    }
+                },
+            )
+            .unwrap();
+        while arm_states.receive().unwrap().is_some() {
+            states += 1;
         }
     })
     .count_total;
@@ -114,6 +107,11 @@ fn a_controller_tick_allocates_nothing() {
         health.deadline_misses() >= 6,
         "{} deadline misses counted",
         health.deadline_misses()
+    );
+    assert_eq!(
+        arm.controller().rejected_targets(),
+        0,
+        "every target was taken"
     );
     assert_eq!(allocations, 0, "{allocations} allocations in {ticks} ticks");
 }

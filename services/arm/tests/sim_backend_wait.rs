@@ -5,7 +5,7 @@
 //! `orchestrator status` right after every start-up: the first tick is late, behind the ports the
 //! controller opens after its first state.)
 
-use arm::backend::{ArmBackend, SimBackend};
+use arm::backend::{Backend, SimArm};
 use station_ipc::Ipc;
 use station_ipc::resources::ScratchDomain;
 use station_msgs::{ArmHardwareState, monotonic_ns};
@@ -26,7 +26,7 @@ fn a_wake_up_for_a_state_already_taken_waits_out_the_timeout() {
     let domain = ScratchDomain::new("armwait");
     let ipc = Ipc::new("arm_wait", &domain.settings).unwrap();
     let robot_state = ipc.publisher(&station_msgs::sim_arm_state()).unwrap();
-    let mut backend = SimBackend::open(&ipc).unwrap();
+    let mut backend = SimArm::open_arm(&ipc).unwrap();
 
     // The loop fell behind: three states (and three wake-ups) wait; it takes the newest.
     for seq in 1..=3 {
@@ -55,7 +55,7 @@ fn a_wake_up_for_a_state_already_taken_waits_out_the_timeout() {
 fn a_state_after_a_stale_wake_up_is_returned() {
     let domain = ScratchDomain::new("armwait2");
     let ipc = Ipc::new("arm_wait2", &domain.settings).unwrap();
-    let mut backend = SimBackend::open(&ipc).unwrap();
+    let mut backend = SimArm::open_arm(&ipc).unwrap();
     // The robot's side on a thread of its own (ports stay on the thread that opened them).
     let (sent_two, two_sent) = std::sync::mpsc::channel();
     let (send_third, third_wanted) = std::sync::mpsc::channel::<()>();

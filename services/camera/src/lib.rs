@@ -10,8 +10,9 @@ pub mod v4l2;
 use station_config::{CameraSource, CameraSpec};
 use station_ipc::{Ipc, IpcError, SlicePublisher};
 use station_msgs::{CameraFrameHeader, PixelFormat, ServiceState, monotonic_ns};
-use station_rt::Tick;
-use station_service::Health;
+use station_rt::{PeriodicTimer, Tick};
+use station_service::{Health, Lifecycle};
+use std::time::Duration;
 
 /// Size and layout of the frames a source produces.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -158,7 +159,7 @@ impl Grabber {
                     self.seq += 1;
                     if self.degraded {
                         self.degraded = false;
-                        health.set_state(ServiceState::Ready);
+                        health.set_state(ServiceState::Active);
                     }
                 }
                 Err(e) => {
@@ -175,5 +176,54 @@ impl Grabber {
         health.set_publish_failures(self.publisher.failures());
         health.record_iteration(now - work_start, tick.lateness_ns);
         health.tick(now);
+    }
+}
+
+/// A grabber on the service lifecycle: each [`Lifecycle::process`] is one frame, paced by the
+/// device (a real camera: the source waits, with a timeout, for its next frame) or by a periodic
+/// timer at the camera's rate (generated and rendered frames: no allocation, no blocking call but
+/// the timer's sleep, which a signal ends).
+pub struct CameraLoop {
+    grabber: Grabber,
+    rate_hz: f64,
+    timer: Option<PeriodicTimer>,
+}
+
+impl CameraLoop {
+    pub fn new(grabber: Grabber, rate_hz: f64, period: Duration) -> Self {
+        let timer = (!grabber.paced_by_device()).then(|| PeriodicTimer::new(period));
+        Self {
+            grabber,
+            rate_hz,
+            timer,
+        }
+    }
+
+    pub fn grabber(&self) -> &Grabber {
+        &self.grabber
+    }
+}
+
+impl Lifecycle for CameraLoop {
+    type Error = core::convert::Infallible;
+
+    fn target_rate_hz(&self) -> f64 {
+        self.rate_hz
+    }
+
+    fn process(&mut self, health: &mut Health) -> Result<(), Self::Error> {
+        let tick = match &mut self.timer {
+            Some(timer) => timer.wait(),
+            None => Tick {
+                deadline_ns: monotonic_ns(),
+                lateness_ns: 0,
+                skipped: 0,
+                interrupted: false,
+            },
+        };
+        if !tick.interrupted {
+            self.grabber.grab(&tick, health);
+        }
+        Ok(())
     }
 }

@@ -2,20 +2,11 @@
 //! `[service.camera]` section and publishes its frames on `camera/<name>/frame/v1`.
 
 use anyhow::{Context, anyhow};
-use camera::{Grabber, open_source};
-use station_ipc::shutdown;
-use station_msgs::{ServiceState, monotonic_ns};
-use station_rt::{PeriodicTimer, Tick};
+use camera::{CameraLoop, Grabber, open_source};
 use std::process::ExitCode;
 
 fn main() -> ExitCode {
-    match run() {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("camera: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    station_service::exit_code("camera", run())
 }
 
 fn run() -> anyhow::Result<()> {
@@ -28,33 +19,10 @@ fn run() -> anyhow::Result<()> {
         )
     })?;
     let source = open_source(&spec, &ctx.ipc, &ctx.args.extra)?;
-    let mut grabber =
+    let grabber =
         Grabber::new(&ctx.ipc, &spec, source).with_context(|| format!("camera {}", spec.name))?;
 
-    ctx.health.set_target_rate_hz(spec.rate_hz);
-    ctx.health.ready();
-    if grabber.paced_by_device() {
-        // A real camera sets the pace: the source waits (with a timeout) for its next frame.
-        while !shutdown::requested() {
-            let now = monotonic_ns();
-            let tick = Tick {
-                deadline_ns: now,
-                lateness_ns: 0,
-                skipped: 0,
-                interrupted: false,
-            };
-            grabber.grab(&tick, &mut ctx.health);
-        }
-    } else {
-        let mut timer = PeriodicTimer::new(spec.period());
-        // The frame loop: no allocation, no blocking call but the timer's sleep (a signal ends it).
-        while !shutdown::requested() {
-            let tick = timer.wait();
-            if !tick.interrupted {
-                grabber.grab(&tick, &mut ctx.health);
-            }
-        }
-    }
-    ctx.health.set_state(ServiceState::Stopping);
+    let mut camera = CameraLoop::new(grabber, spec.rate_hz, spec.period());
+    station_service::lifecycle::run(&mut ctx.health, &mut camera)?;
     Ok(())
 }

@@ -1,86 +1,13 @@
-//! The hardware interface the hand controller talks to: the hardware paces the loop,
-//! `next_state` returns its 1 kHz state, the controller answers it with 16 motor torques.
+//! The hand's backends: the hardware paces the loop, `next_state` returns its 1 kHz state (the
+//! hardware message itself, [`HandHardwareState`]: all 20 joints, the 16 actuated ones with
+//! velocities, fingertip forces, `Braked` mode), the controller answers it with 16 motor torques
+//! in actuated order. The simulated hand is the shared [`SimHand`] of `station-service`.
 
-use station_ipc::{Ipc, IpcError, Publisher, Subscriber};
-use station_msgs::{HAND_ACTUATED, HandActuatorCommand, HandHardwareState, monotonic_ns};
+use station_msgs::{HAND_ACTUATED, HandHardwareState};
 use std::convert::Infallible;
 use std::time::Duration;
 
-#[derive(Debug, thiserror::Error)]
-pub enum BackendError {
-    #[error("sim hand backend: {0}")]
-    Ipc(#[from] IpcError),
-    #[error("sim hand backend: command not sent: {0}")]
-    Publish(#[from] station_ipc::PublishError),
-    #[error("{backend} hand backend: non-finite torque refused")]
-    NonFinite { backend: &'static str },
-    #[error(
-        "hand backend `{name}` is not available on this machine: the tendon-driven hand's driver is not part of this build"
-    )]
-    Unavailable { name: String },
-}
-
-/// One hand device. The state type is the hardware message itself (`HandHardwareState`: all 20
-/// joints, the 16 actuated ones with velocities, fingertip forces, `Braked` mode).
-pub trait HandBackend {
-    fn name(&self) -> &'static str;
-    /// Waits up to `timeout` for the next state (the newest one); `None` on timeout.
-    fn next_state(&mut self, timeout: Duration) -> Result<Option<HandHardwareState>, BackendError>;
-    /// Answers `state` with motor torques, in actuated order.
-    fn send(
-        &mut self,
-        state: &HandHardwareState,
-        tau_nm: &[f64; HAND_ACTUATED],
-    ) -> Result<(), BackendError>;
-}
-
-/// The simulated hand of `services/sim`, over `sim/hand/state/v1` and `sim/hand/command/v1`.
-pub struct SimHandBackend {
-    state: Subscriber<HandHardwareState>,
-    command: Publisher<HandActuatorCommand>,
-    command_seq: u64,
-}
-
-impl SimHandBackend {
-    pub fn open(ipc: &Ipc) -> Result<Self, BackendError> {
-        Ok(Self {
-            state: ipc.waiting_subscriber(&station_msgs::sim_hand_state())?,
-            command: ipc.publisher(&station_msgs::sim_hand_command())?,
-            command_seq: 0,
-        })
-    }
-}
-
-impl HandBackend for SimHandBackend {
-    fn name(&self) -> &'static str {
-        "sim"
-    }
-
-    fn next_state(&mut self, timeout: Duration) -> Result<Option<HandHardwareState>, BackendError> {
-        // The newest state only: answering an old one would command from a stale pose. `None`
-        // means the sim was silent for the whole timeout, never a stale wake-up.
-        Ok(self.state.wait_latest(timeout)?.map(|s| *s.payload()))
-    }
-
-    fn send(
-        &mut self,
-        state: &HandHardwareState,
-        tau_nm: &[f64; HAND_ACTUATED],
-    ) -> Result<(), BackendError> {
-        if tau_nm.iter().any(|t| !t.is_finite()) {
-            return Err(BackendError::NonFinite { backend: "sim" });
-        }
-        self.command_seq += 1;
-        let command = HandActuatorCommand {
-            seq: self.command_seq,
-            stamp_ns: monotonic_ns(),
-            state_seq: state.seq,
-            tau_nm: *tau_nm,
-        };
-        self.command.send(&command)?;
-        Ok(())
-    }
-}
+pub use station_service::hardware::{Backend, BackendError, SimHand};
 
 /// The real tendon-driven hand. Its driver is not part of this build: [`TendonHandBackend::open`]
 /// always fails with [`BackendError::Unavailable`], so a station file that asks for it stops at
@@ -93,11 +20,15 @@ impl TendonHandBackend {
     pub fn open(name: &str) -> Result<Self, BackendError> {
         Err(BackendError::Unavailable {
             name: name.to_string(),
+            reason: "the tendon-driven hand's driver is not part of this build",
         })
     }
 }
 
-impl HandBackend for TendonHandBackend {
+impl Backend for TendonHandBackend {
+    type State = HandHardwareState;
+    type Command = [f64; HAND_ACTUATED];
+
     fn name(&self) -> &'static str {
         match self.never {}
     }
@@ -122,20 +53,23 @@ impl HandBackend for TendonHandBackend {
 // The `Tendon` variant is uninhabited (it never exists), so the size difference costs nothing.
 #[allow(clippy::large_enum_variant)]
 pub enum AnyHandBackend {
-    Sim(SimHandBackend),
+    Sim(SimHand),
     Tendon(TendonHandBackend),
 }
 
 impl AnyHandBackend {
-    pub fn open(ipc: &Ipc, name: &str) -> Result<Self, BackendError> {
+    pub fn open(ipc: &station_ipc::Ipc, name: &str) -> Result<Self, BackendError> {
         match name {
-            "sim" => Ok(Self::Sim(SimHandBackend::open(ipc)?)),
+            "sim" => Ok(Self::Sim(SimHand::open_hand(ipc)?)),
             other => Ok(Self::Tendon(TendonHandBackend::open(other)?)),
         }
     }
 }
 
-impl HandBackend for AnyHandBackend {
+impl Backend for AnyHandBackend {
+    type State = HandHardwareState;
+    type Command = [f64; HAND_ACTUATED];
+
     fn name(&self) -> &'static str {
         match self {
             Self::Sim(b) => b.name(),
@@ -172,7 +106,7 @@ mod tests {
         let Err(e) = TendonHandBackend::open("tendon");
         assert_eq!(
             e.to_string(),
-            "hand backend `tendon` is not available on this machine: the tendon-driven hand's driver is not part of this build"
+            "backend `tendon` is not available on this machine: the tendon-driven hand's driver is not part of this build"
         );
     }
 }

@@ -1,10 +1,11 @@
 //! The hand controller: every hardware state (1 kHz, paced by the hand) is answered with
 //! joint-space PD torques toward the newest `hand/target` (clamped to the joint limits, rate
-//! limited, held on a stale target), and published as `hand/state`. The loop allocates nothing
-//! and never waits on anything but the hardware.
+//! limited, held on a stale target), and published as `hand/state`. It runs as a
+//! [`HardwareLoop`] of `station-service`, which paces it by the hardware's states and keeps its
+//! heartbeat; the loop allocates nothing and never waits on anything but the hardware.
 //!
-//! - [`law`]: the pure control law ([`HandLaw`]); [`backend`]: the hardware interface
-//!   ([`HandBackend`], the sim over `sim/hand/*`, the unavailable real driver).
+//! - [`law`]: the pure control law ([`HandLaw`]); [`backend`]: the hardware interface (the sim
+//!   over `sim/hand/*`, the unavailable real driver).
 
 // Joint arrays of the messages and the gains run in parallel: index loops read best.
 #![allow(clippy::needless_range_loop)]
@@ -12,44 +13,29 @@
 pub mod backend;
 pub mod law;
 
-pub use backend::{AnyHandBackend, BackendError, HandBackend, SimHandBackend, TendonHandBackend};
+pub use backend::{AnyHandBackend, Backend, BackendError, SimHand, TendonHandBackend};
 pub use law::{
     COUPLING_TOLERANCE_RAD, HandGains, HandLaw, HandLawConfig, HandLawCounters, HandTick, Q_MAX,
     Q_MIN, TargetRejected, coupling_errors,
 };
+pub use station_service::hardware::StepOutcome;
 
-use station_ipc::{Ipc, IpcError, Publisher, Subscriber};
-use station_msgs::{ControlMode, HandHardwareState, HandState, HandTarget, monotonic_ns};
+use station_ipc::{Ipc, IpcError, Subscriber};
+use station_msgs::{ControlMode, HAND_ACTUATED, HandHardwareState, HandState, HandTarget};
 use station_service::Health;
-use std::time::Duration;
+use station_service::hardware::{
+    BoxError, Controller, HardwareConfig, HardwareError, HardwareLoop,
+};
 
-/// The hand sends a state every millisecond (1 kHz).
-const PERIOD_NS: u64 = 1_000_000;
+/// The hand's 1 kHz hardware: a state every millisecond, a missing one reported after 5 ms, 5 s
+/// for the first.
+pub const HARDWARE: HardwareConfig = HardwareConfig::khz("hand");
 
-#[derive(Debug, thiserror::Error)]
-pub enum ControllerError {
-    #[error(transparent)]
-    Backend(#[from] BackendError),
-    #[error("hand: {0}")]
-    Ipc(#[from] IpcError),
-    #[error(
-        "hand: no state from the {backend} backend within {waited_ms} ms (is the hand or the sim running?)"
-    )]
-    NoHardware {
-        backend: &'static str,
-        waited_ms: u128,
-    },
-}
-
-/// What one call of [`HandController::step`] did.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum StepOutcome {
-    Commanded {
-        mode: ControlMode,
-    },
-    /// No state arrived in time; nothing was commanded.
-    NoState,
-}
+/// The hand controller over backend `B`: `HandLoop::configure(ipc, backend,
+/// HandController::configure(ipc, config)?, HARDWARE)` opens the ports; activating it waits for
+/// the first hardware state and takes over from the pose found there (hold it until the first
+/// target), so there is no jump.
+pub type HandLoop<B> = HardwareLoop<B, HandController>;
 
 /// Watches the DIP-PIP coupling of the hardware state: a finger whose DIP strays more than
 /// [`COUPLING_TOLERANCE_RAD`] from its PIP is counted once per excursion.
@@ -87,108 +73,33 @@ impl CouplingMonitor {
     }
 }
 
-/// The hand controller over a backend: targets in from `hand/target`, `hand/state` out.
-pub struct HandController<B: HandBackend> {
-    backend: B,
+/// The hand's control law on the wire: targets in from `hand/target`, `hand/state` out.
+pub struct HandController {
+    config: HandLawConfig,
     law: HandLaw,
     coupling: CouplingMonitor,
     targets: Subscriber<HandTarget>,
-    state_pub: Publisher<HandState>,
-    published: u64,
-    last_arrival_ns: u64,
-    last_tau: [f64; 16],
+    last_mode: ControlMode,
     rejected_seen: u64,
 }
 
-impl<B: HandBackend> HandController<B> {
-    /// Waits for the first hardware state and takes over from the pose found there (hold it
-    /// until the first target), so there is no jump.
-    pub fn start(
-        ipc: &Ipc,
-        mut backend: B,
-        config: HandLawConfig,
-        first_state: Duration,
-    ) -> Result<Self, ControllerError> {
-        let targets = ipc.subscriber(&station_msgs::hand_target())?;
-        let state_pub = ipc.publisher(&station_msgs::hand_state())?;
-        let state = backend
-            .next_state(first_state)?
-            .ok_or(ControllerError::NoHardware {
-                backend: backend.name(),
-                waited_ms: first_state.as_millis(),
-            })?;
+impl HandController {
+    /// Opens `hand/target`; the law holds the zero pose until activation.
+    pub fn configure(ipc: &Ipc, config: HandLawConfig) -> Result<Self, HardwareError> {
+        let ipc_err = |source| HardwareError::Ipc {
+            device: "hand",
+            source,
+        };
         Ok(Self {
-            backend,
-            law: HandLaw::new(config, &state.actuated_rad),
+            config,
+            law: HandLaw::new(config, &[0.0; HAND_ACTUATED]),
             coupling: CouplingMonitor::default(),
-            targets,
-            state_pub,
-            published: 0,
-            last_arrival_ns: 0,
-            last_tau: [0.0; 16],
+            targets: ipc
+                .subscriber(&station_msgs::hand_target())
+                .map_err(ipc_err)?,
+            last_mode: ControlMode::Hold,
             rejected_seen: 0,
         })
-    }
-
-    /// One tick: wait for the hardware's state, take in new targets, command torques, publish
-    /// the hand state. `timeout` bounds the wait (a few periods).
-    pub fn step(
-        &mut self,
-        health: &mut Health,
-        timeout: Duration,
-    ) -> Result<StepOutcome, ControllerError> {
-        let Some(state) = self.backend.next_state(timeout)? else {
-            health.error_fmt(format_args!(
-                "no state from the {} hand backend for {} ms",
-                self.backend.name(),
-                timeout.as_millis()
-            ));
-            return Ok(StepOutcome::NoState);
-        };
-        let arrival_ns = monotonic_ns();
-        while let Some(target) = self.targets.receive()? {
-            if let Err(e) = self.law.push_target(target.payload()) {
-                self.rejected_seen += 1;
-                health.error_fmt(format_args!("{e}"));
-            }
-        }
-        let out = self.law.tick(&state);
-        self.backend.send(&state, &out.tau_nm)?;
-        self.last_tau = out.tau_nm;
-        if let Some((finger, error)) = self.coupling.observe(&state) {
-            health.error_fmt(format_args!(
-                "{} DIP off its PIP by {:.3} rad (coupling violation {})",
-                law::DIP_PIP[finger].2,
-                error,
-                self.coupling.violations()
-            ));
-        }
-        self.published += 1;
-        let msg = HandState {
-            seq: self.published,
-            stamp_ns: state.stamp_ns,
-            actuated_rad: state.actuated_rad,
-            joints_rad: state.joints_rad,
-            mode: out.mode as u32,
-            _pad: 0,
-        };
-        // A failed publish is counted by the publisher; control goes on.
-        let _ = self.state_pub.send(&msg);
-        health.set_publish_failures(self.state_pub.failures());
-        let done_ns = monotonic_ns();
-        let gap_ns = (self.last_arrival_ns > 0).then(|| arrival_ns - self.last_arrival_ns);
-        self.last_arrival_ns = arrival_ns;
-        health.record_paced_iteration(done_ns - arrival_ns, gap_ns, PERIOD_NS);
-        health.tick(done_ns);
-        Ok(StepOutcome::Commanded { mode: out.mode })
-    }
-
-    pub fn backend(&self) -> &B {
-        &self.backend
-    }
-
-    pub fn backend_mut(&mut self) -> &mut B {
-        &mut self.backend
     }
 
     pub fn law(&self) -> &HandLaw {
@@ -199,12 +110,67 @@ impl<B: HandBackend> HandController<B> {
         &self.coupling
     }
 
-    pub fn last_torque(&self) -> [f64; 16] {
-        self.last_tau
-    }
-
     /// Targets refused since start (NaN/inf, out of order).
     pub fn rejected_targets(&self) -> u64 {
         self.rejected_seen
+    }
+}
+
+impl Controller for HandController {
+    type State = HandHardwareState;
+    type Command = [f64; HAND_ACTUATED];
+    type Report = HandState;
+
+    fn report_topic() -> station_msgs::Topic<HandState> {
+        station_msgs::hand_state()
+    }
+
+    fn activate(&mut self, first: &HandHardwareState) -> Result<(), BoxError> {
+        self.law = HandLaw::new(self.config, &first.actuated_rad);
+        Ok(())
+    }
+
+    fn control(
+        &mut self,
+        state: &HandHardwareState,
+        health: &mut Health,
+    ) -> Result<[f64; HAND_ACTUATED], IpcError> {
+        while let Some(target) = self.targets.receive()? {
+            if let Err(e) = self.law.push_target(target.payload()) {
+                self.rejected_seen += 1;
+                health.error_fmt(format_args!("{e}"));
+            }
+        }
+        let out = self.law.tick(state);
+        self.last_mode = out.mode;
+        if let Some((finger, error)) = self.coupling.observe(state) {
+            health.error_fmt(format_args!(
+                "{} DIP off its PIP by {:.3} rad (coupling violation {})",
+                law::DIP_PIP[finger].2,
+                error,
+                self.coupling.violations()
+            ));
+        }
+        Ok(out.tau_nm)
+    }
+
+    fn report(
+        &mut self,
+        seq: u64,
+        state: &HandHardwareState,
+        _command: &[f64; HAND_ACTUATED],
+    ) -> HandState {
+        HandState {
+            seq,
+            stamp_ns: state.stamp_ns,
+            actuated_rad: state.actuated_rad,
+            joints_rad: state.joints_rad,
+            mode: self.last_mode as u32,
+            _pad: 0,
+        }
+    }
+
+    fn mode(&self) -> ControlMode {
+        self.last_mode
     }
 }

@@ -3,23 +3,11 @@
 //! fails at start with a clear error.
 
 use anyhow::{Context, bail};
-use hand::{AnyHandBackend, HandController, HandLawConfig};
+use hand::{AnyHandBackend, HandController, HandLawConfig, HandLoop};
 use std::process::ExitCode;
-use std::time::Duration;
-
-/// How long a (re)started controller waits for the hand's first state.
-const FIRST_STATE: Duration = Duration::from_secs(5);
-/// A missing state for this long is reported; the hardware's own brake acts after 20 ms.
-const STATE_TIMEOUT: Duration = Duration::from_millis(5);
 
 fn main() -> ExitCode {
-    match run() {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("hand: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    station_service::exit_code("hand", run())
 }
 
 fn parse_args(extra: &[String]) -> anyhow::Result<String> {
@@ -39,11 +27,10 @@ fn run() -> anyhow::Result<()> {
     let backend_name =
         parse_args(&ctx.args.extra).with_context(|| format!("service {} args", ctx.spec.name))?;
     let backend = AnyHandBackend::open(&ctx.ipc, &backend_name)?;
-    let mut controller =
-        HandController::start(&ctx.ipc, backend, HandLawConfig::default(), FIRST_STATE)?;
-    // The 1 kHz loop: paced by the hardware's states, no allocation, no other wait.
-    ctx.health.run_until_shutdown(1000.0, |health| {
-        controller.step(health, STATE_TIMEOUT).map(drop)
-    })?;
+    let controller = HandController::configure(&ctx.ipc, HandLawConfig::default())?;
+    let mut hand = HandLoop::configure(&ctx.ipc, backend, controller, hand::HARDWARE)?;
+    // Activate (the first state), then the 1 kHz loop: paced by the hardware's states, no
+    // allocation, no other wait.
+    station_service::lifecycle::run(&mut ctx.health, &mut hand)?;
     Ok(())
 }

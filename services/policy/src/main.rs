@@ -12,21 +12,14 @@
 
 use anyhow::{Context, bail};
 use candle_core::{DType, Device};
-use policy::{CandlePolicy, ChunkModel, PolicyServer, ServerSettings};
-use station_ipc::{Publisher, SliceSubscriber, Subscriber, shutdown};
-use station_msgs::{ActionChunk, CameraFrameHeader, ServiceState, monotonic_ns};
+use policy::{
+    CandlePolicy, ChunkModel, LoopSettings, PolicyLoop, PolicyPorts, PolicyServer, ServerSettings,
+};
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::time::Duration;
 
 fn main() -> ExitCode {
-    match run() {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("policy: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    station_service::exit_code("policy", run())
 }
 
 struct Args {
@@ -137,7 +130,7 @@ fn run() -> anyhow::Result<()> {
     );
 
     // The model's cameras must be cameras of this station; their topics are sized there.
-    let mut frames: Vec<SliceSubscriber<CameraFrameHeader>> = Vec::new();
+    let mut cameras = Vec::new();
     for camera in &model.spec().cameras {
         let spec = ctx
             .station
@@ -152,19 +145,10 @@ fn run() -> anyhow::Result<()> {
                     ctx.station.path.display()
                 )
             })?;
-        frames.push(
-            ctx.ipc
-                .slice_subscriber(&station_msgs::camera_frame(camera, spec.max_readers))?,
-        );
+        cameras.push((camera.clone(), spec.max_readers));
     }
-    let requests: Subscriber<station_msgs::PolicyRequest> = ctx
-        .ipc
-        .waiting_subscriber(&station_msgs::policy_request())?;
-    let arm = ctx.ipc.subscriber(&station_msgs::arm_state())?;
-    let hand = ctx.ipc.subscriber(&station_msgs::hand_state())?;
-    let chunks: Publisher<ActionChunk> = ctx.ipc.publisher(&station_msgs::policy_chunk())?;
-
-    let mut server = PolicyServer::new(
+    let ports = PolicyPorts::open(&ctx.ipc, &cameras)?;
+    let server = PolicyServer::new(
         model,
         ServerSettings {
             instance: args.instance,
@@ -173,83 +157,11 @@ fn run() -> anyhow::Result<()> {
             ..Default::default()
         },
     )?;
-    ctx.health.set_target_rate_hz(0.0);
-    ctx.health.ready();
-
-    // A request waits here until every camera has a frame exposed after it (or the wait ends).
-    let mut pending: Option<(station_msgs::PolicyRequest, u64)> = None;
-    let mut degraded = false;
-    while !shutdown::requested() {
-        if pending.is_some() {
-            // Waiting for fresh frames: poll the cameras closely.
-            std::thread::sleep(Duration::from_millis(1));
-        } else {
-            requests.wait(Duration::from_millis(10));
-        }
-        while let Some(s) = arm.receive()? {
-            server.on_arm_state(s.payload());
-        }
-        while let Some(s) = hand.receive()? {
-            server.on_hand_state(s.payload());
-        }
-        for (index, sub) in frames.iter().enumerate() {
-            // After a long inference a backlog waits: only the last two frames matter (the
-            // newest and the one a step before it).
-            let mut last = [None, None];
-            while let Some(frame) = sub.receive()? {
-                last = [last[1].take(), Some(frame)];
-            }
-            for frame in last.into_iter().flatten() {
-                if let Err(e) = server.on_frame(index, frame.user_header(), frame.payload()) {
-                    ctx.health.error_fmt(format_args!("{e}"));
-                }
-            }
-        }
-        if let Some(request) = requests.latest()?.map(|r| *r.payload()) {
-            // A newer request replaces one still waiting: the executor wants the newest.
-            pending = Some((request, monotonic_ns() + args.fresh_frame_ms * 1_000_000));
-        }
-        let now = monotonic_ns();
-        match pending {
-            Some((request, deadline))
-                if server.has_frames_since(request.stamp_ns) || now >= deadline =>
-            {
-                pending = None;
-                match server.answer(&request) {
-                    Ok(chunk) => {
-                        ctx.health.record_iteration(chunk.total_ns, 0);
-                        if let Err(e) = chunks.send(&chunk) {
-                            ctx.health.error_fmt(format_args!(
-                                "cannot publish chunk {}: {e:?}",
-                                chunk.seq
-                            ));
-                        }
-                        if degraded {
-                            degraded = false;
-                            ctx.health.set_state(ServiceState::Ready);
-                        }
-                    }
-                    Err(e) => {
-                        // The executor holds until an answer comes; the heartbeat says why.
-                        ctx.health
-                            .error_fmt(format_args!("request {}: {e}", request.seq));
-                        if !degraded {
-                            degraded = true;
-                            ctx.health.set_state(ServiceState::Degraded);
-                        }
-                    }
-                }
-            }
-            Some(_) => {}
-            None if args.pre_encode => {
-                if let Err(e) = server.encode_newest() {
-                    ctx.health.error_fmt(format_args!("{e}"));
-                }
-            }
-            None => {}
-        }
-        ctx.health.tick(monotonic_ns());
-    }
-    ctx.health.set_state(ServiceState::Stopping);
+    let settings = LoopSettings {
+        fresh_frame_ns: args.fresh_frame_ms * 1_000_000,
+        pre_encode: args.pre_encode,
+    };
+    let mut policy = PolicyLoop::new(server, ports, settings)?;
+    station_service::lifecycle::run(&mut ctx.health, &mut policy)?;
     Ok(())
 }

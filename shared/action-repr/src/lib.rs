@@ -27,6 +27,9 @@ pub const ROW_DIM: usize = ACTION_DIM;
 
 const _: () = assert!(ARM_DIM + HAND_ACTUATED == ROW_DIM);
 
+/// How far a message quaternion's norm may be from 1 (rounding) before the pose is refused.
+pub const UNIT_QUATERNION_TOLERANCE: f64 = 1e-3;
+
 /// Columns shorter than this (or a second column this close to parallel to the first) do not
 /// define a rotation.
 const DEGENERATE_NORM: f64 = 1e-9;
@@ -37,7 +40,7 @@ pub enum ReprError {
     DegenerateRot6d([f64; 6]),
     #[error("row element {index} is not finite ({value})")]
     NotFinite { index: usize, value: f64 },
-    #[error("pose {0:?} is not finite or has a zero quaternion")]
+    #[error("pose {0:?} is not finite or its quaternion is not a unit one")]
     BadPose(Pose),
 }
 
@@ -100,7 +103,9 @@ pub fn quaternion_from_rot6d(d: &[f64; 6]) -> Result<UnitQuaternion<f64>, ReprEr
     rotation_from_rot6d(d).map(|r| UnitQuaternion::from_rotation_matrix(&r))
 }
 
-/// A message pose as an isometry; the quaternion is normalised (messages carry rounded ones).
+/// A message pose as an isometry, checked: every number finite and the quaternion a unit one
+/// within [`UNIT_QUATERNION_TOLERANCE`] (then normalised: messages carry rounded ones). The one
+/// conversion from the wire for the whole station.
 pub fn isometry_from_pose(p: &Pose) -> Result<Isometry3<f64>, ReprError> {
     let [x, y, z, w] = p.orientation_xyzw;
     let finite = p
@@ -109,7 +114,7 @@ pub fn isometry_from_pose(p: &Pose) -> Result<Isometry3<f64>, ReprError> {
         .chain(&p.orientation_xyzw)
         .all(|v| v.is_finite());
     let q = nalgebra::Quaternion::new(w, x, y, z);
-    if !finite || degenerate(q.norm()) {
+    if !finite || (q.norm() - 1.0).abs() > UNIT_QUATERNION_TOLERANCE {
         return Err(ReprError::BadPose(*p));
     }
     Ok(Isometry3::from_parts(
@@ -118,6 +123,7 @@ pub fn isometry_from_pose(p: &Pose) -> Result<Isometry3<f64>, ReprError> {
     ))
 }
 
+/// An isometry as a message pose (`[x, y, z, w]` quaternion order): the conversion to the wire.
 pub fn pose_from_isometry(iso: &Isometry3<f64>) -> Pose {
     let q = iso.rotation.quaternion();
     let t = iso.translation.vector;

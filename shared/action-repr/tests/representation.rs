@@ -155,6 +155,31 @@ fn degenerate_input_is_refused() {
     assert!(isometry_from_pose(&bad).is_err());
 }
 
+#[test]
+fn the_pose_conversion_refuses_non_unit_quaternions_and_round_trips() {
+    let pose = |orientation_xyzw: [f64; 4]| Pose {
+        position_m: [0.4, -0.1, 0.3],
+        orientation_xyzw,
+    };
+    for bad in [
+        [0.0, 0.0, 0.0, 2.0],
+        [0.0, 0.0, 0.0, 0.5],
+        [0.0, 0.0, f64::INFINITY, 1.0],
+    ] {
+        assert!(isometry_from_pose(&pose(bad)).is_err(), "{bad:?}");
+    }
+    let mut position = pose([0.0, 0.0, 0.0, 1.0]);
+    position.position_m[2] = f64::NAN;
+    assert!(isometry_from_pose(&position).is_err());
+    // A rounded unit quaternion is taken and normalised.
+    let rounded = pose([0.0, 1.0004, 0.0, 0.0]);
+    let back = pose_from_isometry(&isometry_from_pose(&rounded).unwrap());
+    assert_eq!(back.position_m, rounded.position_m);
+    let q = back.orientation_xyzw;
+    assert!((q.iter().map(|v| v * v).sum::<f64>() - 1.0).abs() < 1e-12);
+    assert!((q[1].abs() - 1.0).abs() < 1e-12, "{q:?}");
+}
+
 // ---- parity with the NumPy reference ----
 
 fn fixtures() -> serde_json::Value {

@@ -230,6 +230,11 @@ impl<T: Debug + ZeroCopySend + 'static> Subscriber<T> {
         wait_on(self.listener.as_ref(), timeout)
     }
 
+    /// The listener of the paired event service, for a [`crate::WaitSet`].
+    pub(crate) fn wakeup(&self) -> Option<&Listener<Service>> {
+        self.listener.as_ref()
+    }
+
     /// The newest sample, waiting up to `timeout` for one; `None` only when nothing came for the
     /// whole timeout (or a signal asks the process to stop). A wake-up may come with nothing to
     /// read: the event of a sample already taken (a loop that fell behind took the newest of
@@ -270,7 +275,7 @@ fn create_listener<T: ?Sized, H>(
         .map_err(|e| topic_err(topic.name(), "cannot create listener", e))
 }
 
-fn wait_on(listener: Option<&Listener<Service>>, timeout: Duration) -> WaitOutcome {
+pub(crate) fn wait_on(listener: Option<&Listener<Service>>, timeout: Duration) -> WaitOutcome {
     match listener {
         Some(listener) => match listener.timed_wait(|_| {}, timeout) {
             Ok(0) => WaitOutcome::TimedOut,
@@ -447,6 +452,11 @@ impl<H: Debug + ZeroCopySend + Default + 'static> SliceSubscriber<H> {
 
     pub fn wait(&self, timeout: Duration) -> WaitOutcome {
         wait_on(self.listener.as_ref(), timeout)
+    }
+
+    /// The listener of the paired event service, for a [`crate::WaitSet`].
+    pub(crate) fn wakeup(&self) -> Option<&Listener<Service>> {
+        self.listener.as_ref()
     }
 
     pub fn topic(&self) -> &str {

@@ -15,12 +15,14 @@ pub mod loan_state_pool;
 pub mod resources;
 mod service;
 pub mod shutdown;
+mod wait_set;
 
 pub use endpoint::{
     PublishError, Publisher, SamplePublisher, SliceLoan, SlicePublisher, SliceSample,
     SliceSubscriber, Subscriber, WaitOutcome,
 };
 pub use iceoryx2;
+pub use wait_set::{MAX_WAIT_INPUTS, WaitSet, Wakeup};
 
 use iceoryx2::prelude::*;
 use std::path::{Path as StdPath, PathBuf};

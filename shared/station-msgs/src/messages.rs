@@ -409,35 +409,53 @@ pub struct EpisodeEvent {
     pub text: FixedStr<128>,
 }
 
-/// Lifecycle state a service reports in its heartbeat.
+/// Lifecycle state a service reports in its heartbeat (ros2_control's managed-node states, plus
+/// `Stopping` and `Degraded`). The codes of the states that existed before the lifecycle keep
+/// their values (`Unconfigured` was "starting", `Active` was "ready").
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u32)]
 pub enum ServiceState {
-    Starting = 0,
-    Ready = 1,
+    /// Started; reading its station file and opening its ports.
+    Unconfigured = 0,
+    /// Processing: the orchestrator counts the service as ready.
+    Active = 1,
+    /// Shutdown was asked for; deactivating.
     Stopping = 2,
-    /// Running but degraded: see `last_error`.
+    /// Running but degraded, or stopped by an error: see `last_error`.
     Degraded = 3,
+    /// Configured (ports open), not yet active: taking over, loading, warming up.
+    Inactive = 4,
+    /// Shut down cleanly; the process exits.
+    Finalized = 5,
 }
 
 impl ServiceState {
     pub const fn from_code(code: u32) -> Option<Self> {
         match code {
-            0 => Some(ServiceState::Starting),
-            1 => Some(ServiceState::Ready),
+            0 => Some(ServiceState::Unconfigured),
+            1 => Some(ServiceState::Active),
             2 => Some(ServiceState::Stopping),
             3 => Some(ServiceState::Degraded),
+            4 => Some(ServiceState::Inactive),
+            5 => Some(ServiceState::Finalized),
             _ => None,
         }
     }
 
     pub const fn label(self) -> &'static str {
         match self {
-            ServiceState::Starting => "starting",
-            ServiceState::Ready => "ready",
+            ServiceState::Unconfigured => "unconfigured",
+            ServiceState::Active => "active",
             ServiceState::Stopping => "stopping",
             ServiceState::Degraded => "degraded",
+            ServiceState::Inactive => "inactive",
+            ServiceState::Finalized => "finalized",
         }
+    }
+
+    /// Whether a heartbeat's state code says the service is ready (active).
+    pub const fn is_ready_code(code: u32) -> bool {
+        code == ServiceState::Active as u32
     }
 }
 
@@ -663,6 +681,9 @@ pub struct ServiceStatus {
     pub started_ns: u64,
     pub restarts: u32,
     pub critical: u32,
+    /// The [`ServiceState`] the process reported in its last heartbeat (its lifecycle state).
+    pub lifecycle: u32,
+    pub _pad: u32,
     pub loop_rate_hz: f64,
     pub latency_p50_ns: u64,
     pub latency_p99_ns: u64,
@@ -761,7 +782,7 @@ impl Default for PolicyStatus {
 /// `orchestrator status` gets the latest table the moment it subscribes.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("station.OrchestratorStatus.v3")]
+#[type_name("station.OrchestratorStatus.v4")]
 pub struct OrchestratorStatus {
     pub seq: u64,
     pub stamp_ns: u64,
@@ -884,6 +905,9 @@ mod tests {
         assert_eq!(PixelFormat::from_code(0), None);
         for c in 0..8 {
             assert_eq!(SupervisedState::from_code(c).map(|s| s as u32), Some(c));
+        }
+        for c in 0..6 {
+            assert_eq!(ServiceState::from_code(c).map(|s| s as u32), Some(c));
         }
         assert_eq!(ServiceState::from_code(9), None);
         for c in 0..5 {

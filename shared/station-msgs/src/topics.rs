@@ -90,7 +90,7 @@ pub fn heartbeat(service: &str) -> Topic<Heartbeat> {
 /// station cannot start.
 pub fn orchestrator_status() -> Topic<OrchestratorStatus> {
     Topic::new(
-        "orchestrator/status/v3".to_string(),
+        "orchestrator/status/v4".to_string(),
         Qos {
             history: 1,
             buffer: 2,

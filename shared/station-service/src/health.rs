@@ -26,7 +26,7 @@ impl Health {
         let publisher = ipc.publisher(&station_msgs::heartbeat(service))?;
         let mut beat = Heartbeat {
             pid: std::process::id(),
-            state: ServiceState::Starting as u32,
+            state: ServiceState::Unconfigured as u32,
             ..Default::default()
         };
         beat.service.set(service);
@@ -49,30 +49,10 @@ impl Health {
         self.beat.target_rate_hz = hz;
     }
 
-    /// Tells the orchestrator the service is up: its topics are open and its loop starts now.
+    /// Tells the orchestrator the service is up: its topics are open and its loop starts now
+    /// (state `active`). A service on [`crate::lifecycle::run`] never calls this itself.
     pub fn ready(&mut self) {
-        self.set_state(ServiceState::Ready);
-    }
-
-    /// The loop of a controller its hardware paces (arm, hand: `step` waits for the next state):
-    /// reports the target rate and ready, then steps until shutdown is requested. An error from
-    /// `step` goes into the heartbeat, marks the service degraded and is returned.
-    pub fn run_until_shutdown<E: core::fmt::Display>(
-        &mut self,
-        target_rate_hz: f64,
-        mut step: impl FnMut(&mut Health) -> Result<(), E>,
-    ) -> Result<(), E> {
-        self.set_target_rate_hz(target_rate_hz);
-        self.ready();
-        while !station_ipc::shutdown::requested() {
-            if let Err(e) = step(self) {
-                self.error_fmt(format_args!("{e}"));
-                self.set_state(ServiceState::Degraded);
-                return Err(e);
-            }
-        }
-        self.set_state(ServiceState::Stopping);
-        Ok(())
+        self.set_state(ServiceState::Active);
     }
 
     /// Changes the reported state and publishes at once.

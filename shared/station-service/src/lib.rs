@@ -5,15 +5,23 @@
 //!    the station file, installs the SIGINT/SIGTERM shutdown path, applies the service's real-time
 //!    settings and creates its iceoryx2 node and heartbeat publisher, both named
 //!    [`process_name`]`(service, instance)`;
-//! 2. the service opens its topics and calls [`Health::ready`] — the orchestrator waits for it;
+//! 2. the service opens its topics (configure) and [`lifecycle::run`] takes it through its
+//!    lifecycle: inactive, activate, active (the orchestrator waits for that), process until
+//!    shutdown, deactivate, finalized; the state goes out in the heartbeat;
 //! 3. its loop records each iteration in [`Health`] (no allocation) and calls [`Health::tick`],
 //!    which publishes the heartbeat at 10 Hz;
 //! 4. when [`station_ipc::shutdown::requested`] turns true the loop ends and dropping the context
 //!    removes the node.
+//!
+//! A controller its hardware paces (arm, hand) is a [`hardware::HardwareLoop`]: one loop over a
+//! [`hardware::Backend`] and a [`hardware::Controller`].
 
+pub mod hardware;
 mod health;
+pub mod lifecycle;
 
 pub use health::Health;
+pub use lifecycle::Lifecycle;
 
 use station_config::{ServiceSpec, Station};
 use station_ipc::{Ipc, IpcSettings};
@@ -124,6 +132,21 @@ impl ServiceArgs {
     }
 }
 
+/// The exit of a service's `main`: success, or the error (its whole chain with `{:#}`) on stderr
+/// after the program's name, and failure.
+pub fn exit_code<E: core::fmt::Display>(
+    program: &str,
+    result: Result<(), E>,
+) -> std::process::ExitCode {
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{program}: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
 /// Where the station's iceoryx2 files live, from its station file.
 pub fn ipc_settings(station: &Station) -> IpcSettings {
     IpcSettings {
@@ -167,6 +190,27 @@ pub fn with_tool_node<T, E: From<station_ipc::IpcError>>(
     let _ = station_ipc::resources::remove_domain_if_unused(&config);
     station_ipc::resources::remove_empty_dirs(&station.ipc_root);
     result
+}
+
+/// A service's node and heartbeat on a private iceoryx2 domain, for in-process tests and
+/// benchmarks of a service's loop. Dropped in order: heartbeat, node, then the domain's files.
+pub struct ScratchService {
+    pub health: Health,
+    pub ipc: Ipc,
+    _domain: station_ipc::resources::ScratchDomain,
+}
+
+impl ScratchService {
+    /// `name` (`[a-z0-9_]`) names the node and the heartbeat, and tags the domain.
+    pub fn new(name: &str) -> Result<Self, station_ipc::IpcError> {
+        let domain = station_ipc::resources::ScratchDomain::new(&name.replace('_', ""));
+        let ipc = Ipc::new(name, &domain.settings)?;
+        Ok(Self {
+            health: Health::new(&ipc, name)?,
+            ipc,
+            _domain: domain,
+        })
+    }
 }
 
 /// A started service: its station, its own entry, its node and its heartbeat.
