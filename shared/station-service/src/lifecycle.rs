@@ -134,8 +134,7 @@ mod tests {
             .ipc
             .subscriber(&station_msgs::heartbeat("lifecycle_test"))
             .unwrap();
-        // History 1: the beat of `Health::new` is there for a late reader.
-        assert_eq!(states(&beats), [ServiceState::Unconfigured]);
+        // The beat of `Health::new` (unconfigured) reaches a late reader with the next one.
 
         // An error while active: counted, degraded, returned; no shutdown.
         let mut failing = Counter {
@@ -147,6 +146,7 @@ mod tests {
         assert_eq!(
             states(&beats),
             [
+                ServiceState::Unconfigured,
                 ServiceState::Inactive,
                 ServiceState::Active,
                 ServiceState::Degraded
