@@ -30,6 +30,7 @@ impl Supervisor<'_> {
                 started_ns: if svc.pid > 0 { svc.started_ns } else { 0 },
                 restarts: svc.restarts,
                 critical: svc.spec.critical as u32,
+                lifecycle: beat.state,
                 loop_rate_hz: beat.loop_rate_hz,
                 latency_p50_ns: beat.latency_p50_ns,
                 latency_p99_ns: beat.latency_p99_ns,

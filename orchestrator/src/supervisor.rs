@@ -369,7 +369,7 @@ impl Supervisor<'_> {
             SupervisedState::Starting => {
                 if svc
                     .last_beat
-                    .is_some_and(|b| b.state == ServiceState::Ready as u32)
+                    .is_some_and(|b| b.state == ServiceState::Active as u32)
                 {
                     svc.state = SupervisedState::Ready;
                     svc.was_ready = true;

@@ -283,7 +283,7 @@ impl Supervisor<'_> {
             SwapPhase::Starting => {
                 let Some(beat) = swap
                     .last_beat
-                    .filter(|b| b.state == ServiceState::Ready as u32)
+                    .filter(|b| b.state == ServiceState::Active as u32)
                 else {
                     if waited > swap.timeout {
                         let why = format!(

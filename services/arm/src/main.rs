@@ -2,20 +2,16 @@
 //! backend of its `[service.arm]` table (`sim`, or `franka` at `robot_ip`).
 
 use anyhow::bail;
-use arm::ArmController;
-use arm::backend::{ArmBackend, FrankaBackend, SimBackend};
+use arm::backend::{Backend, FrankaBackend, SimArm};
+use arm::{ArmController, ArmLoop};
 use arm_control::PipelineConfig;
 use station_config::{ArmBackendKind, ArmSpec};
+use station_msgs::ArmHardwareState;
+use station_service::hardware::HardwareConfig;
 use std::process::ExitCode;
 
 fn main() -> ExitCode {
-    match run() {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("arm: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    station_service::exit_code("arm", run())
 }
 
 fn run() -> anyhow::Result<()> {
@@ -24,7 +20,7 @@ fn run() -> anyhow::Result<()> {
     let spec = ctx.spec.arm.clone().unwrap_or_default();
     match (spec.backend, spec.robot_ip) {
         (ArmBackendKind::Sim, _) => {
-            let backend = SimBackend::open(&ctx.ipc)?;
+            let backend = SimArm::open_arm(&ctx.ipc)?;
             control(&mut ctx, backend, &spec)
         }
         (ArmBackendKind::Franka, Some(ip)) => {
@@ -39,21 +35,20 @@ fn run() -> anyhow::Result<()> {
     }
 }
 
-fn control<B: ArmBackend>(
+fn control<B: Backend<State = ArmHardwareState, Command = [f64; 7]>>(
     ctx: &mut station_service::ServiceContext,
     backend: B,
     spec: &ArmSpec,
 ) -> anyhow::Result<()> {
-    let state_timeout = spec.state_timeout;
-    let mut controller = ArmController::start(
-        &ctx.ipc,
-        backend,
-        PipelineConfig::default(),
-        spec.first_state_timeout,
-    )?;
-    // The 1 kHz loop: paced by the hardware's states, no allocation, no other wait.
-    ctx.health.run_until_shutdown(1000.0, |health| {
-        controller.step(health, state_timeout).map(drop)
-    })?;
+    let hardware = HardwareConfig {
+        state_timeout: spec.state_timeout,
+        first_state_timeout: spec.first_state_timeout,
+        ..arm::HARDWARE
+    };
+    let controller = ArmController::configure(&ctx.ipc, PipelineConfig::default())?;
+    let mut arm = ArmLoop::configure(&ctx.ipc, backend, controller, hardware)?;
+    // Activate (the first state), then the 1 kHz loop: paced by the hardware's states, no
+    // allocation, no other wait.
+    station_service::lifecycle::run(&mut ctx.health, &mut arm)?;
     Ok(())
 }

@@ -2,18 +2,13 @@
 //! hand, on the backend of its `[service.hand]` table. Only the `sim` backend exists in this
 //! build; `tendon` fails at start with a clear error.
 
-use hand::{AnyHandBackend, HandController, HandLawConfig};
+use hand::{AnyHandBackend, HandController, HandLawConfig, HandLoop};
 use station_config::HandBackendKind;
+use station_service::hardware::HardwareConfig;
 use std::process::ExitCode;
 
 fn main() -> ExitCode {
-    match run() {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("hand: {e:#}");
-            ExitCode::FAILURE
-        }
-    }
+    station_service::exit_code("hand", run())
 }
 
 fn run() -> anyhow::Result<()> {
@@ -25,16 +20,15 @@ fn run() -> anyhow::Result<()> {
         HandBackendKind::Tendon => "tendon",
     };
     let backend = AnyHandBackend::open(&ctx.ipc, backend_name)?;
-    let state_timeout = spec.state_timeout;
-    let mut controller = HandController::start(
-        &ctx.ipc,
-        backend,
-        HandLawConfig::default(),
-        spec.first_state_timeout,
-    )?;
-    // The 1 kHz loop: paced by the hardware's states, no allocation, no other wait.
-    ctx.health.run_until_shutdown(1000.0, |health| {
-        controller.step(health, state_timeout).map(drop)
-    })?;
+    let hardware = HardwareConfig {
+        state_timeout: spec.state_timeout,
+        first_state_timeout: spec.first_state_timeout,
+        ..hand::HARDWARE
+    };
+    let controller = HandController::configure(&ctx.ipc, HandLawConfig::default())?;
+    let mut hand = HandLoop::configure(&ctx.ipc, backend, controller, hardware)?;
+    // Activate (the first state), then the 1 kHz loop: paced by the hardware's states, no
+    // allocation, no other wait.
+    station_service::lifecycle::run(&mut ctx.health, &mut hand)?;
     Ok(())
 }

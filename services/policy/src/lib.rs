@@ -3,9 +3,13 @@
 //! reuses the image embeddings of earlier steps, and answers each `policy/request` with a 48 x 25
 //! chunk.
 
+#[cfg(test)]
+mod fake_model;
 pub mod history;
 pub mod model;
+pub mod serve;
 pub mod server;
 
 pub use model::{CandlePolicy, ChunkModel, ModelSpec};
+pub use serve::{LoopSettings, PolicyLoop, PolicyPorts};
 pub use server::{PolicyServer, ServeError, ServerCounters, ServerSettings};
