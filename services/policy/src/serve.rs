@@ -387,7 +387,9 @@ mod tests {
         rig.process(1);
         assert_eq!(rig.state(), ServiceState::Degraded);
         assert!(rig.chunks.receive().unwrap().is_none());
-        let beat = *rig.beats.latest().unwrap().unwrap();
+        // `state()` took the last beat: a later one (past the 10 Hz schedule) carries the error.
+        rig.health.tick(monotonic_ns() + 5_000_000_000);
+        let beat = *rig.beats.latest().unwrap().expect("a heartbeat");
         assert!(
             beat.last_error
                 .as_str()
