@@ -319,19 +319,12 @@ pub(crate) fn check(station: &Station) -> Result<(), GraphError> {
         }
         for (t, required) in &node.subscribes {
             if *required && graph.writers(t).is_empty() {
-                let who = [
-                    Role::Sim,
-                    Role::Arm,
-                    Role::Hand,
-                    Role::Camera,
-                    Role::Policy,
-                    Role::Executor,
-                ]
-                .into_iter()
-                .filter(|&r| roles::ports(r).publishes.iter().any(|p| p.topic == t.id))
-                .map(|r| format!("`{}`", r.name()))
-                .collect::<Vec<_>>()
-                .join(" or ");
+                let who = Role::SERVICE_ROLES
+                    .into_iter()
+                    .filter(|&r| roles::ports(r).publishes.iter().any(|p| p.topic == t.id))
+                    .map(|r| format!("`{}`", r.name()))
+                    .collect::<Vec<_>>()
+                    .join(" or ");
                 let hint = if who.is_empty() {
                     String::new()
                 } else {
