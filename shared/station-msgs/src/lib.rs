@@ -7,6 +7,8 @@
 //! Times are `CLOCK_MONOTONIC` nanoseconds of when the data was true (`stamp_ns`, `exposure_ns`);
 //! every message carries a sequence number so readers can count what they missed.
 
+#[macro_use]
+mod wire_enum;
 mod fixed_str;
 mod messages;
 pub mod roles;
