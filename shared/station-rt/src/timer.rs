@@ -103,9 +103,11 @@ mod tests {
         let period = Duration::from_millis(2);
         let start = monotonic_ns() + 1_000_000;
         let mut timer = PeriodicTimer::starting_at(period, start);
+        // Periods skipped before the last wake-up: a tick's own `skipped` moves the deadlines
+        // after it, not its own `deadline_ns`, so the last tick's count is not in the sum.
         let mut skipped = 0;
         let mut last = 0;
-        for _ in 0..20 {
+        for i in 0..20 {
             let tick = timer.wait();
             assert!(!tick.interrupted);
             assert!(
@@ -117,10 +119,12 @@ mod tests {
                 0,
                 "deadline off the grid"
             );
-            skipped += tick.skipped;
+            if i < 19 {
+                skipped += tick.skipped;
+            }
             last = tick.deadline_ns;
         }
-        // Twenty wake-ups plus whatever was skipped land exactly on the grid.
+        // Twenty wake-ups plus whatever was skipped before the last land exactly on the grid.
         assert_eq!(last, start + (19 + skipped) * 2_000_000);
     }
 
