@@ -171,7 +171,7 @@ fn a_mode_set_by_hand_survives_a_kill_of_the_executor() {
         "{}",
         output_text(&out)
     );
-    let before = wait_executor(&ipc, Duration::from_secs(2), |s| {
+    wait_executor(&ipc, Duration::from_secs(2), |s| {
         s.mode == ExecutorMode::Teleop as u32
     })
     .unwrap_or_else(|| panic!("the executor took teleop: {}", output_text(&out)));
@@ -179,11 +179,14 @@ fn a_mode_set_by_hand_survives_a_kill_of_the_executor() {
     // Its station-file mode is hold; the restarted executor must come back in teleop by itself.
     let pid = service_pid(&status, "executor").unwrap();
     kill(Pid::from_raw(pid as i32), Signal::SIGKILL).unwrap();
+    // Anything stamped after the kill is the new executor's (its seq restarts at 0, but may
+    // have passed the old one's by the time it is read).
+    let killed_ns = station_msgs::monotonic_ns();
     wait_status(&ipc, START, |st| {
         service_pid(st, "executor").is_some_and(|p| p != pid) && all_ready(st)
     })
     .unwrap_or_else(|| panic!("executor not restarted: {}", orch.log()));
-    let after = wait_executor(&ipc, Duration::from_secs(10), |s| s.seq < before.seq)
+    let after = wait_executor(&ipc, Duration::from_secs(10), |s| s.stamp_ns > killed_ns)
         .unwrap_or_else(|| panic!("no status of the new executor: {}", orch.log()));
     assert_eq!(
         after.mode,
