@@ -3,7 +3,10 @@
 //! scenes to reset to after evaluation failures, and a train / validation split.
 //!
 //! Everything here reads and writes episode metadata only (`episode-store`); the MCAP files are
-//! never touched.
+//! never touched. [`export`] reads them (through [`recording`]) into a LeRobot v3.0 dataset.
+
+pub mod export;
+pub mod recording;
 
 use episode_store::{Curation, EpisodeMeta, FileStatus, Label};
 use rand_core::{RngCore, SeedableRng};

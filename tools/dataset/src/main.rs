@@ -13,7 +13,7 @@ use std::process::ExitCode;
 #[derive(Parser)]
 #[command(
     name = "dataset",
-    about = "The recorded episodes: list, show, label, curate, stats, advise, resets, split"
+    about = "The recorded episodes: list, show, label, curate, stats, advise, resets, split, export"
 )]
 struct Cli {
     /// The episode folder (default: the `dir` of the station's recorder).
@@ -76,6 +76,36 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Episodes to a new LeRobot v3.0 dataset folder (parquet, MP4, stats), resampled to --fps.
+    Export {
+        /// The dataset folder to make (must not exist, or be empty).
+        out: PathBuf,
+        /// These episodes (any that finished or were interrupted); default: the training data
+        /// (complete, kept, labelled a success).
+        #[arg(long = "episode", value_delimiter = ',')]
+        episodes: Vec<u32>,
+        /// Only the training data of this task.
+        #[arg(long)]
+        task: Option<String>,
+        #[arg(long, default_value_t = 15)]
+        fps: u32,
+        #[arg(long, value_enum, default_value_t = CodecArg::H264)]
+        codec: CodecArg,
+    },
+    /// Checks a LeRobot v3.0 dataset folder as lerobot would read it: tables, indexes,
+    /// timestamps, video frames; prints what it holds.
+    Check {
+        root: PathBuf,
+        /// Skip decoding the videos.
+        #[arg(long)]
+        no_video: bool,
+    },
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum CodecArg {
+    H264,
+    Av1,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -114,6 +144,9 @@ fn folder(cli: &Cli) -> anyhow::Result<PathBuf> {
 
 fn run() -> anyhow::Result<()> {
     let cli = Cli::parse();
+    if let Command::Check { root, no_video } = &cli.command {
+        return check(root, !*no_video);
+    }
     let dir = folder(&cli)?;
     if !dir.is_dir() {
         bail!("{}: no such episode folder", dir.display());
@@ -218,6 +251,110 @@ fn run() -> anyhow::Result<()> {
                 None => print!("{text}"),
             }
         }
+        Command::Export {
+            out,
+            episodes,
+            task,
+            fps,
+            codec,
+        } => {
+            let chosen = if episodes.is_empty() {
+                let all = store.list()?;
+                all.into_iter()
+                    .filter(|m| dataset::is_training_data(m))
+                    .filter(|m| task.as_ref().is_none_or(|t| &m.task == t))
+                    .collect::<Vec<_>>()
+            } else {
+                let mut v = Vec::new();
+                for &i in episodes {
+                    let m = store.load(i)?;
+                    if m.status == episode_store::FileStatus::Recording {
+                        bail!("episode {i}: still recording");
+                    }
+                    v.push(m);
+                }
+                v
+            };
+            if chosen.is_empty() {
+                bail!(
+                    "{}: no training data to export{} (label episodes a success, or name them with --episode)",
+                    dir.display(),
+                    task.as_ref().map_or(String::new(), |t| format!(" for task {t}"))
+                );
+            }
+            let codec = match codec {
+                CodecArg::H264 => lerobot_dataset::VideoCodec::H264,
+                CodecArg::Av1 => lerobot_dataset::VideoCodec::Av1,
+            };
+            let bar = indicatif::ProgressBar::new(0);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "episode {msg} [{bar:40}] {pos}/{len} frames, {per_sec}, eta {eta}",
+                )
+                .expect("a fixed template")
+                .progress_chars("=> "),
+            );
+            let n = chosen.len();
+            let started = std::time::Instant::now();
+            let reports = dataset::export::export(&store, &chosen, out, *fps, codec, |ep, done, total| {
+                bar.set_length(total);
+                bar.set_position(done);
+                bar.set_message(format!("{}/{n}", ep + 1));
+            })?;
+            bar.finish_and_clear();
+            let frames: u64 = reports.iter().map(|r| r.frames).sum();
+            for r in &reports {
+                let cams: Vec<String> = r
+                    .cameras
+                    .iter()
+                    .map(|c| format!("{} ±{:.1} ms {}r {}s", c.camera, c.max_offset_ms, c.repeated, c.skipped))
+                    .collect();
+                println!(
+                    "episode {} -> {}: {} frames ({:.1} s), state ±{:.2} ms, cameras: {}{}",
+                    r.source_episode,
+                    r.episode_index,
+                    r.frames,
+                    r.frames as f64 / r.fps as f64,
+                    r.max_state_offset_ms,
+                    cams.join(", "),
+                    r.cut_short.as_ref().map_or(String::new(), |c| format!(" (cut short: {c})"))
+                );
+            }
+            println!(
+                "{}: {} episodes, {frames} frames at {fps} fps in {:.1} s",
+                out.display(),
+                reports.len(),
+                started.elapsed().as_secs_f64()
+            );
+        }
+        Command::Check { .. } => unreachable!("handled before the store is opened"),
     }
+    Ok(())
+}
+
+fn check(root: &std::path::Path, video: bool) -> anyhow::Result<()> {
+    let ds = lerobot_dataset::Dataset::open(root)?;
+    let frames = ds.frames()?;
+    println!(
+        "{}: LeRobot {} at {} fps, {} episodes, {} frames, tasks {:?}",
+        root.display(),
+        ds.info.codebase_version,
+        ds.info.fps,
+        ds.episodes.len(),
+        frames.len,
+        ds.tasks
+    );
+    for (k, f) in &ds.info.features {
+        println!("  {k}: {} {:?}", f.dtype, f.shape);
+    }
+    if video {
+        for key in ds.info.video_keys() {
+            for e in 0..ds.episodes.len() {
+                ds.video_frames(e, &key)?;
+            }
+            println!("  {key}: every frame of every episode decoded at k / fps");
+        }
+    }
+    println!("ok");
     Ok(())
 }
