@@ -17,6 +17,9 @@ compgen -G "/usr/lib/llvm-*/lib/libclang.so*" >/dev/null \
 for pkg in libegl1 libegl-mesa0 libgl1-mesa-dri; do
     dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || need_apt+=("$pkg")
 done
+# ffmpeg (and ffprobe) for `dataset export` / `dataset check`: the LeRobot videos (H.264 with
+# libx264, AV1 with libsvtav1), encoded and decoded as lerobot itself does.
+command -v ffmpeg >/dev/null 2>&1 && command -v ffprobe >/dev/null 2>&1 || need_apt+=(ffmpeg)
 if [ ${#need_apt[@]} -gt 0 ]; then
     sudo_cmd=""
     [ "$(id -u)" -eq 0 ] || sudo_cmd="sudo"
@@ -62,5 +65,16 @@ fi
 if ! python3 -c "import mcap" >/dev/null 2>&1; then
     echo "setup: installing the Python mcap reader"
     python3 -m pip install -q "mcap==1.6.0"
+fi
+# The lerobot check of `dataset export` (lerobot 0.4.4 with torch, about 3 GB) only when asked:
+# STATION_LEROBOT_CHECK=1 installs it into .venv-lerobot (ignored) and the test suite then runs
+# the 60 s episode check against it (README, "Tests").
+if [ "${STATION_LEROBOT_CHECK:-0}" = "1" ]; then
+    venv="$repo_root/.venv-lerobot"
+    if ! "$venv/bin/python" -c "import lerobot, mcap, mcap_protobuf" >/dev/null 2>&1; then
+        echo "setup: installing lerobot for the export check into $venv"
+        python3 -m venv "$venv"
+        "$venv/bin/python" -m pip install -q -r "$repo_root/tools/reference/requirements-lerobot.txt"
+    fi
 fi
 echo "setup: ready"

@@ -4,7 +4,7 @@
 //! at the policy or teleop rate, each camera at its own 15 Hz. A LeRobot dataset is one row per
 //! frame at a fixed fps, frame k at k / fps. So each episode is resampled onto that grid, with
 //! the true stamps (not the order samples arrived in): frame k is at `t0 + k / fps`, where `t0`
-//! is the first instant every stream has data, and
+//! is the first instant every state and camera stream has data (and a target is in force), and
 //!
 //! - a camera's image is its frame exposed nearest to that instant (a camera that drifts from
 //!   the nominal rate repeats or skips a frame now and then; both are counted and reported; a
@@ -146,8 +146,14 @@ fn plan(rec: &Recording, fps: u32, episode: u32) -> anyhow::Result<(Plan, Vec<Ca
         }
         spans.push(span);
     }
-    // Every stream has data from t0 on (a target before it is in force at t0).
-    let t0 = spans.iter().chain(&targets).map(|s| s.0).max().unwrap_or(0);
+    // Every state and camera stream has data from t0 on, and frame 0 has a target in force
+    // (one stamped by the next frame's instant).
+    let t0 = spans
+        .iter()
+        .map(|s| s.0)
+        .chain(targets.iter().map(|s| s.0.saturating_sub(period_ns as u64)))
+        .max()
+        .unwrap_or(0);
     let t_end = spans.iter().map(|s| s.1).min().unwrap_or(0);
     if t_end < t0 {
         bail!("{path}: episode {episode}: its streams never overlap in time");

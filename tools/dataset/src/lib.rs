@@ -3,9 +3,11 @@
 //! scenes to reset to after evaluation failures, and a train / validation split.
 //!
 //! Everything here reads and writes episode metadata only (`episode-store`); the MCAP files are
-//! never touched. [`export`] reads them (through [`recording`]) into a LeRobot v3.0 dataset.
+//! never touched. [`export`] reads them (through [`recording`]) into a LeRobot v3.0 dataset;
+//! [`import`] makes episodes of one.
 
 pub mod export;
+pub mod import;
 pub mod recording;
 
 use episode_store::{Curation, EpisodeMeta, FileStatus, Label};

@@ -13,7 +13,7 @@ use std::process::ExitCode;
 #[derive(Parser)]
 #[command(
     name = "dataset",
-    about = "The recorded episodes: list, show, label, curate, stats, advise, resets, split, export"
+    about = "The recorded episodes: list, show, label, curate, stats, advise, resets, split, export, import, check"
 )]
 struct Cli {
     /// The episode folder (default: the `dir` of the station's recorder).
@@ -92,6 +92,14 @@ enum Command {
         #[arg(long, value_enum, default_value_t = CodecArg::H264)]
         codec: CodecArg,
     },
+    /// A LeRobot v3.0 dataset of this station's layout into the episode folder, one episode
+    /// each (then label, curate, export them as any other).
+    Import {
+        root: PathBuf,
+        /// The label the imported episodes get.
+        #[arg(long, value_enum, default_value_t = LabelArg::Unlabelled)]
+        label: LabelArg,
+    },
     /// Checks a LeRobot v3.0 dataset folder as lerobot would read it: tables, indexes,
     /// timestamps, video frames; prints what it holds.
     Check {
@@ -148,6 +156,10 @@ fn run() -> anyhow::Result<()> {
         return check(root, !*no_video);
     }
     let dir = folder(&cli)?;
+    // An import may start a new episode folder; everything else reads an existing one.
+    if matches!(cli.command, Command::Import { .. }) {
+        std::fs::create_dir_all(&dir).with_context(|| dir.display().to_string())?;
+    }
     if !dir.is_dir() {
         bail!("{}: no such episode folder", dir.display());
     }
@@ -326,6 +338,23 @@ fn run() -> anyhow::Result<()> {
                 reports.len(),
                 started.elapsed().as_secs_f64()
             );
+        }
+        Command::Import { root, label } => {
+            let label = match label {
+                LabelArg::Success => Label::Success,
+                LabelArg::Failure => Label::Failure,
+                LabelArg::Unlabelled => Label::Unlabelled,
+            };
+            let bar = indicatif::ProgressBar::new(0);
+            let made = dataset::import::import(root, &store, "lerobot-import", label, |n, total| {
+                bar.set_length(total as u64);
+                bar.set_position(n as u64);
+            })?;
+            bar.finish_and_clear();
+            for (from, to) in &made {
+                println!("LeRobot episode {from} -> episode {to}");
+            }
+            println!("{}: {} episodes imported into {}", root.display(), made.len(), dir.display());
         }
         Command::Check { .. } => unreachable!("handled before the store is opened"),
     }

@@ -242,9 +242,10 @@ fn an_episode_exports_with_every_row_and_frame_nearest_its_instant() {
         serde_json::from_str(&std::fs::read_to_string(out.join("meta/station_export.json")).unwrap()).unwrap();
     let t0_unix = note["episodes"][0]["t0_unix_ns"].as_u64().unwrap();
     let t0 = t0_unix - 1_700_000_000_000_000_000;
-    // t0: the first instant every stream has data (here the last camera's first frame).
+    // t0: the first instant every state and camera has data (here the last camera's first
+    // frame; the first target, 10 ms in, is in force by the next instant).
     let first_frames = (0..3).map(|c| exposure(c, 0)).max().unwrap();
-    assert_eq!(t0, first_frames.max(target_time(0)));
+    assert_eq!(t0, first_frames);
     // Every instant up to the end of the shortest stream.
     let end = (0..3)
         .map(|c| {
@@ -355,4 +356,55 @@ fn no_training_data_is_a_clear_error() {
     assert!(ok, "{text}");
     let _ = std::fs::remove_dir_all(&dir);
     let _: &Path = &out;
+}
+
+#[test]
+fn an_export_imports_back_into_episodes_that_export_to_the_same_rows() {
+    let dir = temp_dir("roundtrip");
+    let store = Store::open(&dir).unwrap();
+    record(&store, 1, None);
+    let first = dir.join("first");
+    let (ok, text) = run(&["--dir", dir.to_str().unwrap(), "export", first.to_str().unwrap()]);
+    assert!(ok, "{text}");
+
+    let imported = dir.join("imported");
+    let (ok, text) = run(&["--dir", imported.to_str().unwrap(), "import", first.to_str().unwrap(), "--label", "success"]);
+    assert!(ok && text.contains("LeRobot episode 0 -> episode 1"), "{text}");
+    let meta = Store::open(&imported).unwrap().load(1).unwrap();
+    assert_eq!(meta.task, "Pick up the bread and place it in the container");
+    assert_eq!((meta.status, meta.label), (FileStatus::Complete, Label::Success));
+
+    let second = dir.join("second");
+    let (ok, text) = run(&["--dir", imported.to_str().unwrap(), "export", second.to_str().unwrap()]);
+    assert!(ok, "{text}");
+    let (a, b) = (
+        lerobot_dataset::Dataset::open(&first).unwrap(),
+        lerobot_dataset::Dataset::open(&second).unwrap(),
+    );
+    let (fa, fb) = (a.frames().unwrap(), b.frames().unwrap());
+    assert_eq!(fa.len, fb.len);
+    for key in ["observation.state", "observation.arm_joints", "observation.hand_joints", "action"] {
+        assert_eq!(fa.vectors[key], fb.vectors[key], "{key}");
+    }
+    assert_eq!(a.tasks, b.tasks);
+    for key in a.info.video_keys() {
+        let (va, vb) = (a.video_frames(0, &key).unwrap(), b.video_frames(0, &key).unwrap());
+        for (k, (x, y)) in va.iter().zip(&vb).enumerate() {
+            let mse = x.iter().zip(y).map(|(p, q)| (*p as f64 - *q as f64).powi(2)).sum::<f64>() / x.len() as f64;
+            let psnr = 10.0 * (255.0f64.powi(2) / mse.max(1e-9)).log10();
+            assert!(psnr > 35.0, "{key} frame {k}: PSNR {psnr:.1} dB after a second encode");
+        }
+    }
+
+    // A dataset of another layout is refused by feature name, and nothing is imported.
+    std::fs::write(
+        first.join("meta/info.json"),
+        std::fs::read_to_string(first.join("meta/info.json")).unwrap().replace("\"action\"", "\"action.joints\""),
+    )
+    .unwrap();
+    let other = dir.join("other");
+    let (ok, text) = run(&["--dir", other.to_str().unwrap(), "import", first.to_str().unwrap()]);
+    assert!(!ok && text.contains("no feature `action`"), "{text}");
+    assert!(Store::open(&other).unwrap().indexes().unwrap().is_empty());
+    let _ = std::fs::remove_dir_all(&dir);
 }
