@@ -133,10 +133,12 @@ fn a_sim_episode_is_recorded_labelled_exported_and_reads_back() {
             .expect("python runs");
         assert!(
             out.status.success(),
-            "{python} {}: {} (pip install -r tools/reference/requirements-lerobot.txt)",
+            "{python} {} {}: {} (pip install -r tools/reference/requirements-lerobot.txt)",
             script.display(),
+            out_dir.display(),
             output_text(&out)
         );
         eprintln!("lerobot check: {}", String::from_utf8_lossy(&out.stdout));
+        eprintln!("dataset: {}, episodes: {}", out_dir.display(), episodes.display());
     }
 }

@@ -43,9 +43,10 @@ def pose7(p):
 def read_mcap(path):
     """Every stream the export uses, by publish_time (the sample's own stamp, Unix ns)."""
     arm, hand, arm_t, hand_t, cams = [], [], [], [], {}
+    factory, decoders = DecoderFactory(), {}
     with open(path, "rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        for schema, channel, message, decoded in reader.iter_decoded_messages(log_time_order=False):
+        reader = make_reader(f)
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
             topic, t = channel.topic, message.publish_time
             if topic == "arm/state/v1":
                 d = json.loads(message.data)
@@ -59,7 +60,9 @@ def read_mcap(path):
                 hand_t.append((t, json.loads(message.data)["actuated_rad"]))
             elif topic.startswith("camera/") and "/frame" in topic:
                 name = topic.split("/")[1]
-                cams.setdefault(name, []).append((t, schema.name, decoded))
+                if schema.id not in decoders:
+                    decoders[schema.id] = factory.decoder_for(channel.message_encoding, schema)
+                cams.setdefault(name, []).append((t, schema.name, decoders[schema.id](message.data)))
     for s in (arm, hand, arm_t, hand_t):
         s.sort(key=lambda x: x[0])
     return arm, hand, arm_t, hand_t, cams
