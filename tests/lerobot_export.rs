@@ -64,7 +64,7 @@ fn a_sim_episode_is_recorded_labelled_exported_and_reads_back() {
         let _ = bin(b);
     }
     let station = export_station();
-    let _orchestrator = station.up();
+    let orchestrator = station.up();
     let ipc = station.node("export_test");
     wait_status(&ipc, START, all_ready).expect("the station comes up");
 
@@ -90,6 +90,21 @@ fn a_sim_episode_is_recorded_labelled_exported_and_reads_back() {
     assert_eq!((meta.status, meta.label), (FileStatus::Complete, Label::Success));
     assert_eq!(meta.total_lost(), 0, "{:?}", meta.samples_lost);
     let recorded_s = (meta.ended_unix_ns.unwrap() - meta.started_unix_ns) as f64 / 1e9;
+    // The task config in the metadata is the one the sim drew for its scene and seed (it logs it).
+    let config = meta.task_config.as_ref().expect("a sim episode has its task config");
+    let sim_line = orchestrator
+        .log()
+        .lines()
+        .find(|l| l.contains("scene bread seed 5:"))
+        .map(str::to_string)
+        .expect("the sim logs its task config");
+    assert!(
+        sim_line.contains(&format!("table {}, floor {}, light {}", config.table, config.background, config.lighting)),
+        "recorded {config:?}, the sim drew: {sim_line}"
+    );
+    for d in &config.distractors {
+        assert!(sim_line.contains(d.as_str()), "distractor {d}: {sim_line}");
+    }
 
     let out_dir = station.dir.join("lerobot");
     let (ok, text) = dataset(&["--dir", episodes.to_str().unwrap(), "export", out_dir.to_str().unwrap()]);

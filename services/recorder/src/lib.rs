@@ -10,10 +10,12 @@
 //! - [`service`]: episode events (start, stop, label, discard), the disk-space guard, the
 //!   status, on the service lifecycle.
 
-pub mod episode;
+/// The episode file, written by the shared writer (`dataset import` uses it too).
+pub use episode_mcap::write as episode;
 pub mod jpeg;
 pub mod service;
 pub mod taps;
+pub mod task_config;
 
 pub use service::Recorder;
 
@@ -23,6 +25,8 @@ pub enum RecorderError {
     Ipc(#[from] station_ipc::IpcError),
     #[error("recorder: {0}")]
     Store(#[from] episode_store::StoreError),
+    #[error("recorder: {0}")]
+    Episode(#[from] episode_mcap::EpisodeFileError),
     #[error("recorder: {path}: {message}")]
     Write {
         path: std::path::PathBuf,

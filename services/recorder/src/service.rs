@@ -61,6 +61,7 @@ struct EpisodeDefaults {
     station: String,
     scene: Option<String>,
     sim_seed: Option<u64>,
+    task_config: Option<episode_store::TaskConfigRecord>,
     task: String,
     operator: String,
 }
@@ -162,11 +163,24 @@ impl Recorder {
             taps.push(tap);
         }
         let sim = station.services.iter().find(|s| s.role == Role::Sim);
+        let sim_seed = sim.and_then(|s| s.sim.as_ref()).map(|t| t.seed);
+        // Drawn once: the sim keeps its scene and seed for the station's run.
+        let task_config = match (station.scene, sim_seed) {
+            (Some(scene), Some(seed)) => match crate::task_config::of_sim(scene, seed) {
+                Ok(c) => Some(c),
+                Err(e) => {
+                    eprintln!("recorder: cannot draw the task config of scene {} seed {seed}: {e}; episodes go without it", scene.name());
+                    None
+                }
+            },
+            _ => None,
+        };
         Ok(Self {
             defaults: EpisodeDefaults {
                 station: station.name.clone(),
                 scene: station.scene.map(|s| s.name().to_string()),
-                sim_seed: sim.and_then(|s| s.sim.as_ref()).map(|t| t.seed),
+                sim_seed,
+                task_config,
                 task: spec.task.clone(),
                 operator: spec.operator.clone(),
             },
@@ -352,6 +366,7 @@ impl Recorder {
             samples_lost: BTreeMap::new(),
             bytes: 0,
             chunk_latency: Vec::new(),
+            task_config: d.task_config.clone(),
         };
         match EpisodeFile::create(
             &self.store,

@@ -111,6 +111,26 @@ pub struct EpisodeMeta {
     /// The latency trace of each chunk of the live policy received during the episode.
     #[serde(default)]
     pub chunk_latency: Vec<ChunkLatency>,
+    /// The sim's task config of the episode, as its scene and seed drew it.
+    #[serde(default)]
+    pub task_config: Option<TaskConfigRecord>,
+}
+
+/// A task config (the paper's: table, background, lighting) and the episode's distractors, in
+/// words a person can compare (names, colours as rgb, angles in degrees, sizes in cm).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TaskConfigRecord {
+    pub table: String,
+    pub background: String,
+    pub lighting: String,
+    pub distractors: Vec<String>,
+}
+
+impl TaskConfigRecord {
+    /// The config without the distractors (which change from episode to episode).
+    pub fn config(&self) -> String {
+        format!("table {}, floor {}, light {}", self.table, self.background, self.lighting)
+    }
 }
 
 /// Where the time of one policy chunk went, from the camera exposure it saw to the executor
@@ -291,6 +311,7 @@ mod tests {
             samples_lost: BTreeMap::new(),
             bytes: 0,
             chunk_latency: Vec::new(),
+            task_config: None,
         }
     }
 

@@ -16,7 +16,7 @@
 //! What was recorded goes out as recorded, absolute: end-effector poses as position and
 //! quaternion, joint angles. Relative actions are the trainer's business.
 
-use crate::recording::{self, Recording};
+use episode_mcap::read::{self as recording, Recording};
 use anyhow::{Context, bail};
 use episode_store::{EpisodeMeta, Store};
 use lerobot_dataset::{DatasetWriter, VectorFeature, VideoCodec, VideoFeature};

@@ -12,7 +12,7 @@ use crate::export::{ACTION, ARM_JOINTS, HAND_JOINTS, STATE};
 use anyhow::{Context, bail};
 use episode_store::{EpisodeMeta, FileStatus, Label, Store};
 use lerobot_dataset::Dataset;
-use recorder::episode::{ClockAnchor, EpisodeFile};
+use episode_mcap::{ClockAnchor, EpisodeFile};
 use station_config::RecorderCompression;
 use station_msgs::{ArmState, ArmTarget, CameraFrameHeader, HandState, HandTarget, PixelFormat, Pose};
 use std::collections::BTreeMap;
@@ -89,6 +89,7 @@ pub fn import(
             samples_lost: BTreeMap::new(),
             bytes: 0,
             chunk_latency: Vec::new(),
+        task_config: None,
         };
         let mut file = EpisodeFile::create(store, meta, RecorderCompression::Zstd, Duration::from_secs(1), anchor)?;
         let f64s = |v: &[f32]| -> Vec<f64> { v.iter().map(|&x| x as f64).collect() };

@@ -3,12 +3,11 @@
 //! scenes to reset to after evaluation failures, and a train / validation split.
 //!
 //! Everything here reads and writes episode metadata only (`episode-store`); the MCAP files are
-//! never touched. [`export`] reads them (through [`recording`]) into a LeRobot v3.0 dataset;
+//! never touched. [`export`] reads them (through `episode-mcap`) into a LeRobot v3.0 dataset;
 //! [`import`] makes episodes of one.
 
 pub mod export;
 pub mod import;
-pub mod recording;
 
 use episode_store::{Curation, EpisodeMeta, FileStatus, Label};
 use rand_core::{RngCore, SeedableRng};
@@ -20,10 +19,13 @@ use std::fmt::Write as _;
 pub const EPISODES_PER_CONFIG: usize = 100;
 
 /// The task config an episode was collected on: what the operator noted (table, background,
-/// lighting), else the sim's scene and seed.
+/// lighting), else the sim's drawn config (its distractors aside), else its scene and seed.
 pub fn task_config(m: &EpisodeMeta) -> String {
     if !m.task_note.is_empty() {
         return m.task_note.clone();
+    }
+    if let Some(c) = &m.task_config {
+        return c.config();
     }
     match (&m.scene, m.sim_seed) {
         (Some(scene), Some(seed)) => format!("{scene} seed {seed}"),

@@ -37,6 +37,7 @@ fn episode(index: u32, task: &str, kind: &str, label: Label, seed: u64) -> Episo
         samples_lost: BTreeMap::new(),
         bytes: 1_000_000,
         chunk_latency: Vec::new(),
+        task_config: None,
     }
 }
 

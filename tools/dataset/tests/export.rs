@@ -3,7 +3,7 @@
 //! v3.0 dataset whose every row and frame is the recorded sample nearest its instant.
 
 use episode_store::{EpisodeMeta, FileStatus, Label, Store};
-use recorder::episode::{ClockAnchor, EpisodeFile};
+use episode_mcap::{ClockAnchor, EpisodeFile};
 use station_config::RecorderCompression;
 use station_msgs::{ArmState, ArmTarget, CameraFrameHeader, HandState, HandTarget, PixelFormat, Pose};
 use std::collections::BTreeMap;
@@ -138,6 +138,7 @@ fn record(store: &Store, index: u32, stop_camera_at: Option<u64>) -> EpisodeMeta
         samples_lost: BTreeMap::new(),
         bytes: 0,
         chunk_latency: Vec::new(),
+        task_config: None,
     };
     let anchor = ClockAnchor {
         monotonic_ns: 0,

@@ -1,4 +1,4 @@
-//! One episode's MCAP file: channels made on first use, every message stamped twice (when the
+//! Writing one episode's MCAP file: channels made on first use, every message stamped twice (when the
 //! recorder took it, `log_time`; when it was true, `publish_time`), both in Unix time through
 //! the file's one anchor between CLOCK_MONOTONIC and the wall clock.
 //!
@@ -6,7 +6,7 @@
 //! size), so a recorder killed mid-episode leaves a file readable up to at most that interval
 //! before the kill. The finished file has its summary and indexes.
 
-use crate::RecorderError;
+use crate::EpisodeFileError;
 use episode_store::{EpisodeMeta, FileStatus, Store};
 use foxglove::Encode;
 use mcap::records::{MessageHeader, Metadata};
@@ -66,8 +66,8 @@ pub struct EpisodeFile {
     buf: Vec<u8>,
 }
 
-fn mcap_err(path: &Path) -> impl FnOnce(mcap::McapError) -> RecorderError + '_ {
-    move |e| RecorderError::Write {
+fn mcap_err(path: &Path) -> impl FnOnce(mcap::McapError) -> EpisodeFileError + '_ {
+    move |e| EpisodeFileError::Write {
         path: path.to_path_buf(),
         message: e.to_string(),
     }
@@ -82,10 +82,10 @@ impl EpisodeFile {
         compression: RecorderCompression,
         flush_every: Duration,
         anchor: ClockAnchor,
-    ) -> Result<Self, RecorderError> {
+    ) -> Result<Self, EpisodeFileError> {
         store.save(&meta)?;
         let path = store.mcap_path(meta.index);
-        let file = File::create_new(&path).map_err(|e| RecorderError::Write {
+        let file = File::create_new(&path).map_err(|e| EpisodeFileError::Write {
             path: path.clone(),
             message: e.to_string(),
         })?;
@@ -120,7 +120,7 @@ impl EpisodeFile {
         Ok(episode)
     }
 
-    fn write_start_metadata(&mut self) -> Result<(), RecorderError> {
+    fn write_start_metadata(&mut self) -> Result<(), EpisodeFileError> {
         let clock = Metadata {
             name: "clock".into(),
             metadata: BTreeMap::from([
@@ -192,7 +192,7 @@ impl EpisodeFile {
         topic: &str,
         schema: Option<foxglove::Schema>,
         encoding: &str,
-    ) -> Result<u16, RecorderError> {
+    ) -> Result<u16, EpisodeFileError> {
         if let Some(&id) = self.channels.get(topic) {
             return Ok(id);
         }
@@ -226,7 +226,7 @@ impl EpisodeFile {
         seq: u64,
         received_ns: u64,
         stamp_ns: u64,
-    ) -> Result<(), RecorderError> {
+    ) -> Result<(), EpisodeFileError> {
         let header = MessageHeader {
             channel_id,
             sequence: seq as u32,
@@ -252,7 +252,7 @@ impl EpisodeFile {
         received_ns: u64,
         stamp_ns: u64,
         msg: &T,
-    ) -> Result<(), RecorderError> {
+    ) -> Result<(), EpisodeFileError> {
         let channel = self.channel(topic, None, "json")?;
         self.buf.clear();
         // A message of numbers, fixed strings and arrays always serialises.
@@ -268,11 +268,11 @@ impl EpisodeFile {
         received_ns: u64,
         stamp_ns: u64,
         msg: &M,
-    ) -> Result<(), RecorderError> {
+    ) -> Result<(), EpisodeFileError> {
         let channel = self.channel(topic, M::get_schema(), &M::get_message_encoding())?;
         self.buf.clear();
         msg.encode(&mut self.buf)
-            .map_err(|e| RecorderError::Encode {
+            .map_err(|e| EpisodeFileError::Encode {
                 topic: topic.to_string(),
                 message: e.to_string(),
             })?;
@@ -287,13 +287,13 @@ impl EpisodeFile {
         pixels: &[u8],
         received_ns: u64,
         frame_id: &str,
-    ) -> Result<(), RecorderError> {
+    ) -> Result<(), EpisodeFileError> {
         let encoding = match header.pixel_format() {
             Some(PixelFormat::Rgb8) => "rgb8",
             Some(PixelFormat::Bgr8) => "bgr8",
             Some(PixelFormat::Gray8) => "mono8",
             None => {
-                return Err(RecorderError::Encode {
+                return Err(EpisodeFileError::Encode {
                     topic: topic.to_string(),
                     message: format!("unknown pixel format code {}", header.pixel_format),
                 });
@@ -320,7 +320,7 @@ impl EpisodeFile {
         jpeg: &[u8],
         received_ns: u64,
         frame_id: &str,
-    ) -> Result<(), RecorderError> {
+    ) -> Result<(), EpisodeFileError> {
         let image = foxglove::messages::CompressedImage {
             timestamp: Some(timestamp(self.anchor.to_unix(header.exposure_ns))),
             frame_id: frame_id.to_string(),
@@ -340,7 +340,7 @@ impl EpisodeFile {
         pose: &Pose,
         parent: &str,
         child: &str,
-    ) -> Result<(), RecorderError> {
+    ) -> Result<(), EpisodeFileError> {
         let [x, y, z] = pose.position_m;
         let [qx, qy, qz, qw] = pose.orientation_xyzw;
         let transform = foxglove::messages::FrameTransform {
@@ -359,7 +359,7 @@ impl EpisodeFile {
     }
 
     /// Writes the open chunk out when `flush_every` has passed since the last time.
-    pub fn flush_due(&mut self) -> Result<bool, RecorderError> {
+    pub fn flush_due(&mut self) -> Result<bool, EpisodeFileError> {
         if self.last_flush.elapsed() < self.flush_every {
             return Ok(false);
         }
@@ -373,7 +373,7 @@ impl EpisodeFile {
         mut self,
         store: &Store,
         end_reason: Option<&str>,
-    ) -> Result<EpisodeMeta, RecorderError> {
+    ) -> Result<EpisodeMeta, EpisodeFileError> {
         let end = Metadata {
             name: "episode_end".into(),
             metadata: BTreeMap::from([
@@ -393,11 +393,11 @@ impl EpisodeFile {
             .writer
             .into_inner()
             .into_inner()
-            .map_err(|e| RecorderError::Write {
+            .map_err(|e| EpisodeFileError::Write {
                 path: self.path.clone(),
                 message: e.error().to_string(),
             })?;
-        file.sync_all().map_err(|e| RecorderError::Write {
+        file.sync_all().map_err(|e| EpisodeFileError::Write {
             path: self.path.clone(),
             message: e.to_string(),
         })?;
