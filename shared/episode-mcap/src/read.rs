@@ -2,13 +2,37 @@
 //! states and targets, every camera's frames), each on the Unix clock of the sample's own stamp
 //! (the file's `publish_time`: when it was true, not when the recorder got it).
 
-use anyhow::{Context, bail};
 use mcap::read::Options;
 use memmap2::Mmap;
 use prost::Message as _;
 use serde::Deserialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+
+/// What stops an episode file from being read, naming the file (and the topic).
+#[derive(Debug, thiserror::Error)]
+pub enum ReadError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}: not an MCAP file: {message}")]
+    NotMcap { path: PathBuf, message: String },
+    #[error("{path}: {topic}: {message}")]
+    Message {
+        path: PathBuf,
+        topic: String,
+        message: String,
+    },
+    #[error("{path}: camera {camera}: frames out of time order in the file")]
+    OutOfOrder { path: PathBuf, camera: String },
+}
+
+/// A recorded frame that is not an image we can decode.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct ImageError(String);
 
 pub const ARM_STATE: &str = station_msgs::names::ARM_STATE;
 pub const HAND_STATE: &str = station_msgs::names::HAND_STATE;
@@ -153,21 +177,28 @@ pub fn camera_of(topic: &str) -> Option<&str> {
     tail.starts_with("frame").then_some(name)
 }
 
-pub fn map(path: &Path) -> anyhow::Result<Mmap> {
-    let file = std::fs::File::open(path).with_context(|| format!("{}", path.display()))?;
+pub fn map(path: &Path) -> Result<Mmap, ReadError> {
+    let io = |source| ReadError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let file = std::fs::File::open(path).map_err(io)?;
     // SAFETY: the file is a finished (or abandoned) episode; nothing writes it while we read.
-    unsafe { Mmap::map(&file) }.with_context(|| format!("{}: cannot map", path.display()))
+    unsafe { Mmap::map(&file) }.map_err(io)
 }
 
 /// Every message in file order, `f(topic, schema name, publish_time, data)`. A file cut short
 /// is read up to its last whole record; what stopped the read is returned.
-pub fn for_each_message(
+pub fn for_each_message<E: From<ReadError>>(
     path: &Path,
     bytes: &[u8],
-    mut f: impl FnMut(&str, &str, u64, &[u8]) -> anyhow::Result<()>,
-) -> anyhow::Result<Option<String>> {
+    mut f: impl FnMut(&str, &str, u64, &[u8]) -> Result<(), E>,
+) -> Result<Option<String>, E> {
     let stream = mcap::MessageStream::new_with_options(bytes, enumset::enum_set!(Options::IgnoreEndMagic))
-        .with_context(|| format!("{}: not an MCAP file", path.display()))?;
+        .map_err(|e| ReadError::NotMcap {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
     for m in stream {
         let m = match m {
             Ok(m) => m,
@@ -181,7 +212,7 @@ pub fn for_each_message(
 
 impl Recording {
     /// Pass one: every state and target, and the time and size of every frame.
-    pub fn read(path: &Path) -> anyhow::Result<Self> {
+    pub fn read(path: &Path) -> Result<Self, ReadError> {
         let bytes = map(path)?;
         let mut r = Recording {
             path: path.to_path_buf(),
@@ -192,29 +223,30 @@ impl Recording {
             cameras: BTreeMap::new(),
             cut_short: None,
         };
-        let json = |topic: &str, data: &[u8]| -> anyhow::Result<serde_json::Value> {
-            serde_json::from_slice(data).with_context(|| format!("{}: {topic}: not JSON", path.display()))
+        let bad = |topic: &str, message: String| ReadError::Message {
+            path: path.to_path_buf(),
+            topic: topic.to_string(),
+            message,
         };
+        fn parse<T: serde::de::DeserializeOwned>(data: &[u8]) -> Result<T, String> {
+            serde_json::from_slice(data).map_err(|e| format!("not the JSON of a station message: {e}"))
+        }
         r.cut_short = for_each_message(path, &bytes, |topic, schema, t, data| {
             match topic {
                 ARM_STATE => {
-                    let s: ArmStateJson = serde_json::from_value(json(topic, data)?)
-                        .with_context(|| format!("{}: {topic}", path.display()))?;
+                    let s: ArmStateJson = parse(data).map_err(|m| bad(topic, m))?;
                     r.arm.push(t, ArmSample { ee: s.ee_in_base.flat(), q: s.q_rad });
                 }
                 HAND_STATE => {
-                    let s: HandStateJson = serde_json::from_value(json(topic, data)?)
-                        .with_context(|| format!("{}: {topic}", path.display()))?;
+                    let s: HandStateJson = parse(data).map_err(|m| bad(topic, m))?;
                     r.hand.push(t, HandSample { actuated: s.actuated_rad, joints: s.joints_rad });
                 }
                 ARM_TARGET => {
-                    let s: ArmTargetJson = serde_json::from_value(json(topic, data)?)
-                        .with_context(|| format!("{}: {topic}", path.display()))?;
+                    let s: ArmTargetJson = parse(data).map_err(|m| bad(topic, m))?;
                     r.arm_target.push(t, s.ee_target_in_base.flat());
                 }
                 HAND_TARGET => {
-                    let s: HandTargetJson = serde_json::from_value(json(topic, data)?)
-                        .with_context(|| format!("{}: {topic}", path.display()))?;
+                    let s: HandTargetJson = parse(data).map_err(|m| bad(topic, m))?;
                     r.hand_target.push(t, s.actuated_rad);
                 }
                 _ => {
@@ -224,8 +256,7 @@ impl Recording {
                             ..Default::default()
                         });
                         if track.width == 0 {
-                            let img = decode_image(schema, data)
-                                .with_context(|| format!("{}: {topic}", path.display()))?;
+                            let img = decode_image(schema, data).map_err(|e| bad(topic, e.to_string()))?;
                             track.width = img.width;
                             track.height = img.height;
                         }
@@ -241,7 +272,10 @@ impl Recording {
         r.hand_target.sort();
         for (name, c) in &r.cameras {
             if !c.times.windows(2).all(|w| w[0] < w[1]) {
-                bail!("{}: camera {name}: frames out of time order in the file", path.display());
+                return Err(ReadError::OutOfOrder {
+                    path: path.to_path_buf(),
+                    camera: name.clone(),
+                });
             }
         }
         Ok(r)
@@ -257,18 +291,20 @@ pub struct RgbImage {
 
 /// A recorded frame (`foxglove.RawImage` rgb8 / bgr8 / mono8, or a JPEG
 /// `foxglove.CompressedImage`) as packed RGB8.
-pub fn decode_image(schema: &str, data: &[u8]) -> anyhow::Result<RgbImage> {
+pub fn decode_image(schema: &str, data: &[u8]) -> Result<RgbImage, ImageError> {
+    let fail = |m: String| Err(ImageError(m));
     match schema {
         "foxglove.RawImage" => {
-            let m = foxglove::messages::RawImage::decode(data).context("bad foxglove.RawImage")?;
+            let m = foxglove::messages::RawImage::decode(data)
+                .map_err(|e| ImageError(format!("bad foxglove.RawImage: {e}")))?;
             let (w, h, step) = (m.width as usize, m.height as usize, m.step as usize);
             let bpp = match m.encoding.as_str() {
                 "rgb8" | "bgr8" => 3,
                 "mono8" => 1,
-                e => bail!("image encoding {e:?}: rgb8, bgr8 or mono8 expected"),
+                e => return fail(format!("image encoding {e:?}: rgb8, bgr8 or mono8 expected")),
             };
             if step < w * bpp || m.data.len() < step * h {
-                bail!("{w}x{h} {} image with step {step} in {} bytes", m.encoding, m.data.len());
+                return fail(format!("{w}x{h} {} image with step {step} in {} bytes", m.encoding, m.data.len()));
             }
             let mut rgb = Vec::with_capacity(w * h * 3);
             for row in m.data.chunks(step).take(h) {
@@ -282,9 +318,10 @@ pub fn decode_image(schema: &str, data: &[u8]) -> anyhow::Result<RgbImage> {
             Ok(RgbImage { width: w as u32, height: h as u32, rgb })
         }
         "foxglove.CompressedImage" => {
-            let m = foxglove::messages::CompressedImage::decode(data).context("bad foxglove.CompressedImage")?;
+            let m = foxglove::messages::CompressedImage::decode(data)
+                .map_err(|e| ImageError(format!("bad foxglove.CompressedImage: {e}")))?;
             if m.format != "jpeg" {
-                bail!("compressed image format {:?}: only jpeg is recorded", m.format);
+                return fail(format!("compressed image format {:?}: only jpeg is recorded", m.format));
             }
             let options = zune_jpeg::zune_core::options::DecoderOptions::default()
                 .jpeg_set_out_colorspace(zune_jpeg::zune_core::colorspace::ColorSpace::RGB);
@@ -292,11 +329,11 @@ pub fn decode_image(schema: &str, data: &[u8]) -> anyhow::Result<RgbImage> {
                 zune_jpeg::zune_core::bytestream::ZCursor::new(&m.data[..]),
                 options,
             );
-            let rgb = d.decode().map_err(|e| anyhow::anyhow!("bad JPEG: {e:?}"))?;
-            let info = d.info().context("JPEG without a frame header")?;
+            let rgb = d.decode().map_err(|e| ImageError(format!("bad JPEG: {e:?}")))?;
+            let info = d.info().ok_or_else(|| ImageError("JPEG without a frame header".into()))?;
             let (w, h) = (info.width as usize, info.height as usize);
             Ok(RgbImage { width: w as u32, height: h as u32, rgb })
         }
-        s => bail!("schema {s:?} is not an image"),
+        s => fail(format!("schema {s:?} is not an image")),
     }
 }

@@ -272,7 +272,7 @@ pub fn export(
         let mut seen = vec![0usize; rec.cameras.len()];
         let mut written = 0u64;
         let mut failure: Option<anyhow::Error> = None;
-        recording::for_each_message(&rec.path, &bytes, |topic, schema, _t, data| {
+        recording::for_each_message(&rec.path, &bytes, |topic, schema, _t, data| -> anyhow::Result<()> {
             let Some(&cam) = index_of.get(topic) else {
                 return Ok(());
             };
