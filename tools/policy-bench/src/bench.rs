@@ -294,6 +294,7 @@ pub fn run(opts: &Options) -> Result<BenchReport> {
         chunk_budget_ms: CHUNK_BUDGET_MS,
         omp_wait_policy: opts.omp_wait_policy.clone(),
         cpus: std::thread::available_parallelism().map_or(0, |n| n.get()),
+        machine: bench_machine::Machine::now(),
         configs,
     };
     std::fs::create_dir_all(&opts.out)

@@ -81,6 +81,8 @@ pub struct BenchReport {
     /// OMP_WAIT_POLICY given to the PyTorch side (None: its default).
     pub omp_wait_policy: Option<String>,
     pub cpus: usize,
+    /// CPU model, vector extensions, load: figures of different machines do not compare.
+    pub machine: bench_machine::Machine,
     pub configs: Vec<ConfigResult>,
 }
 
@@ -108,7 +110,7 @@ fn label(key: &str, steps: usize) -> String {
 
 impl BenchReport {
     pub fn markdown(&self) -> String {
-        let mut s = String::new();
+        let mut s = format!("{}\n\n", self.machine);
         for c in &self.configs {
             let _ = writeln!(
                 s,
@@ -260,6 +262,7 @@ mod tests {
             chunk_budget_ms: CHUNK_BUDGET_MS,
             omp_wait_policy: None,
             cpus: 2,
+            machine: bench_machine::Machine::now(),
             configs: vec![ConfigResult {
                 name: "tiny".into(),
                 checkpoint: "x".into(),

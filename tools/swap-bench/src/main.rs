@@ -575,7 +575,7 @@ fn run(args: &Args, bin_dir: &Path, station: &TestStation, out_dir: &Path) -> an
         swaps: &swaps,
         commands: rec.commands,
     };
-    let table = report.markdown();
+    let table = format!("{}\n\n{}", bench_machine::Machine::now(), report.markdown());
     println!("{table}");
     std::fs::write(out_dir.join("swap-bench.md"), &table)?;
     std::fs::write(

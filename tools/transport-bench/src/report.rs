@@ -335,7 +335,7 @@ pub fn write(out: &Path, settings: &Settings, results: &[PointResult]) -> Result
         ratios,
         acceptance,
     };
-    let md = markdown(&report);
+    let md = format!("{}\n\n{}", bench_machine::Machine::now(), markdown(&report));
     println!("{md}");
     std::fs::create_dir_all(out).with_context(|| format!("create {}", out.display()))?;
     std::fs::write(
