@@ -112,10 +112,11 @@ fn a_sim_episode_is_recorded_labelled_exported_and_reads_back() {
     eprintln!("{text}");
     let ds = lerobot_dataset::Dataset::open(&out_dir).expect("the export opens");
     let frames = ds.frames().expect("its rows check out");
-    // Every frame of the recording's overlap of all streams: within a few frames of its length.
+    // Every frame of the recording's overlap of all streams: its length, less what a lagging
+    // camera missed at the ends (at most a second each).
     let expected = recorded_s * 15.0;
     assert!(
-        (frames.len as f64) > expected - 8.0 && (frames.len as f64) <= expected + 1.0,
+        (frames.len as f64) > expected - 2.0 * 15.0 - 2.0 && (frames.len as f64) <= expected + 1.0,
         "{} frames for {recorded_s:.2} s",
         frames.len
     );

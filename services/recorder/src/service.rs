@@ -21,7 +21,7 @@ use station_msgs::{
 };
 use station_rt::PeriodicTimer;
 use station_service::{Health, Lifecycle};
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeSet;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -337,36 +337,17 @@ impl Recorder {
             }
         };
         let d = &self.defaults;
+        let task = pick(event.task.as_str(), &d.task);
         let meta = EpisodeMeta {
-            index,
-            file: self
-                .store
-                .mcap_path(index)
-                .file_name()
-                .map_or_else(String::new, |n| n.to_string_lossy().into_owned()),
-            station: d.station.clone(),
-            task: pick(event.task.as_str(), &d.task),
             scene: d.scene.clone(),
             sim_seed: d.sim_seed,
+            task_config: d.task_config.clone(),
             task_note: event.note.as_str().to_string(),
             operator: pick(event.operator.as_str(), &d.operator),
             kind: kind.label().to_string(),
             staged_failure: (failure != StagedFailure::None).then(|| failure.label().to_string()),
-            policy_id: None,
-            label: Label::Unlabelled,
-            label_note: String::new(),
-            discarded: false,
-            curation: None,
-            status: FileStatus::Recording,
-            started_unix_ns: anchor.unix_ns,
-            started_monotonic_ns: anchor.monotonic_ns,
-            ended_unix_ns: None,
-            end_reason: None,
-            messages: BTreeMap::new(),
-            samples_lost: BTreeMap::new(),
-            bytes: 0,
-            chunk_latency: Vec::new(),
-            task_config: d.task_config.clone(),
+            // The store's name of the file (`mcap_path`) and the metadata's are one: `stem`.
+            ..EpisodeMeta::recording(index, &d.station, &task, anchor.unix_ns, anchor.monotonic_ns)
         };
         match EpisodeFile::create(
             &self.store,

@@ -152,6 +152,39 @@ pub struct ChunkLatency {
 }
 
 impl EpisodeMeta {
+    /// A demonstration of `task` about to be recorded as episode `index` of `station`, started
+    /// at the given clocks: unlabelled, uncurated, nothing written yet. Callers fill in the rest
+    /// with struct update syntax.
+    pub fn recording(index: u32, station: &str, task: &str, started_unix_ns: u64, started_monotonic_ns: u64) -> Self {
+        Self {
+            index,
+            file: format!("{}.mcap", stem(index)),
+            station: station.to_string(),
+            task: task.to_string(),
+            scene: None,
+            sim_seed: None,
+            task_note: String::new(),
+            operator: String::new(),
+            kind: "demonstration".into(),
+            staged_failure: None,
+            policy_id: None,
+            label: Label::Unlabelled,
+            label_note: String::new(),
+            discarded: false,
+            curation: None,
+            status: FileStatus::Recording,
+            started_unix_ns,
+            started_monotonic_ns,
+            ended_unix_ns: None,
+            end_reason: None,
+            messages: BTreeMap::new(),
+            samples_lost: BTreeMap::new(),
+            bytes: 0,
+            chunk_latency: Vec::new(),
+            task_config: None,
+        }
+    }
+
     pub fn total_lost(&self) -> u64 {
         self.samples_lost.values().sum()
     }
@@ -287,31 +320,10 @@ mod tests {
 
     fn meta(index: u32) -> EpisodeMeta {
         EpisodeMeta {
-            index,
-            file: format!("{}.mcap", stem(index)),
-            station: "t".into(),
-            task: "bread".into(),
             scene: Some("bread".into()),
             sim_seed: Some(3),
-            task_note: String::new(),
             operator: "ana".into(),
-            kind: "demonstration".into(),
-            staged_failure: None,
-            policy_id: None,
-            label: Label::Unlabelled,
-            label_note: String::new(),
-            discarded: false,
-            curation: None,
-            status: FileStatus::Recording,
-            started_unix_ns: 1,
-            started_monotonic_ns: 2,
-            ended_unix_ns: None,
-            end_reason: None,
-            messages: BTreeMap::new(),
-            samples_lost: BTreeMap::new(),
-            bytes: 0,
-            chunk_latency: Vec::new(),
-            task_config: None,
+            ..EpisodeMeta::recording(index, "t", "bread", 1, 2)
         }
     }
 

@@ -8,7 +8,8 @@
 //!
 //! - a camera's image is its frame exposed nearest to that instant (a camera that drifts from
 //!   the nominal rate repeats or skips a frame now and then; both are counted and reported; a
-//!   camera with no frame within one period of an instant fails the episode: it stopped);
+//!   camera with no frame within one period of an instant, or missing more than [`EDGE_S`] of
+//!   the episode's start or end, fails the episode: it stopped);
 //! - `observation.*` is the arm's and hand's state nearest to it (1 ms apart);
 //! - `action` is the target in force over the frame's interval: the newest target stamped at or
 //!   before the next frame's instant, `t0 + (k + 1) / fps`.
@@ -30,6 +31,9 @@ pub const ARM_JOINTS: &str = "observation.arm_joints";
 pub const HAND_JOINTS: &str = "observation.hand_joints";
 pub const ACTION: &str = "action";
 pub const ROBOT_TYPE: &str = "panda_tendon_hand";
+
+/// How much of an episode's start or end a camera may miss (s): as much as a crash may lose.
+pub const EDGE_S: f64 = 1.0;
 
 pub fn image_key(camera: &str) -> String {
     format!("observation.images.{camera}")
@@ -134,8 +138,11 @@ fn plan(rec: &Recording, fps: u32, episode: u32) -> anyhow::Result<(Plan, Vec<Ca
     let (arm_first, arm_last) = spans[0];
     for (name, c) in &rec.cameras {
         let span = need(&format!("frame of camera {name}"), c.times.first().copied(), c.times.last().copied())?;
-        // A camera that started late or stopped early would shorten the episode silently.
-        if span.0 as f64 > arm_first as f64 + 2.0 * period_ns || (span.1 as f64) < arm_last as f64 - 2.0 * period_ns {
+        // The episode is cut to the time every camera covers. A renderer or grabber behind the
+        // states by a moment at the ends is normal (its last frames were still on their way at
+        // the stop); one missing more than EDGE_S stopped, and would shorten the episode.
+        let edge = (EDGE_S * 1e9).max(2.0 * period_ns);
+        if span.0 as f64 > arm_first as f64 + edge || (span.1 as f64) < arm_last as f64 - edge {
             let s = |t: u64| (t as f64 - arm_first as f64) / 1e9;
             bail!(
                 "{path}: episode {episode}: camera {name} has frames only from {:.3} s to {:.3} s of the {:.3} s episode: its stream stopped",

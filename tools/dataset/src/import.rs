@@ -10,12 +10,11 @@
 
 use crate::export::{ACTION, ARM_JOINTS, HAND_JOINTS, STATE};
 use anyhow::{Context, bail};
-use episode_store::{EpisodeMeta, FileStatus, Label, Store};
+use episode_store::{EpisodeMeta, Label, Store};
 use lerobot_dataset::Dataset;
 use episode_mcap::{ClockAnchor, EpisodeFile};
 use station_config::RecorderCompression;
 use station_msgs::{ArmState, ArmTarget, CameraFrameHeader, HandState, HandTarget, PixelFormat, Pose};
-use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::Duration;
 
@@ -65,31 +64,15 @@ pub fn import(
         // Monotonic stamps from 1 s, so none is zero.
         let t = |k: u64| 1_000_000_000 + (k as f64 * period_ns).round() as u64;
         let meta = EpisodeMeta {
-            index,
-            file: episode_store::stem(index) + ".mcap",
-            station: station.to_string(),
-            task: ep.tasks.first().cloned().unwrap_or_default(),
-            scene: None,
-            sim_seed: None,
             task_note: format!("imported from {} episode {}", root.display(), ep.episode_index),
             operator: "lerobot-import".into(),
-            kind: "demonstration".into(),
-            staged_failure: None,
-            policy_id: None,
-            label: Label::Unlabelled,
-            label_note: String::new(),
-            discarded: false,
-            curation: None,
-            status: FileStatus::Recording,
-            started_unix_ns: anchor.to_unix(t(0)),
-            started_monotonic_ns: t(0),
-            ended_unix_ns: None,
-            end_reason: None,
-            messages: BTreeMap::new(),
-            samples_lost: BTreeMap::new(),
-            bytes: 0,
-            chunk_latency: Vec::new(),
-        task_config: None,
+            ..EpisodeMeta::recording(
+                index,
+                station,
+                ep.tasks.first().map_or("", String::as_str),
+                anchor.to_unix(t(0)),
+                t(0),
+            )
         };
         let mut file = EpisodeFile::create(store, meta, RecorderCompression::Zstd, Duration::from_secs(1), anchor)?;
         let f64s = |v: &[f32]| -> Vec<f64> { v.iter().map(|&x| x as f64).collect() };

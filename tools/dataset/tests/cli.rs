@@ -13,31 +13,16 @@ fn temp_dir(tag: &str) -> PathBuf {
 
 fn episode(index: u32, task: &str, kind: &str, label: Label, seed: u64) -> EpisodeMeta {
     EpisodeMeta {
-        index,
-        file: episode_store::stem(index) + ".mcap",
-        station: "t".into(),
-        task: task.into(),
         scene: Some(task.into()),
         sim_seed: Some(seed),
-        task_note: String::new(),
         operator: "ana".into(),
         kind: kind.into(),
-        staged_failure: None,
-        policy_id: None,
         label,
-        label_note: String::new(),
-        discarded: false,
-        curation: None,
         status: FileStatus::Complete,
-        started_unix_ns: 1_000_000_000 * index as u64,
-        started_monotonic_ns: 0,
         ended_unix_ns: Some(1_000_000_000 * index as u64 + 60_000_000_000),
-        end_reason: None,
         messages: BTreeMap::from([("arm/state/v1".to_string(), 60_000)]),
-        samples_lost: BTreeMap::new(),
         bytes: 1_000_000,
-        chunk_latency: Vec::new(),
-        task_config: None,
+        ..EpisodeMeta::recording(index, "t", task, 1_000_000_000 * index as u64, 0)
     }
 }
 

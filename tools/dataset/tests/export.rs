@@ -114,31 +114,10 @@ const SECONDS: u64 = 3;
 
 fn record(store: &Store, index: u32, stop_camera_at: Option<u64>) -> EpisodeMeta {
     let meta = EpisodeMeta {
-        index,
-        file: episode_store::stem(index) + ".mcap",
-        station: "test".into(),
-        task: "Pick up the bread and place it in the container".into(),
         scene: Some("bread".into()),
         sim_seed: Some(3),
-        task_note: String::new(),
         operator: "ana".into(),
-        kind: "demonstration".into(),
-        staged_failure: None,
-        policy_id: None,
-        label: Label::Unlabelled,
-        label_note: String::new(),
-        discarded: false,
-        curation: None,
-        status: FileStatus::Recording,
-        started_unix_ns: 0,
-        started_monotonic_ns: START,
-        ended_unix_ns: None,
-        end_reason: None,
-        messages: BTreeMap::new(),
-        samples_lost: BTreeMap::new(),
-        bytes: 0,
-        chunk_latency: Vec::new(),
-        task_config: None,
+        ..EpisodeMeta::recording(index, "test", "Pick up the bread and place it in the container", 0, START)
     };
     let anchor = ClockAnchor {
         monotonic_ns: 0,
