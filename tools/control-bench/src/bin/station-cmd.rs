@@ -467,6 +467,15 @@ fn set_mode(ipc: &Ipc, name: &str) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// `s` in an episode event's field of `N` bytes: refused, not cut, when it does not fit (the
+/// same limit the station file's recorder table has).
+fn fixed<const N: usize>(field: &str, s: &str) -> anyhow::Result<FixedStr<N>> {
+    if s.len() > N {
+        bail!("{field}: {} bytes, at most {N} (the episode event's field)", s.len());
+    }
+    Ok(FixedStr::new(s))
+}
+
 fn episode(ipc: &Ipc, command: EpisodeCommand) -> anyhow::Result<()> {
     let mut event = EpisodeEvent::default();
     let (kind, note) = match &command {
@@ -477,8 +486,8 @@ fn episode(ipc: &Ipc, command: EpisodeCommand) -> anyhow::Result<()> {
             staged_failure,
             note,
         } => {
-            event.task = FixedStr::new(task);
-            event.operator = FixedStr::new(operator);
+            event.task = fixed("--task", task)?;
+            event.operator = fixed("--operator", operator)?;
             event.episode_kind = match kind {
                 EpisodeKindArg::Demonstration => EpisodeKind::Demonstration,
                 EpisodeKindArg::SelfCorrection => EpisodeKind::SelfCorrection,
@@ -497,19 +506,8 @@ fn episode(ipc: &Ipc, command: EpisodeCommand) -> anyhow::Result<()> {
         EpisodeCommand::Failure { note } => (EpisodeEventKind::Failure, note.as_str()),
         EpisodeCommand::Discard { note } => (EpisodeEventKind::Discard, note.as_str()),
     };
-    for (field, text, max) in [
-        ("--task", event.task.as_str(), 63),
-        ("--operator", event.operator.as_str(), 31),
-    ] {
-        if text.len() >= max {
-            bail!("{field}: at most {max} bytes");
-        }
-    }
-    if note.len() > 127 {
-        bail!("--note: at most 127 bytes");
-    }
     event.kind = kind as u32;
-    event.note = FixedStr::new(note);
+    event.note = fixed("--note", note)?;
     let s = send_episode_event(ipc, event)?;
     match kind {
         EpisodeEventKind::Start => println!("recording episode {} to {}", s.episode_index, s.file),
