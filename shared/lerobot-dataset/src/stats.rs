@@ -46,19 +46,27 @@ impl VectorStats {
         self.columns.first().map_or(0, Vec::len)
     }
 
-    /// `{min: [..], max: [..], ...}`, one number per entry.
-    pub fn to_json(&self) -> Value {
+    /// Every statistic but the count, by lerobot's key, one number per entry.
+    pub fn summary(&self) -> Vec<(&'static str, Vec<f64>)> {
         let per: Vec<Summary> = self.columns.iter().map(|c| Summary::of(c)).collect();
-        let field = |f: fn(&Summary) -> f64| Value::from(per.iter().map(f).collect::<Vec<_>>());
-        let mut out = json!({
-            "min": field(|s| s.min),
-            "max": field(|s| s.max),
-            "mean": field(|s| s.mean),
-            "std": field(|s| s.std),
-            "count": [self.count()],
-        });
+        let field = |f: &dyn Fn(&Summary) -> f64| per.iter().map(f).collect::<Vec<_>>();
+        let mut out = vec![
+            ("min", field(&|s| s.min)),
+            ("max", field(&|s| s.max)),
+            ("mean", field(&|s| s.mean)),
+            ("std", field(&|s| s.std)),
+        ];
         for (i, (_, key)) in QUANTILES.iter().enumerate() {
-            out[*key] = Value::from(per.iter().map(|s| s.quantiles[i]).collect::<Vec<_>>());
+            out.push((key, field(&|s| s.quantiles[i])));
+        }
+        out
+    }
+
+    /// `{min: [..], max: [..], ..., count: [n]}`, one number per entry.
+    pub fn to_json(&self) -> Value {
+        let mut out = json!({ "count": [self.count()] });
+        for (key, values) in self.summary() {
+            out[key] = Value::from(values);
         }
         out
     }

@@ -45,8 +45,6 @@ struct EpisodeRecord {
     task_index: usize,
     from: u64,
     length: u64,
-    /// The n-th video file of each camera (one file per episode).
-    video_file: u64,
     vectors: Vec<VectorStats>,
     images: Vec<ImageStats>,
 }
@@ -201,18 +199,17 @@ impl DatasetWriter {
     pub fn end_episode(&mut self) -> Result<EpisodeSummary> {
         let open = self.open.take().ok_or_else(|| usage("no episode is open"))?;
         let rows = open.rows;
-        for (enc, v) in open.encoders.iter().zip(&self.videos) {
-            if enc.frames() != rows {
-                let (frames, key) = (enc.frames(), v.key.clone());
-                self.discard(open.video_paths, rows);
-                return Err(usage(format!(
-                    "camera `{key}`: {frames} frames for {rows} rows"
-                )));
-            }
-        }
-        if rows == 0 {
-            self.discard(open.video_paths, 0);
-            return Err(usage("an episode of no frames"));
+        let short = open
+            .encoders
+            .iter()
+            .zip(&self.videos)
+            .find(|(enc, _)| enc.frames() != rows)
+            .map(|(enc, v)| format!("camera `{}`: {} frames for {rows} rows", v.key, enc.frames()));
+        if let Some(why) = short.or_else(|| (rows == 0).then(|| "an episode of no frames".to_string())) {
+            // The encoders stop (dropped) before their files go.
+            drop(open.encoders);
+            self.discard(open.video_paths, rows);
+            return Err(usage(why));
         }
         for enc in open.encoders {
             enc.finish()?;
@@ -223,7 +220,6 @@ impl DatasetWriter {
             task_index: open.task_index,
             from,
             length: rows,
-            video_file: n,
             vectors: open.vectors,
             images: open.images,
         });
@@ -420,11 +416,10 @@ impl DatasetWriter {
             self.episodes.iter().map(|e| (e.from + e.length) as i64).collect(),
         );
         for v in &self.videos {
-            let (c, f): (Vec<i64>, Vec<i64>) = self
-                .episodes
-                .iter()
+            // One video file per camera and episode: episode n's is the n-th.
+            let (c, f): (Vec<i64>, Vec<i64>) = (0..n as u64)
                 .map(|e| {
-                    let (c, f) = info::chunk_file(e.video_file, CHUNKS_SIZE);
+                    let (c, f) = info::chunk_file(e, CHUNKS_SIZE);
                     (c as i64, f as i64)
                 })
                 .unzip();
@@ -442,12 +437,9 @@ impl DatasetWriter {
         // Per-episode statistics of the vector features (lerobot drops `stats/*` when it loads
         // this table; its aggregate is meta/stats.json).
         for (i, spec) in self.vectors.iter().enumerate() {
-            let per: Vec<serde_json::Value> = self.episodes.iter().map(|e| e.vectors[i].to_json()).collect();
-            for key in ["min", "max", "mean", "std", "q01", "q10", "q50", "q90", "q99"] {
-                let rows: Vec<Vec<f64>> = per
-                    .iter()
-                    .map(|j| j[key].as_array().map_or(vec![], |a| a.iter().filter_map(|x| x.as_f64()).collect()))
-                    .collect();
+            let per: Vec<Vec<(&str, Vec<f64>)>> = self.episodes.iter().map(|e| e.vectors[i].summary()).collect();
+            for (k, (key, _)) in per[0].iter().enumerate() {
+                let rows: Vec<Vec<f64>> = per.iter().map(|s| s[k].1.clone()).collect();
                 t.f64_lists(&format!("stats/{}/{key}", spec.key), &rows);
             }
             t.i64_lists(

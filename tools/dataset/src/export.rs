@@ -166,14 +166,19 @@ fn plan(rec: &Recording, fps: u32, episode: u32) -> anyhow::Result<(Plan, Vec<Ca
         bail!("{path}: episode {episode}: its streams never overlap in time");
     }
     let frames = ((t_end - t0) as f64 / period_ns).floor() as usize + 1;
-    let mut uses = Vec::new();
+    let mut plan = Plan {
+        t0,
+        period_ns,
+        frames,
+        uses: Vec::new(),
+    };
     let mut reports = Vec::new();
     for (name, c) in &rec.cameras {
         let mut count = vec![0u32; c.times.len()];
         let mut j = 0;
         let mut max_offset = 0u64;
         for k in 0..frames {
-            let t = t0 + (k as f64 * period_ns).round() as u64;
+            let t = plan.instant(k);
             while j + 1 < c.times.len() && c.times[j + 1].abs_diff(t) <= c.times[j].abs_diff(t) {
                 j += 1;
             }
@@ -197,9 +202,9 @@ fn plan(rec: &Recording, fps: u32, episode: u32) -> anyhow::Result<(Plan, Vec<Ca
             repeated: count.iter().map(|&n| n.saturating_sub(1) as u64).sum(),
             skipped: count[first..=last].iter().filter(|&&n| n == 0).count() as u64,
         });
-        uses.push(count);
+        plan.uses.push(count);
     }
-    Ok((Plan { t0, period_ns, frames, uses }, reports))
+    Ok((plan, reports))
 }
 
 fn f32s(v: &[f64]) -> Vec<f32> {

@@ -123,6 +123,16 @@ enum LabelArg {
     Unlabelled,
 }
 
+impl From<LabelArg> for Label {
+    fn from(l: LabelArg) -> Self {
+        match l {
+            LabelArg::Success => Label::Success,
+            LabelArg::Failure => Label::Failure,
+            LabelArg::Unlabelled => Label::Unlabelled,
+        }
+    }
+}
+
 #[derive(Clone, Copy, ValueEnum)]
 enum Decision {
     Keep,
@@ -184,11 +194,7 @@ fn run() -> anyhow::Result<()> {
             note,
         } => {
             let mut m = store.load(*episode)?;
-            m.label = match label {
-                LabelArg::Success => Label::Success,
-                LabelArg::Failure => Label::Failure,
-                LabelArg::Unlabelled => Label::Unlabelled,
-            };
+            m.label = Label::from(*label);
             m.label_note = note.clone();
             store.save(&m)?;
             println!("episode {episode}: {:?}", m.label);
@@ -340,11 +346,7 @@ fn run() -> anyhow::Result<()> {
             );
         }
         Command::Import { root, label } => {
-            let label = match label {
-                LabelArg::Success => Label::Success,
-                LabelArg::Failure => Label::Failure,
-                LabelArg::Unlabelled => Label::Unlabelled,
-            };
+            let label = Label::from(*label);
             let bar = indicatif::ProgressBar::new(0);
             let made = dataset::import::import(root, &store, "lerobot-import", label, |n, total| {
                 bar.set_length(total as u64);
