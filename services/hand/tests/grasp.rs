@@ -1,13 +1,17 @@
 //! A scripted grasp in scene bread: the arm (arm-control's impedance pipeline, clocked by sim
 //! time) goes above the loaf, descends, the hand controller closes the hand, the arm lifts 10 cm
-//! and holds 1 s.
+//! and holds 4 s.
 //!
 //! The grasp: palm down on the loaf's crown (palm face = world -z), the fingers across the loaf's
 //! width (flange z along the loaf's +y), the loaf's near side against the heel of the hand (the
-//! wrist link), the four fingers curled (MCP 1.6, PIP 1.7: past contact, so they squeeze with
-//! the motors' 1 Nm) hooking the far side low down. The thumb is kept extended out of the way:
-//! flexed, it pressed on the crown and pushed the loaf out of the hook during the lift (it
-//! rose 7.7 cm, then fell).
+//! wrist link), the four fingers in a hook (MCP 1.6, PIP 0.6) over the far side. The thumb is
+//! kept extended out of the way: flexed, it pressed on the crown and pushed the loaf out of the
+//! hook during the lift (it rose 7.7 cm, then fell).
+//!
+//! A tighter curl does not hold: with PIP 1.7 the fingers press on the far side above its middle
+//! and wedge the loaf against the rounded end of link 7 (15 to 65 N there, pointing down and out
+//! of the hand), so it slid out about 1.5 s after the lift; a hold of 1 s hid that. With PIP 0.6
+//! it creeps down about 1.5 mm/s (seeds 0, 3, 7).
 
 mod common;
 
@@ -70,7 +74,7 @@ fn grasp_and_lift(seed: u64) -> Outcome {
         at(GRASP_FLANGE_Z),
         at(GRASP_FLANGE_Z + LIFT),
     );
-    let closed = hand_pose(1.6, 1.7, [0.0, -0.2, 0.0, 0.0]);
+    let closed = hand_pose(1.6, 0.6, [0.0, -0.2, 0.0, 0.0]);
     // Each phase: ms of sim time, arm from -> to, hand from -> to (both blended).
     let run = |rig: &mut Rig,
                ms: u64,
@@ -101,7 +105,7 @@ fn grasp_and_lift(seed: u64) -> Outcome {
     run(&mut rig, 500, grasp, grasp, closed, closed);
     run(&mut rig, 2000, grasp, lift, closed, closed);
     let lifted_z = rig.world.body_pos("bread").unwrap()[2];
-    let (min_z_during_hold, max_palm_distance) = run(&mut rig, 1000, lift, lift, closed, closed);
+    let (min_z_during_hold, max_palm_distance) = run(&mut rig, 4000, lift, lift, closed, closed);
     assert_eq!(rig.law.counters().rejected_non_finite, 0);
     Outcome {
         start_z: loaf0[2],
@@ -116,7 +120,7 @@ fn a_scripted_grasp_lifts_the_bread_loaf() {
     for seed in [0, 7] {
         let o = grasp_and_lift(seed);
         eprintln!(
-            "seed {seed}: loaf z {:.4} -> {:.4} after the lift, lowest {:.4} during the 1 s hold; loaf to palm at most {:.3} m",
+            "seed {seed}: loaf z {:.4} -> {:.4} after the lift, lowest {:.4} during the 4 s hold; loaf to palm at most {:.3} m",
             o.start_z, o.lifted_z, o.min_z_during_hold, o.max_palm_distance
         );
         assert!(
