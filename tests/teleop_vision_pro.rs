@@ -7,7 +7,9 @@
 //! - the hand's command equals the offline retargeting of the same keypoints (0.05 rad), and the
 //!   hand reaches it;
 //! - a malformed message and a hand that leaves tracking (frozen data, then back 10 cm away) are
-//!   reported in `orchestrator status`, and nothing jumps.
+//!   reported in `orchestrator status`, and nothing jumps;
+//! - an operator reaching over the loaf, hooking it and lifting picks up the bread: it is lifted
+//!   over 5 cm and stays in the hand for 4 s.
 
 use nalgebra::{Isometry3, Vector3};
 use station_msgs::{ExecutorSource, TeleopCommand};
@@ -157,7 +159,7 @@ fn the_arm_and_hand_follow_a_scripted_operator_and_bad_tracking_never_jumps() {
         let c: TeleopCommand = latest(&commands);
         let ee = latest(&arm).ee_in_base.position_m;
         worst_m = worst_m.max(dist(ee, c.ee_target_in_base.position_m));
-        std::thread::sleep(Duration::from_millis(20));
+        std::thread::sleep(Duration::from_millis(5));
     }
     std::thread::sleep(Duration::from_millis(1500));
     let c: TeleopCommand = latest(&commands);
@@ -271,4 +273,192 @@ fn the_arm_and_hand_follow_a_scripted_operator_and_bad_tracking_never_jumps() {
     // The script now replays the reach from its start: a few mm of new motion in 0.8 s, never
     // the 10 cm the wrist moved while lost.
     assert!(jump < 0.01, "the end effector jumped {:.1} mm", jump * 1e3);
+}
+
+/// The pick, in the robot's base frame: the end effector's path (the grasp of
+/// `services/hand/tests/grasp.rs`: palm down on the loaf's crown, fingers across its width, a
+/// hook over the far side) and the operator's curl, both in sim seconds from the pick's start.
+struct Pick {
+    start: Isometry3<f64>,
+    pre: Isometry3<f64>,
+    grasp: Isometry3<f64>,
+    lift: Isometry3<f64>,
+}
+
+/// When the lift starts and how long it takes (sim s).
+const LIFT_AT_S: f64 = 9.5;
+const LIFT_S: f64 = 2.5;
+/// How long the loaf is watched in the hand after the lift (sim s).
+const HOLD_S: f64 = 4.0;
+
+impl Pick {
+    fn plan(start: Isometry3<f64>, loaf: [f64; 3], yaw: f64) -> Pick {
+        use nalgebra::{Matrix3, Rotation3, Translation3, Unit, UnitQuaternion};
+        // The loaf's width (fingers) and length axes.
+        let zf = Vector3::new(-yaw.sin(), yaw.cos(), 0.0);
+        let xl = Vector3::new(yaw.cos(), yaw.sin(), 0.0);
+        let yf = Vector3::new(0.0, 0.0, -1.0);
+        let rot = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
+            Matrix3::from_columns(&[yf.cross(&zf), yf, zf]),
+        ));
+        // The loaf's centre 4.5 cm along the fingers from the flange; the flange 9 cm up, so
+        // the palm presses a few mm into the crown (8 cm high).
+        let centre = Vector3::new(loaf[0], loaf[1], 0.0) - 0.045 * zf;
+        let at = |z: f64| {
+            Isometry3::from_parts(Translation3::from(centre + Vector3::new(0.0, 0.0, z)), rot)
+        };
+        // Lifting, the operator rolls the wrist 30 degrees fingers-down so the hooked fingers
+        // carry the loaf from below: held level, the loaf creeps out of the hook (about 2 mm/s
+        // in the hand-only rig) and fell about 6 s after the lift began.
+        let mut lift = at(0.09 + 0.10);
+        lift.rotation =
+            UnitQuaternion::from_axis_angle(&Unit::new_normalize(xl), -30f64.to_radians())
+                * lift.rotation;
+        Pick {
+            start,
+            pre: at(0.09 + 0.12),
+            grasp: at(0.09),
+            lift,
+        }
+    }
+
+    /// The end effector's pose and the hand's curl `t_s` after the pick starts.
+    fn at(&self, t_s: f64) -> (Isometry3<f64>, f64) {
+        let blend = |a: &Isometry3<f64>, b: &Isometry3<f64>, s: f64| {
+            let s = smooth(s);
+            Isometry3::from_parts(
+                (a.translation.vector + (b.translation.vector - a.translation.vector) * s).into(),
+                a.rotation.slerp(&b.rotation, s),
+            )
+        };
+        let curl = smooth((t_s - 7.5) / 1.5);
+        let pose = match t_s {
+            t if t < 5.0 => blend(&self.start, &self.pre, t / 5.0),
+            t if t < 8.0 => blend(&self.pre, &self.grasp, (t - 5.0) / 2.5),
+            t if t < LIFT_AT_S => self.grasp,
+            t => blend(&self.grasp, &self.lift, (t - LIFT_AT_S) / LIFT_S),
+        };
+        (pose, curl)
+    }
+}
+
+/// The operator's hook: the four fingers flexed at the knuckle and less at the other two joints
+/// (retargeted: MCP 1.6, PIP about 0.6), the thumb kept open along the palm (a flexed thumb
+/// pushes the loaf out of the hook). `curl` goes from 0 (open) to 1.
+fn hook(wrist_yup: Isometry3<f64>, curl: f64) -> vision_pro::proto::Hand {
+    vision_pro::fake::synthetic_hand_posed(wrist_yup, [1.45, 0.6, 0.4].map(|f| curl * f), 0.0)
+}
+
+#[test]
+fn a_vision_pro_operator_picks_up_the_bread() {
+    use std::sync::Mutex;
+    build();
+    // The operator's wrist starts here (Z-up) and moves as the end effector should: scale 1,
+    // yaw 0, so its motion in the Z-up world is the end effector's.
+    let wrist0_zup = Isometry3::translation(0.2, 0.3, 1.1);
+    let yup_from_zup = nalgebra::UnitQuaternion::from_rotation_matrix(
+        &nalgebra::Rotation3::from_matrix_unchecked(nalgebra::Matrix3::new(
+            1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, -1.0, 0.0,
+        )),
+    );
+    // The operator moves in sim time: the lock-step sim runs faster than the wall clock (1.5
+    // to 3 times here, depending on the machine's load), and the hook creeps in sim time. The
+    // test passes the sim's clock (ms) to the script.
+    let plan: Arc<Mutex<Option<(Pick, u64)>>> = Arc::new(Mutex::new(None));
+    let sim_ms = Arc::new(AtomicU64::new(0));
+    let (p, clock) = (plan.clone(), sim_ms.clone());
+    let script = Script::Generate(Box::new(move |k| {
+        let tremor = Vector3::new(
+            0.0,
+            0.0,
+            0.0002 * (k as f64 / RATE_HZ * 2.0 * std::f64::consts::PI * 3.0).sin(),
+        );
+        // A poisoned lock only means the test thread panicked: it has failed already.
+        let (wrist_zup, curl) = match &*p.lock().unwrap() {
+            None => (wrist0_zup, 0.0),
+            Some((pick, ms0)) => {
+                let t_s = clock.load(Ordering::Relaxed).saturating_sub(*ms0) as f64 / 1e3;
+                let (ee, curl) = pick.at(t_s);
+                let d_rot = ee.rotation * pick.start.rotation.inverse();
+                let d_pos = ee.translation.vector - pick.start.translation.vector;
+                (
+                    Isometry3::from_parts(
+                        (wrist0_zup.translation.vector + d_pos).into(),
+                        d_rot * wrist0_zup.rotation,
+                    ),
+                    curl,
+                )
+            }
+        };
+        let w = Isometry3::from_parts(
+            (yup_from_zup * (wrist_zup.translation.vector + tremor)).into(),
+            yup_from_zup * wrist_zup.rotation,
+        );
+        update(Some(hook(w, curl)), None, None)
+    }));
+    let (_fake, addr) = FakeVisionPro::start("127.0.0.1:0", script, RATE_HZ).unwrap();
+    let station = station(addr.port());
+    let orch = station.up();
+    let ipc = station.node("teleop_pick_test");
+    wait_status(&ipc, START, all_ready).unwrap_or_else(|| panic!("{}", orch.log()));
+    let arm = ipc.subscriber(&station_msgs::arm_state()).unwrap();
+    let world = ipc.subscriber(&station_msgs::sim_world_state()).unwrap();
+    std::thread::sleep(Duration::from_millis(1000));
+    let loaf = |w: &station_msgs::SimWorldState| {
+        // The loaf is the scene's last free body: position, then w x y z.
+        let q = &w.qpos[..w.nq as usize];
+        let n = q.len();
+        let (qw, qx, qy, qz) = (q[n - 4], q[n - 3], q[n - 2], q[n - 1]);
+        (
+            [q[n - 7], q[n - 6], q[n - 5]],
+            (2.0 * (qw * qz + qx * qy)).atan2(1.0 - 2.0 * (qy * qy + qz * qz)),
+        )
+    };
+    // One sim step is 1 ms.
+    let w0 = latest(&world);
+    let (loaf0, yaw) = loaf(&w0);
+    let start = pose_of(&latest(&arm).ee_in_base);
+    sim_ms.store(w0.seq, Ordering::Relaxed);
+    *plan.lock().unwrap() = Some((Pick::plan(start, loaf0, yaw), w0.seq));
+    let t0 = Instant::now();
+    let (mut t_sim, mut lowest, mut farthest) = (0.0, f64::INFINITY, 0.0f64);
+    while t_sim < LIFT_AT_S + LIFT_S + HOLD_S {
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "the sim stalled at {t_sim:.1} s\n{}",
+            orch.log()
+        );
+        let w = latest(&world);
+        sim_ms.store(w.seq, Ordering::Relaxed);
+        t_sim = w.seq.saturating_sub(w0.seq) as f64 / 1e3;
+        if t_sim > LIFT_AT_S + LIFT_S {
+            let (l, _) = loaf(&w);
+            lowest = lowest.min(l[2]);
+            farthest = farthest.max(dist(l, latest(&arm).ee_in_base.position_m));
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    eprintln!(
+        "the loaf: z {:.4} at the start, lowest {lowest:.4} in the {HOLD_S} s after the lift, at most \
+         {farthest:.3} m from the end effector ({:.1} s wall for {t_sim:.1} s sim)",
+        loaf0[2],
+        t0.elapsed().as_secs_f64()
+    );
+    assert!(
+        lowest - loaf0[2] > 0.05,
+        "the loaf fell back to {:.4} m above its start",
+        lowest - loaf0[2]
+    );
+    assert!(
+        farthest < 0.12,
+        "the loaf got {farthest:.3} m from the end effector"
+    );
+}
+
+fn pose_of(p: &station_msgs::Pose) -> Isometry3<f64> {
+    let [x, y, z, w] = p.orientation_xyzw;
+    Isometry3::from_parts(
+        nalgebra::Translation3::from(Vector3::from(p.position_m)),
+        nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z)),
+    )
 }

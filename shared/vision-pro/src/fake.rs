@@ -271,6 +271,17 @@ const THUMB_FIST_FLEXION_RAD: [f64; 3] = [0.45, 0.60, 0.70];
 /// forearm, +y out of the back of the hand, +z towards the thumb; each joint's +x along its bone,
 /// pointing back towards the wrist). `curl` goes from 0 (open, flat) to 1 (a fist).
 pub fn synthetic_hand(wrist_in_world_yup: Isometry3<f64>, curl: f64) -> Hand {
+    synthetic_hand_posed(wrist_in_world_yup, FIST_FLEXION_RAD.map(|f| curl * f), curl)
+}
+
+/// [`synthetic_hand`] in another shape than open-to-fist: each of the four fingers flexed by
+/// `finger_flexion_rad` at its knuckle, middle and end joints (a hook is a flexed knuckle with the
+/// other two less so), the thumb at `thumb_curl` (0 open .. 1 as in a fist).
+pub fn synthetic_hand_posed(
+    wrist_in_world_yup: Isometry3<f64>,
+    finger_flexion_rad: [f64; 3],
+    thumb_curl: f64,
+) -> Hand {
     // The hand's anatomical directions in the anchor's axes.
     let distal = -Vector3::x();
     let volar = -Vector3::y();
@@ -287,7 +298,7 @@ pub fn synthetic_hand(wrist_in_world_yup: Isometry3<f64>, curl: f64) -> Hand {
     let mut angle = 0.0;
     let mut dir = thumb_open;
     for (i, bone) in THUMB_BONES.iter().enumerate() {
-        angle += curl * THUMB_FIST_FLEXION_RAD[i];
+        angle += thumb_curl * THUMB_FIST_FLEXION_RAD[i];
         dir = (angle.cos() * thumb_open + angle.sin() * thumb_in).normalize();
         joints.push(joint(p, dir));
         p += *bone * dir;
@@ -305,7 +316,7 @@ pub fn synthetic_hand(wrist_in_world_yup: Isometry3<f64>, curl: f64) -> Hand {
         let mut angle = 0.0;
         let mut dir = distal;
         for (i, bone) in bones.iter().enumerate() {
-            angle += curl * FIST_FLEXION_RAD[i];
+            angle += finger_flexion_rad[i];
             // Flexion turns the bone from along the hand towards the palm.
             dir = angle.cos() * distal + angle.sin() * volar;
             joints.push(joint(p, dir));
