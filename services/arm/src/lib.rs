@@ -9,10 +9,11 @@ pub mod backend;
 use action_repr::{isometry_from_pose, pose_from_isometry};
 use arm_control::nalgebra::{Isometry3, Matrix6, Vector6};
 use arm_control::{
-    ArmControlPipeline, CartesianTarget, ImpedanceGains, PipelineConfig, StampedTarget, Vector7,
+    ArmControlPipeline, CartesianTarget, ImpedanceGains, PipelineConfig, StampedTarget,
+    TargetRejected, Vector7,
 };
 use station_ipc::{Ipc, IpcError, Subscriber};
-use station_msgs::{ArmHardwareState, ArmState, ArmTarget, ControlMode};
+use station_msgs::{ArmHardwareState, ArmState, ArmTarget, ControlMode, monotonic_ns};
 use station_service::Health;
 use station_service::hardware::{
     BoxError, Controller, HardwareConfig, HardwareError, HardwareLoop,
@@ -90,7 +91,7 @@ impl ArmController {
     }
 
     /// Targets refused so far: a bad pose (not finite, not a unit quaternion) or refused by the
-    /// pipeline (out of order, non-finite gains).
+    /// pipeline (out of order, non-finite gains, stamped too far ahead of the controller's clock).
     pub fn rejected_targets(&self) -> u64 {
         self.bad_poses + self.pipeline.rejected_target_count()
     }
@@ -114,13 +115,22 @@ impl Controller for ArmController {
     fn control(
         &mut self,
         state: &ArmHardwareState,
-        _health: &mut Health,
+        health: &mut Health,
     ) -> Result<[f64; 7], IpcError> {
+        // The intake's clock: the later of the state's stamp and our CLOCK_MONOTONIC (the one
+        // clock publishers stamp with), so that a state which waited to be answered does not
+        // make a target sent meanwhile look as if it came from the future.
+        let now_ns = monotonic_ns().max(state.stamp_ns);
         while let Some(target) = self.targets.receive()? {
             match to_stamped_target(&target, self.config.gains) {
-                // A target the pipeline refuses (out of order, NaN gains) is counted there.
+                // A target the pipeline refuses (out of order, NaN gains, from the future) is
+                // counted there; a stamp from the future is a clock fault the operator must see.
                 Some(t) => {
-                    let _ = self.pipeline.push_target(t);
+                    if let Err(e @ TargetRejected::FromTheFuture { .. }) =
+                        self.pipeline.push_target(t, now_ns)
+                    {
+                        health.error_fmt(format_args!("arm target {}: {e}", target.seq));
+                    }
                 }
                 None => self.bad_poses += 1,
             }

@@ -104,6 +104,9 @@ pub struct HandLawConfig {
     /// The control period the rate limit assumes. Fixed on purpose: a late tick makes the
     /// setpoint slower, never faster.
     pub tick_period_s: f64,
+    /// How far a target's stamp may lead the controller's clock; more is refused (one clock,
+    /// `CLOCK_MONOTONIC`, on both sides: a lead is only a state's wait plus jitter).
+    pub max_stamp_lead_ns: u64,
 }
 
 impl Default for HandLawConfig {
@@ -113,6 +116,7 @@ impl Default for HandLawConfig {
             watchdog_timeout_ns: 200_000_000,
             max_rate_rad_s: 3.0,
             tick_period_s: 0.001,
+            max_stamp_lead_ns: 5_000_000,
         }
     }
 }
@@ -124,6 +128,15 @@ pub enum TargetRejected {
     NonFinite { seq: u64 },
     #[error("hand target {seq}: stamp older than the target in use")]
     OutOfOrder { seq: u64 },
+    #[error(
+        "hand target {seq}: stamp {stamp_ns} ns is more than {max_lead_ns} ns ahead of the controller's clock ({now_ns} ns)"
+    )]
+    FromTheFuture {
+        seq: u64,
+        stamp_ns: u64,
+        now_ns: u64,
+        max_lead_ns: u64,
+    },
 }
 
 /// What the law counted since it started.
@@ -132,6 +145,8 @@ pub struct HandLawCounters {
     pub accepted: u64,
     pub rejected_non_finite: u64,
     pub rejected_out_of_order: u64,
+    /// Stamped more than `max_stamp_lead_ns` ahead of the controller's clock.
+    pub rejected_from_the_future: u64,
     /// Targets with at least one joint outside the model's limits (clamped, then used).
     pub clamped: u64,
     /// Ticks whose measured state was not finite (zero torque was commanded).
@@ -183,14 +198,30 @@ impl HandLaw {
         }
     }
 
-    /// Takes a target from `hand/target`: refused if any angle is NaN/inf or its stamp is older
-    /// than the target in use; clamped to the joint limits otherwise.
-    pub fn push_target(&mut self, target: &HandTarget) -> Result<(), TargetRejected> {
+    /// Takes a target from `hand/target` arriving at `now_ns` on the controller's clock: refused
+    /// if any angle is NaN/inf, its stamp is older than the target in use, or it leads `now_ns`
+    /// by more than `max_stamp_lead_ns`; clamped to the joint limits otherwise.
+    ///
+    /// A stamp ahead of `now_ns` by less is kept as `now_ns`: kept as is, one stamp far ahead
+    /// would make every later target "older" and wedge the hand in Hold; kept at now, a target
+    /// stamped after the controller's clock at the last arrival is always taken.
+    pub fn push_target(&mut self, target: &HandTarget, now_ns: u64) -> Result<(), TargetRejected> {
         if !finite(&target.actuated_rad) {
             self.counters.rejected_non_finite += 1;
             return Err(TargetRejected::NonFinite { seq: target.seq });
         }
-        if self.goal_stamp_ns.is_some_and(|s| target.stamp_ns < s) {
+        let max_lead_ns = self.config.max_stamp_lead_ns;
+        if target.stamp_ns > now_ns.saturating_add(max_lead_ns) {
+            self.counters.rejected_from_the_future += 1;
+            return Err(TargetRejected::FromTheFuture {
+                seq: target.seq,
+                stamp_ns: target.stamp_ns,
+                now_ns,
+                max_lead_ns,
+            });
+        }
+        let stamp_ns = target.stamp_ns.min(now_ns);
+        if self.goal_stamp_ns.is_some_and(|s| stamp_ns < s) {
             self.counters.rejected_out_of_order += 1;
             return Err(TargetRejected::OutOfOrder { seq: target.seq });
         }
@@ -203,7 +234,7 @@ impl HandLaw {
         if clamped {
             self.counters.clamped += 1;
         }
-        self.goal_stamp_ns = Some(target.stamp_ns);
+        self.goal_stamp_ns = Some(stamp_ns);
         self.counters.accepted += 1;
         Ok(())
     }
@@ -303,11 +334,11 @@ mod tests {
         };
         t.actuated_rad[3] = f64::NAN;
         assert_eq!(
-            law.push_target(&t),
+            law.push_target(&t, t.stamp_ns),
             Err(TargetRejected::NonFinite { seq: 1 })
         );
         t.actuated_rad[3] = f64::INFINITY;
-        assert!(law.push_target(&t).is_err());
+        assert!(law.push_target(&t, t.stamp_ns).is_err());
         assert_eq!(law.counters().rejected_non_finite, 2);
         assert_eq!(law.goal(), &[0.1; 16], "the refused target changed nothing");
     }
@@ -315,18 +346,24 @@ mod tests {
     #[test]
     fn targets_are_clamped_to_the_joint_limits() {
         let mut law = HandLaw::new(HandLawConfig::default(), &[0.0; 16]);
-        law.push_target(&HandTarget {
-            seq: 1,
-            stamp_ns: 0,
-            actuated_rad: [5.0; 16],
-        })
+        law.push_target(
+            &HandTarget {
+                seq: 1,
+                stamp_ns: 0,
+                actuated_rad: [5.0; 16],
+            },
+            0,
+        )
         .unwrap();
         assert_eq!(law.goal(), &Q_MAX);
-        law.push_target(&HandTarget {
-            seq: 2,
-            stamp_ns: 1,
-            actuated_rad: [-5.0; 16],
-        })
+        law.push_target(
+            &HandTarget {
+                seq: 2,
+                stamp_ns: 1,
+                actuated_rad: [-5.0; 16],
+            },
+            1,
+        )
         .unwrap();
         assert_eq!(law.goal(), &Q_MIN);
         assert_eq!(law.counters().clamped, 2);
@@ -335,11 +372,14 @@ mod tests {
     #[test]
     fn the_setpoint_moves_at_the_rate_limit_and_torques_are_clamped() {
         let mut law = HandLaw::new(HandLawConfig::default(), &[0.0; 16]);
-        law.push_target(&HandTarget {
-            seq: 1,
-            stamp_ns: 0,
-            actuated_rad: [0.5; 16],
-        })
+        law.push_target(
+            &HandTarget {
+                seq: 1,
+                stamp_ns: 0,
+                actuated_rad: [0.5; 16],
+            },
+            0,
+        )
         .unwrap();
         let mut out = law.tick(&state(1_000_000, [0.0; 16]));
         for _ in 0..99 {
@@ -362,21 +402,61 @@ mod tests {
     #[test]
     fn an_out_of_order_target_is_refused() {
         let mut law = HandLaw::new(HandLawConfig::default(), &[0.0; 16]);
-        law.push_target(&HandTarget {
-            seq: 1,
-            stamp_ns: 100,
-            actuated_rad: [0.2; 16],
-        })
+        law.push_target(
+            &HandTarget {
+                seq: 1,
+                stamp_ns: 100,
+                actuated_rad: [0.2; 16],
+            },
+            100,
+        )
         .unwrap();
         assert!(
-            law.push_target(&HandTarget {
-                seq: 2,
-                stamp_ns: 50,
-                actuated_rad: [0.4; 16]
-            })
+            law.push_target(
+                &HandTarget {
+                    seq: 2,
+                    stamp_ns: 50,
+                    actuated_rad: [0.4; 16]
+                },
+                100
+            )
             .is_err()
         );
         assert_eq!(law.counters().rejected_out_of_order, 1);
+    }
+
+    #[test]
+    fn a_stamp_far_ahead_is_refused_and_one_slightly_ahead_wedges_nothing() {
+        let mut law = HandLaw::new(HandLawConfig::default(), &[0.0; 16]);
+        let now = 1_000_000_000;
+        let lead = law.config().max_stamp_lead_ns;
+        let target = |seq, stamp_ns, q| HandTarget {
+            seq,
+            stamp_ns,
+            actuated_rad: [q; 16],
+        };
+        assert_eq!(
+            law.push_target(&target(1, u64::MAX, 0.3), now),
+            Err(TargetRejected::FromTheFuture {
+                seq: 1,
+                stamp_ns: u64::MAX,
+                now_ns: now,
+                max_lead_ns: lead
+            })
+        );
+        assert!(
+            law.push_target(&target(2, now + lead + 1, 0.3), now)
+                .is_err()
+        );
+        assert_eq!(law.counters().rejected_from_the_future, 2);
+        assert_eq!(law.goal(), &[0.0; 16]);
+        // Within the lead: taken, held as now, so the next tick's target is newer.
+        law.push_target(&target(3, now + lead, 0.3), now).unwrap();
+        law.push_target(&target(4, now + 1_000_000, 0.25), now + 1_000_000)
+            .unwrap();
+        assert_eq!(law.goal(), &[0.25; 16]);
+        let out = law.tick(&state(now + 1_000_000, [0.0; 16]));
+        assert_eq!(out.mode, ControlMode::Tracking);
     }
 
     #[test]

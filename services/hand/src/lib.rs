@@ -21,7 +21,9 @@ pub use law::{
 pub use station_service::hardware::StepOutcome;
 
 use station_ipc::{Ipc, IpcError, Subscriber};
-use station_msgs::{ControlMode, HAND_ACTUATED, HandHardwareState, HandState, HandTarget};
+use station_msgs::{
+    ControlMode, HAND_ACTUATED, HandHardwareState, HandState, HandTarget, monotonic_ns,
+};
 use station_service::Health;
 use station_service::hardware::{
     BoxError, Controller, HardwareConfig, HardwareError, HardwareLoop,
@@ -110,7 +112,7 @@ impl HandController {
         &self.coupling
     }
 
-    /// Targets refused since start (NaN/inf, out of order).
+    /// Targets refused since start (NaN/inf, out of order, stamped too far ahead).
     pub fn rejected_targets(&self) -> u64 {
         self.rejected_seen
     }
@@ -135,8 +137,12 @@ impl Controller for HandController {
         state: &HandHardwareState,
         health: &mut Health,
     ) -> Result<[f64; HAND_ACTUATED], IpcError> {
+        // The intake's clock: the later of the state's stamp and our CLOCK_MONOTONIC (the one
+        // clock publishers stamp with), so that a state which waited to be answered does not
+        // make a target sent meanwhile look as if it came from the future.
+        let now_ns = monotonic_ns().max(state.stamp_ns);
         while let Some(target) = self.targets.receive()? {
-            if let Err(e) = self.law.push_target(target.payload()) {
+            if let Err(e) = self.law.push_target(target.payload(), now_ns) {
                 self.rejected_seen += 1;
                 health.error_fmt(format_args!("{e}"));
             }

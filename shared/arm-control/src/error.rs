@@ -20,6 +20,14 @@ pub enum TargetRejected {
     NonFinite,
     #[error("target stamp {stamp_ns} ns is not newer than the newest held ({newest_ns} ns)")]
     NotNewer { stamp_ns: u64, newest_ns: u64 },
+    #[error(
+        "target stamp {stamp_ns} ns is more than {max_lead_ns} ns ahead of the controller's clock ({now_ns} ns)"
+    )]
+    FromTheFuture {
+        stamp_ns: u64,
+        now_ns: u64,
+        max_lead_ns: u64,
+    },
 }
 
 pub(crate) fn check_positive(field: &'static str, value: f64) -> Result<(), ConfigError> {

@@ -5,6 +5,12 @@
 //! orientation, lerp gains) and held at the newest after its stamp. [`SetpointSource`] asks for the
 //! setpoint at `now - playback_delay` so that, when targets are stamped with the time they were
 //! sent, there is a segment to interpolate along instead of a 15 Hz staircase.
+//!
+//! A stamp ahead of the controller's clock is refused beyond [`SetpointSourceConfig::max_stamp_lead_ns`]
+//! and taken as "now" within it: held as is, one bad stamp far in the future would make every
+//! later target "not newer" and wedge the arm in Hold; held at now, any target stamped after the
+//! controller's clock at its arrival is newer than everything held, so no sequence of targets
+//! can keep a fresh one out.
 
 use nalgebra::Isometry3;
 
@@ -127,6 +133,10 @@ pub struct SetpointSourceConfig {
     /// The setpoint is taken at `now - playback_delay_ns` (default one 15 Hz period); 0 if the
     /// publisher stamps targets with the time they are to be reached and sends them ahead.
     pub playback_delay_ns: u64,
+    /// How far a target's stamp may lead the controller's clock (default 5 ms). Publisher and
+    /// controller read one `CLOCK_MONOTONIC`, so a lead is only the time a state waited to be
+    /// answered plus jitter; more is a broken stamp and is refused.
+    pub max_stamp_lead_ns: u64,
 }
 
 impl Default for SetpointSourceConfig {
@@ -134,6 +144,7 @@ impl Default for SetpointSourceConfig {
         Self {
             watchdog_timeout_ns: 100_000_000,
             playback_delay_ns: 66_666_667,
+            max_stamp_lead_ns: 5_000_000,
         }
     }
 }
@@ -157,6 +168,8 @@ pub struct SetpointSource {
     /// Gains used while holding: the last ones received (defaults before any).
     hold_gains: ImpedanceGains,
     rejected_count: u64,
+    /// Of `rejected_count`: stamps too far ahead of the controller's clock.
+    from_the_future_count: u64,
 }
 
 impl SetpointSource {
@@ -169,17 +182,40 @@ impl SetpointSource {
             held: None,
             hold_gains,
             rejected_count: 0,
+            from_the_future_count: 0,
         }
     }
 
-    /// A target from `arm/target`. Rejected targets (NaN, not newer) are counted and dropped.
-    pub fn push(&mut self, stamped: StampedTarget) -> Result<(), TargetRejected> {
-        let result = self.interpolator.push(stamped);
+    /// A target from `arm/target`, arriving at `now_ns` on the controller's clock. Rejected
+    /// targets (NaN, not newer, stamped more than `max_stamp_lead_ns` ahead of `now_ns`) are
+    /// counted and dropped; a stamp ahead by less is held as `now_ns` (see the module docs).
+    pub fn push(&mut self, stamped: StampedTarget, now_ns: u64) -> Result<(), TargetRejected> {
+        let result = self.admit(stamped, now_ns);
         match result {
             Ok(()) => self.hold_gains = stamped.target.gains,
+            Err(TargetRejected::FromTheFuture { .. }) => {
+                self.rejected_count += 1;
+                self.from_the_future_count += 1;
+            }
             Err(_) => self.rejected_count += 1,
         }
         result
+    }
+
+    fn admit(&mut self, mut stamped: StampedTarget, now_ns: u64) -> Result<(), TargetRejected> {
+        if !stamped.target.is_finite() {
+            return Err(TargetRejected::NonFinite);
+        }
+        let max_lead_ns = self.config.max_stamp_lead_ns;
+        if stamped.stamp_ns > now_ns.saturating_add(max_lead_ns) {
+            return Err(TargetRejected::FromTheFuture {
+                stamp_ns: stamped.stamp_ns,
+                now_ns,
+                max_lead_ns,
+            });
+        }
+        stamped.stamp_ns = stamped.stamp_ns.min(now_ns);
+        self.interpolator.push(stamped)
     }
 
     /// The setpoint for this tick. `measured_ee_in_base` is latched when a hold begins.
@@ -243,6 +279,17 @@ impl SetpointSource {
 
     pub fn rejected_count(&self) -> u64 {
         self.rejected_count
+    }
+
+    /// Targets refused for a stamp too far ahead of the controller's clock (also in
+    /// [`Self::rejected_count`]).
+    pub fn from_the_future_count(&self) -> u64 {
+        self.from_the_future_count
+    }
+
+    /// The newest target held (its stamp at most the controller's clock when it arrived).
+    pub fn newest(&self) -> Option<&StampedTarget> {
+        self.interpolator.newest()
     }
 
     /// Forget all targets and hold from the next tick (e.g. on take-over).
@@ -342,7 +389,7 @@ mod tests {
         let mut now = 1_000 * MS;
         for k in 0..10 {
             source
-                .push(stamped(now, 0.4 + 0.001 * k as f64, 0.0))
+                .push(stamped(now, 0.4 + 0.001 * k as f64, 0.0), now)
                 .unwrap();
             for _ in 0..66 {
                 assert_eq!(
@@ -373,7 +420,7 @@ mod tests {
 
         // Stream resumes far away: the first setpoint is the held pose, then it moves on
         // continuously and reaches the fresh target one playback delay later.
-        source.push(stamped(now, 0.6, 0.0)).unwrap();
+        source.push(stamped(now, 0.6, 0.0), now).unwrap();
         let resumed = source.setpoint(now, &target(0.5, 0.0).ee_in_base);
         assert_eq!(resumed.mode, ControlMode::Track);
         assert!(
@@ -400,5 +447,42 @@ mod tests {
             previous = x;
         }
         assert!((previous - 0.6).abs() < 1e-12);
+    }
+    #[test]
+    fn a_stamp_far_ahead_is_refused_and_counted_and_wedges_nothing() {
+        let config = SetpointSourceConfig::default();
+        let mut source = SetpointSource::new(config, ImpedanceGains::DEFAULT);
+        let now = 1_000 * MS;
+        let lead = config.max_stamp_lead_ns;
+        for stamp_ns in [now + lead + 1, u64::MAX] {
+            assert_eq!(
+                source.push(stamped(stamp_ns, 0.5, 0.0), now),
+                Err(TargetRejected::FromTheFuture {
+                    stamp_ns,
+                    now_ns: now,
+                    max_lead_ns: lead
+                })
+            );
+        }
+        assert_eq!(source.from_the_future_count(), 2);
+        assert_eq!(source.rejected_count(), 2);
+        assert!(source.newest().is_none());
+        // The next target stamped now is taken and tracked.
+        source.push(stamped(now, 0.45, 0.0), now).unwrap();
+        let measured = target(0.4, 0.0).ee_in_base;
+        assert_eq!(source.setpoint(now, &measured).mode, ControlMode::Track);
+    }
+
+    #[test]
+    fn a_stamp_slightly_ahead_is_held_as_now_so_the_next_fresh_one_is_newer() {
+        let mut source =
+            SetpointSource::new(SetpointSourceConfig::default(), ImpedanceGains::DEFAULT);
+        let now = 1_000 * MS;
+        source.push(stamped(now + 4 * MS, 0.5, 0.0), now).unwrap();
+        assert_eq!(source.newest().unwrap().stamp_ns, now);
+        // One tick later a target stamped then is newer, though older than the first's stamp.
+        source.push(stamped(now + MS, 0.45, 0.0), now + MS).unwrap();
+        assert_eq!(source.newest().unwrap().target, target(0.45, 0.0));
+        assert_eq!(source.rejected_count(), 0);
     }
 }

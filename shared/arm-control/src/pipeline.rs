@@ -70,8 +70,13 @@ impl ArmControlPipeline {
             .reset_to(q, &ee_in_base, last_commanded_torque);
     }
 
-    pub fn push_target(&mut self, stamped: StampedTarget) -> Result<(), TargetRejected> {
-        self.setpoints.push(stamped)
+    /// A target arriving at `now_ns` on the controller's clock (see [`SetpointSource::push`]).
+    pub fn push_target(
+        &mut self,
+        stamped: StampedTarget,
+        now_ns: u64,
+    ) -> Result<(), TargetRejected> {
+        self.setpoints.push(stamped, now_ns)
     }
 
     pub fn tick(
@@ -99,6 +104,15 @@ impl ArmControlPipeline {
 
     pub fn rejected_target_count(&self) -> u64 {
         self.setpoints.rejected_count()
+    }
+
+    /// Of [`Self::rejected_target_count`]: stamps too far ahead of the controller's clock.
+    pub fn future_target_count(&self) -> u64 {
+        self.setpoints.from_the_future_count()
+    }
+
+    pub fn setpoints(&self) -> &SetpointSource {
+        &self.setpoints
     }
 
     pub fn kinematics(&self) -> &PandaKinematics {

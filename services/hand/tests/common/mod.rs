@@ -81,7 +81,7 @@ impl Rig {
         let now = self.now_ns();
         if let Some(q) = hand_target {
             let t = self.target(q);
-            let _ = self.law.push_target(&t);
+            let _ = self.law.push_target(&t, now);
         }
         self.hand_state.stamp_ns = now;
         let out = self.law.tick(&self.hand_state);
@@ -96,10 +96,13 @@ impl Rig {
         let q = Vector7::from_column_slice(&self.arm_state.q_rad);
         let dq = Vector7::from_column_slice(&self.arm_state.dq_rad_s);
         if let Some(goal) = arm_goal {
-            let _ = self.arm.push_target(StampedTarget {
-                stamp_ns: now,
-                target: CartesianTarget::new(goal, ImpedanceGains::DEFAULT),
-            });
+            let _ = self.arm.push_target(
+                StampedTarget {
+                    stamp_ns: now,
+                    target: CartesianTarget::new(goal, ImpedanceGains::DEFAULT),
+                },
+                now,
+            );
         }
         let arm_out = self.arm.tick(now, &q, &dq, None);
         self.world.command_arm(&ArmTorqueCommand {

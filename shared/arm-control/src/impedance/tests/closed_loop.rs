@@ -152,10 +152,13 @@ fn full_pipeline_settles_a_5_cm_step_sent_at_15_hz() {
                 goal
             };
             pipeline
-                .push_target(StampedTarget {
-                    stamp_ns: now_ns,
-                    target,
-                })
+                .push_target(
+                    StampedTarget {
+                        stamp_ns: now_ns,
+                        target,
+                    },
+                    now_ns,
+                )
                 .unwrap();
             next_send_ns += period_ns;
         }
