@@ -1,9 +1,13 @@
 //! The Cartesian impedance law of SERL's `cartesian_impedance_controller.cpp`, per 1 ms tick:
 //!
-//! `tau = J^T (-K e - D J dq) + N (k_ns (q_ns - q) - 2 sqrt(k_ns) dq) + coriolis + barrier`,
-//! `N = I - J^T pinv(J^T)` with SERL's damped pseudo-inverse (lambda 0.2), `e` = clipped pose
-//! error, then the change from the previous commanded torque is limited to 1 Nm per tick and the
-//! result clamped to `TAU_MAX`. Target pose and gains are low-pass filtered after the torque is
+//! `tau = no_outward(task + nullspace + coriolis + brake) + barrier` with
+//! `task = J^T (-K e - D J dq)`, `nullspace = N (k_ns (q_ns - q) - 2 sqrt(k_ns) dq)`,
+//! `N = I - J^T pinv(J^T)` with SERL's damped pseudo-inverse (lambda 0.2) and `e` the clipped
+//! pose error; then the change from the previous commanded torque is limited to
+//! 1 Nm per tick and the result clamped to `TAU_MAX`. `brake` opposes joint speed near
+//! `DQ_MAX`, `barrier` pushes back near a position limit and `no_outward` drops what would push
+//! a joint further out there (all three in [`crate::joint_limits`]; not in SERL, which relies on
+//! the robot's reflexes). Target pose and gains are low-pass filtered after the torque is
 //! computed, as SERL does, so the first tick after [`ImpedanceController::reset_to`] sees zero
 //! error.
 //!
@@ -15,10 +19,10 @@ use nalgebra::{Isometry3, Matrix6, Vector3, Vector6};
 
 use crate::error::{ConfigError, check_fraction, check_positive};
 use crate::gains::ImpedanceGains;
+use crate::joint_limits::{JointLimitRepulsion, JointVelocityBrake};
 use crate::kinematics::PandaKinematics;
 use crate::limits::TAU_MAX;
 use crate::rotation::{orientation_error_in_base, slerp_shortest};
-use crate::safety::JointLimitRepulsion;
 use crate::target::{CartesianTarget, is_pose_finite};
 use crate::types::{Matrix6x7, Matrix7, Vector7};
 
@@ -77,6 +81,7 @@ pub struct ImpedanceConfig {
     /// Damping of the pseudo-inverse used for the nullspace projector (SERL 0.2).
     pub pseudo_inverse_damping: f64,
     pub joint_limit_repulsion: JointLimitRepulsion,
+    pub joint_velocity_brake: JointVelocityBrake,
 }
 
 impl Default for ImpedanceConfig {
@@ -88,6 +93,7 @@ impl Default for ImpedanceConfig {
             max_torque_step_nm: 1.0,
             pseudo_inverse_damping: 0.2,
             joint_limit_repulsion: JointLimitRepulsion::default(),
+            joint_velocity_brake: JointVelocityBrake::default(),
         }
     }
 }
@@ -99,7 +105,8 @@ impl ImpedanceConfig {
         check_fraction("filter_factor", self.filter_factor)?;
         check_positive("max_torque_step_nm", self.max_torque_step_nm)?;
         check_positive("pseudo_inverse_damping", self.pseudo_inverse_damping)?;
-        self.joint_limit_repulsion.validate()
+        self.joint_limit_repulsion.validate()?;
+        self.joint_velocity_brake.validate()
     }
 }
 
@@ -230,11 +237,13 @@ impl ImpedanceController {
         let nullspace_torque = self.nullspace_projector(jacobian) * posture_torque;
 
         let coriolis = state.coriolis.unwrap_or_else(Vector7::zeros);
-        let barrier = self
-            .config
-            .joint_limit_repulsion
-            .torque(&state.q, &state.dq);
-        task_torque + nullspace_torque + coriolis + barrier
+        let brake = self.config.joint_velocity_brake.torque(&state.dq);
+        let limits = &self.config.joint_limit_repulsion;
+        let inward_only = limits.without_outward_torque(
+            &state.q,
+            &(task_torque + nullspace_torque + coriolis + brake),
+        );
+        inward_only + limits.torque(&state.q, &state.dq)
     }
 
     /// `I - J^T pinv(J^T)` with `pinv(J^T) = (J J^T + lambda^2 I)^-1 J` (SERL's damped SVD

@@ -4,14 +4,17 @@
 //!
 //! Per tick the controller service does, in this order (see [`ArmControlPipeline`]):
 //! measured q -> [`ArmKinematicState`] -> [`SetpointSource::setpoint`] (interpolation, watchdog)
-//! -> [`TargetGuard::guard`] (NaN, box, speed) -> [`ImpedanceController::step`] (law, rate limit).
+//! -> [`TargetGuard::guard`] (NaN, box, orientation cone, Cartesian and joint speed) ->
+//! [`ImpedanceController::step`] (law, joint velocity brake and position limits, torque rate limit).
 
 mod error;
 mod gains;
 pub mod impedance;
 pub mod interpolation;
+pub mod joint_limits;
 pub mod kinematics;
 mod limits;
+mod orientation_limit;
 mod pipeline;
 pub mod rotation;
 pub mod safety;
@@ -28,12 +31,12 @@ pub use interpolation::{
     ControlMode, Setpoint, SetpointSource, SetpointSourceConfig, StampedTarget, TargetInterpolator,
     Watchdog,
 };
+pub use joint_limits::{JointLimitRepulsion, JointVelocityBrake};
 pub use kinematics::PandaKinematics;
 pub use limits::{DQ_MAX, Q_MAX, Q_MIN, TAU_MAX};
+pub use orientation_limit::OrientationCone;
 pub use pipeline::{ArmControlPipeline, PipelineConfig, TickOutput};
-pub use safety::{
-    JointLimitRepulsion, TargetGuard, TargetGuardConfig, TargetGuardCounters, WorkspaceBox,
-};
+pub use safety::{TargetGuard, TargetGuardConfig, TargetGuardCounters, WorkspaceBox};
 pub use target::CartesianTarget;
 pub use types::{Matrix6x7, Matrix7, Matrix7x6, Vector7};
 

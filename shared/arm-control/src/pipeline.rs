@@ -88,7 +88,7 @@ impl ArmControlPipeline {
     ) -> TickOutput {
         let state = ArmKinematicState::from_joints(&self.kinematics, q, dq).with_coriolis(coriolis);
         let setpoint = self.setpoints.setpoint(now_ns, &state.ee_in_base);
-        let commanded = self.guard.guard(&setpoint.target);
+        let commanded = self.guard.guard(&setpoint.target, &state.jacobian_in_base);
         let torque_nm = self.controller.step(&state, &commanded);
         TickOutput {
             torque_nm,

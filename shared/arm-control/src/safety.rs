@@ -1,16 +1,20 @@
-//! Checks every target passes before the law sees it, and a soft barrier at the joint limits.
+//! Checks every target passes before the law sees it.
 //!
 //! Invariants (property-tested below): whatever [`TargetGuard::guard`] is given, its output is
-//! finite, its position lies in the workspace box, and it moves at most
-//! `max_linear_speed * tick` and `max_angular_speed * tick` from the previous output.
+//! finite, its position lies in the workspace box, its approach axis in the orientation cone
+//! (to within a few microradians while it slides along the cone's edge, see
+//! [`TargetGuard::guard`]), it moves at most `max_linear_speed * tick` and
+//! `max_angular_speed * tick` from the previous output, and the joint speeds that move needs
+//! stay within `max_joint_speed_fraction * DQ_MAX`.
 
-use nalgebra::{Isometry3, Translation3, Vector3};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3, Vector6};
 
-use crate::error::{ConfigError, check_positive};
-use crate::limits::{Q_MAX, Q_MIN};
+use crate::error::{ConfigError, check_fraction, check_positive};
+use crate::joint_limits::commanded_joint_speed_ratio;
+use crate::orientation_limit::OrientationCone;
 use crate::rotation::slerp_shortest;
 use crate::target::is_pose_finite;
-use crate::types::Vector7;
+use crate::types::Matrix6x7;
 use crate::{CartesianTarget, ImpedanceGains};
 
 /// Axis-aligned box (base frame, metres) the commanded TCP position must stay in.
@@ -72,8 +76,13 @@ impl Default for WorkspaceBox {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TargetGuardConfig {
     pub workspace: WorkspaceBox,
+    /// Where the TCP's approach axis may point.
+    pub orientation: OrientationCone,
     pub max_linear_speed_m_per_s: f64,
     pub max_angular_speed_rad_per_s: f64,
+    /// The commanded motion may ask each joint for at most this fraction of its `DQ_MAX`
+    /// (0.8: the rest is headroom for the law's tracking, below the brake's onset at 0.9).
+    pub max_joint_speed_fraction: f64,
     /// The control period the guard is called at. Fixed on purpose: a late tick makes the
     /// commanded target slower, never faster.
     pub tick_period_s: f64,
@@ -83,8 +92,10 @@ impl Default for TargetGuardConfig {
     fn default() -> Self {
         Self {
             workspace: WorkspaceBox::default(),
+            orientation: OrientationCone::default(),
             max_linear_speed_m_per_s: 0.5,
             max_angular_speed_rad_per_s: 1.5,
+            max_joint_speed_fraction: 0.8,
             tick_period_s: 0.001,
         }
     }
@@ -97,6 +108,7 @@ impl TargetGuardConfig {
             "max_angular_speed_rad_per_s",
             self.max_angular_speed_rad_per_s,
         )?;
+        check_fraction("max_joint_speed_fraction", self.max_joint_speed_fraction)?;
         check_positive("tick_period_s", self.tick_period_s)
     }
 }
@@ -112,9 +124,15 @@ pub struct TargetGuardCounters {
     pub speed_limited: u64,
     /// Ticks whose gains were negative or above [`ImpedanceGains::MAX`].
     pub gains_clamped: u64,
+    /// Ticks whose target orientation pointed outside the orientation cone.
+    pub orientation_clamped: u64,
+    /// Ticks whose step was slowed (or, with a non-finite Jacobian, held) so that the joint
+    /// speeds it needs stay within the limit.
+    pub joint_speed_limited: u64,
 }
 
-/// Sanitises the setpoint stream: NaN rejection, workspace box, speed limit, gain range.
+/// Sanitises the setpoint stream: NaN rejection, workspace box, orientation cone, Cartesian
+/// and joint speed limits, gain range.
 #[derive(Debug, Clone)]
 pub struct TargetGuard {
     config: TargetGuardConfig,
@@ -143,7 +161,8 @@ impl TargetGuard {
 
     /// Restarts the speed limiter from `ee_in_base` (e.g. the measured pose on take-over). A
     /// pose outside the box is clamped into it: the arm is then pulled in by the law, with the
-    /// force bounded by its error clip. A non-finite pose is ignored.
+    /// force bounded by its error clip. An orientation outside the cone is kept: the next ticks
+    /// turn it in at the angular speed limit. A non-finite pose is ignored.
     pub fn reset_to(&mut self, ee_in_base: &Isometry3<f64>) {
         if !is_pose_finite(ee_in_base) {
             self.counters.rejected_non_finite += 1;
@@ -154,8 +173,21 @@ impl TargetGuard {
             Isometry3::from_parts(Translation3::from(position), ee_in_base.rotation);
     }
 
-    /// One tick: the target the law may track now.
-    pub fn guard(&mut self, raw: &CartesianTarget) -> CartesianTarget {
+    /// One tick: the target the law may track now. `jacobian_in_base` is the TCP Jacobian at
+    /// the measured joints: the step toward the target is slowed so the joint speeds it needs
+    /// stay within `max_joint_speed_fraction * DQ_MAX` (a non-finite Jacobian holds the
+    /// commanded pose).
+    ///
+    /// The goal is clamped into the box and the cone, then approached at the speed limits. A
+    /// step between two orientations inside the cone can bulge out of it when both lie near
+    /// its edge; such a step is pulled back onto the cone, at no more than the angular speed
+    /// limit, so the output stays within a few microradians of the cone (the speed limits
+    /// hold exactly).
+    pub fn guard(
+        &mut self,
+        raw: &CartesianTarget,
+        jacobian_in_base: &Matrix6x7,
+    ) -> CartesianTarget {
         if !raw.is_finite() {
             self.counters.rejected_non_finite += 1;
             return self.commanded;
@@ -171,6 +203,10 @@ impl TargetGuard {
         if goal_position != raw_position {
             self.counters.position_clamped += 1;
         }
+        let goal_rotation = self.config.orientation.clamp(&raw.ee_in_base.rotation);
+        if goal_rotation != raw.ee_in_base.rotation {
+            self.counters.orientation_clamped += 1;
+        }
 
         let previous = self.commanded.ee_in_base;
         let max_step_m = self.config.max_linear_speed_m_per_s * self.config.tick_period_s;
@@ -185,20 +221,15 @@ impl TargetGuard {
         };
 
         let max_step_rad = self.config.max_angular_speed_rad_per_s * self.config.tick_period_s;
-        let angle_rad = previous.rotation.angle_to(&raw.ee_in_base.rotation);
-        let rotation = if angle_rad > max_step_rad {
-            limited = true;
-            slerp_shortest(
-                &previous.rotation,
-                &raw.ee_in_base.rotation,
-                max_step_rad / angle_rad,
-            )
-        } else {
-            raw.ee_in_base.rotation
-        };
+        let (rotation, rotation_limited) =
+            step_toward(&previous.rotation, &goal_rotation, max_step_rad);
+        limited |= rotation_limited;
         if limited {
             self.counters.speed_limited += 1;
         }
+        let rotation = self.back_into_cone(&previous.rotation, rotation, max_step_rad);
+        let (position, rotation) =
+            self.within_joint_speed(&previous, position, rotation, jacobian_in_base);
 
         // The step stays on the segment between two in-box points, so it is in the box; the
         // second clamp only guards against rounding.
@@ -208,6 +239,60 @@ impl TargetGuard {
             gains,
         );
         self.commanded
+    }
+
+    /// `rotation` if inside the cone; else its clamp onto the cone, approached from
+    /// `previous` at no more than `max_step_rad`.
+    fn back_into_cone(
+        &self,
+        previous: &UnitQuaternion<f64>,
+        rotation: UnitQuaternion<f64>,
+        max_step_rad: f64,
+    ) -> UnitQuaternion<f64> {
+        let cone = &self.config.orientation;
+        if cone.contains(&rotation) {
+            return rotation;
+        }
+        step_toward(previous, &cone.clamp(&rotation), max_step_rad).0
+    }
+
+    /// The step from `previous` to (`position`, `rotation`), shortened so its joint speeds
+    /// stay within the limit.
+    fn within_joint_speed(
+        &mut self,
+        previous: &Isometry3<f64>,
+        position: Vector3<f64>,
+        rotation: UnitQuaternion<f64>,
+        jacobian_in_base: &Matrix6x7,
+    ) -> (Vector3<f64>, UnitQuaternion<f64>) {
+        let twist = step_twist(previous, &position, &rotation, self.config.tick_period_s);
+        let ratio = commanded_joint_speed_ratio(
+            jacobian_in_base,
+            &twist,
+            self.config.max_joint_speed_fraction,
+        );
+        match ratio {
+            Some(r) if r <= 1.0 => (position, rotation),
+            Some(r) => {
+                // The joint speeds are linear in the twist: a step 1/r as long needs 1/r of
+                // them. Both parts shrink alike, so the path does not bend.
+                self.counters.joint_speed_limited += 1;
+                let fraction = 1.0 / r;
+                (
+                    previous.translation.vector
+                        + (position - previous.translation.vector) * fraction,
+                    // Scaled as a rotation vector, not slerped: slerp's near-identity
+                    // branch (nlerp) would not shorten the angle by exactly `fraction`.
+                    UnitQuaternion::from_scaled_axis(
+                        (rotation * previous.rotation.inverse()).scaled_axis() * fraction,
+                    ) * previous.rotation,
+                )
+            }
+            None => {
+                self.counters.joint_speed_limited += 1;
+                (previous.translation.vector, previous.rotation)
+            }
+        }
     }
 
     pub fn commanded(&self) -> &CartesianTarget {
@@ -223,82 +308,33 @@ impl TargetGuard {
     }
 }
 
-/// A soft barrier at the joint limits: inside `margin_rad` of a limit, a spring pushes the
-/// joint back and a damper resists motion toward the limit, both growing linearly from zero at
-/// the margin edge (no step in torque) to their full value at the limit.
-///
-/// Why a repulsive torque and not scaling the command: near a limit the danger is motion of
-/// that one joint, which the task or nullspace torque may be causing; scaling the whole
-/// command would weaken tracking everywhere and still not push the joint out. The barrier acts
-/// before the torque-rate limit and `TAU_MAX`, so it never breaks those. It is not a hard stop:
-/// a large external push can still drive a joint to the limit, where the robot's own limit
-/// reflex takes over.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct JointLimitRepulsion {
-    pub margin_rad: f64,
-    /// Spring rate inside the margin, Nm/rad; the torque at the limit is `stiffness * margin`.
-    pub stiffness_nm_per_rad: Vector7,
-    /// Damping at the limit, Nm s/rad (scaled down linearly toward the margin edge).
-    pub damping_nm_s_per_rad: Vector7,
+/// The TCP twist (linear m/s, then angular rad/s, base frame) that moves `from` to
+/// (`position`, `rotation`) in `dt_s`.
+pub(crate) fn step_twist(
+    from: &Isometry3<f64>,
+    position: &Vector3<f64>,
+    rotation: &UnitQuaternion<f64>,
+    dt_s: f64,
+) -> Vector6<f64> {
+    let linear = (position - from.translation.vector) / dt_s;
+    let angular = (rotation * from.rotation.inverse()).scaled_axis() / dt_s;
+    Vector6::new(
+        linear.x, linear.y, linear.z, angular.x, angular.y, angular.z,
+    )
 }
 
-impl Default for JointLimitRepulsion {
-    fn default() -> Self {
-        Self {
-            margin_rad: 0.1,
-            // 20 Nm at the limit on the big joints, 6 Nm on the wrist (half their TAU_MAX).
-            stiffness_nm_per_rad: Vector7::from([200.0, 200.0, 200.0, 200.0, 60.0, 60.0, 60.0]),
-            damping_nm_s_per_rad: Vector7::from([20.0, 20.0, 20.0, 20.0, 3.0, 3.0, 3.0]),
-        }
-    }
-}
-
-impl JointLimitRepulsion {
-    /// No barrier (for tests that want the bare law).
-    pub fn disabled() -> Self {
-        Self {
-            margin_rad: 0.0,
-            stiffness_nm_per_rad: Vector7::zeros(),
-            damping_nm_s_per_rad: Vector7::zeros(),
-        }
-    }
-
-    pub fn validate(&self) -> Result<(), ConfigError> {
-        let finite_non_negative = |x: f64| x.is_finite() && x >= 0.0;
-        let all_finite_non_negative = |v: &Vector7| v.iter().all(|x| finite_non_negative(*x));
-        if !finite_non_negative(self.margin_rad)
-            || !all_finite_non_negative(&self.stiffness_nm_per_rad)
-            || !all_finite_non_negative(&self.damping_nm_s_per_rad)
-        {
-            return Err(ConfigError::NotFinite {
-                field: "joint limit repulsion (margin, stiffness, damping >= 0)",
-            });
-        }
-        Ok(())
-    }
-
-    pub fn torque(&self, q: &Vector7, dq: &Vector7) -> Vector7 {
-        let mut tau = Vector7::zeros();
-        if self.margin_rad <= 0.0 {
-            return tau;
-        }
-        for i in 0..7 {
-            let k = self.stiffness_nm_per_rad[i];
-            let d = self.damping_nm_s_per_rad[i];
-            // Depth into the margin, capped at the margin so a joint past its limit (sensor
-            // glitch, external push) does not get an unbounded torque.
-            let depth_low = (self.margin_rad - (q[i] - Q_MIN[i])).clamp(0.0, self.margin_rad);
-            if depth_low > 0.0 {
-                let fraction = depth_low / self.margin_rad;
-                tau[i] += k * depth_low - d * fraction * dq[i].min(0.0);
-            }
-            let depth_high = (self.margin_rad - (Q_MAX[i] - q[i])).clamp(0.0, self.margin_rad);
-            if depth_high > 0.0 {
-                let fraction = depth_high / self.margin_rad;
-                tau[i] -= k * depth_high + d * fraction * dq[i].max(0.0);
-            }
-        }
-        tau
+/// `to` if within `max_step_rad` of `from`, else the point that far along the shorter arc;
+/// and whether it was limited.
+fn step_toward(
+    from: &UnitQuaternion<f64>,
+    to: &UnitQuaternion<f64>,
+    max_step_rad: f64,
+) -> (UnitQuaternion<f64>, bool) {
+    let angle_rad = from.angle_to(to);
+    if angle_rad > max_step_rad {
+        (slerp_shortest(from, to, max_step_rad / angle_rad), true)
+    } else {
+        (*to, false)
     }
 }
 
@@ -315,6 +351,12 @@ mod tests {
         )
     }
 
+    /// The TCP Jacobian at the Panda's ready pose (forearm down, flange pointing down).
+    fn ready_jacobian() -> Matrix6x7 {
+        let q = crate::Vector7::from([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]);
+        crate::PandaKinematics::default().tcp_jacobian_in_base(&q)
+    }
+
     fn guard_at(p: Isometry3<f64>) -> TargetGuard {
         TargetGuard::new(
             TargetGuardConfig::default(),
@@ -328,10 +370,10 @@ mod tests {
         let start = pose(0.4, 0.0, 0.4);
         let mut guard = guard_at(start);
         let mut bad = CartesianTarget::new(pose(f64::NAN, 0.0, 0.4), ImpedanceGains::DEFAULT);
-        assert_eq!(guard.guard(&bad).ee_in_base, start);
+        assert_eq!(guard.guard(&bad, &ready_jacobian()).ee_in_base, start);
         bad.ee_in_base = pose(0.4, 0.0, 0.4);
         bad.gains.rotational_damping = f64::INFINITY;
-        assert_eq!(guard.guard(&bad).ee_in_base, start);
+        assert_eq!(guard.guard(&bad, &ready_jacobian()).ee_in_base, start);
         assert_eq!(guard.counters().rejected_non_finite, 2);
     }
 
@@ -339,9 +381,9 @@ mod tests {
     fn far_target_is_clamped_into_the_box() {
         let mut guard = guard_at(pose(0.4, 0.0, 0.4));
         let far = CartesianTarget::new(pose(5.0, -3.0, -2.0), ImpedanceGains::DEFAULT);
-        let mut out = guard.guard(&far);
+        let mut out = guard.guard(&far, &ready_jacobian());
         for _ in 0..20_000 {
-            out = guard.guard(&far);
+            out = guard.guard(&far, &ready_jacobian());
             assert!(
                 guard
                     .config()
@@ -369,11 +411,11 @@ mod tests {
         .unwrap();
         let goal = CartesianTarget::new(pose(1.0, 0.0, 0.4), ImpedanceGains::DEFAULT);
         for _ in 0..1000 {
-            guard.guard(&goal);
+            guard.guard(&goal, &ready_jacobian());
         }
         assert!((guard.commanded().ee_in_base.translation.x - 0.5).abs() < 1e-9);
         for _ in 0..1000 {
-            guard.guard(&goal);
+            guard.guard(&goal, &ready_jacobian());
         }
         assert!((guard.commanded().ee_in_base.translation.x - 1.0).abs() < 1e-9);
     }
@@ -388,7 +430,7 @@ mod tests {
         );
         let goal = CartesianTarget::new(turned, ImpedanceGains::DEFAULT);
         for _ in 0..500 {
-            guard.guard(&goal);
+            guard.guard(&goal, &ready_jacobian());
         }
         let angle = guard
             .commanded()
@@ -404,7 +446,10 @@ mod tests {
         let mut gains = ImpedanceGains::DEFAULT;
         gains.translational_stiffness = 1e9;
         gains.nullspace_stiffness = -3.0;
-        let out = guard.guard(&CartesianTarget::new(pose(0.4, 0.0, 0.4), gains));
+        let out = guard.guard(
+            &CartesianTarget::new(pose(0.4, 0.0, 0.4), gains),
+            &ready_jacobian(),
+        );
         assert_eq!(
             out.gains.translational_stiffness,
             ImpedanceGains::MAX.translational_stiffness
@@ -431,6 +476,107 @@ mod tests {
         );
     }
 
+    /// The cone holds to within a few microradians (see [`TargetGuard::guard`]).
+    fn assert_in_cone(config: &TargetGuardConfig, out: &CartesianTarget, tick: usize) {
+        let cone = &config.orientation;
+        let angle = cone.angle_rad(&out.ee_in_base.rotation);
+        assert!(
+            angle <= cone.max_angle_rad() + 1e-5,
+            "tick {tick}: approach axis {angle} rad from the cone's centre"
+        );
+    }
+
+    fn assert_joint_speed(
+        config: &TargetGuardConfig,
+        previous: &CartesianTarget,
+        out: &CartesianTarget,
+        jacobian: &Matrix6x7,
+        tick: usize,
+    ) {
+        let twist = step_twist(
+            &previous.ee_in_base,
+            &out.ee_in_base.translation.vector,
+            &out.ee_in_base.rotation,
+            config.tick_period_s,
+        );
+        let ratio = commanded_joint_speed_ratio(jacobian, &twist, config.max_joint_speed_fraction)
+            .expect("a finite step");
+        assert!(
+            ratio <= 1.0 + 1e-9,
+            "tick {tick}: joint speed ratio {ratio}"
+        );
+    }
+
+    #[test]
+    fn orientation_is_kept_in_the_cone_and_turned_in_from_outside() {
+        let config = TargetGuardConfig::default();
+        let cone = config.orientation;
+        let start = pose(0.4, 0.0, 0.4);
+        let mut guard = guard_at(start);
+        // Asked to point straight up: it turns at the angular speed limit, stops on the cone.
+        let up = CartesianTarget::new(
+            Isometry3::from_parts(start.translation, UnitQuaternion::identity()),
+            ImpedanceGains::DEFAULT,
+        );
+        let jacobian = ready_jacobian();
+        for _ in 0..3000 {
+            guard.guard(&up, &jacobian);
+        }
+        let angle = cone.angle_rad(&guard.commanded().ee_in_base.rotation);
+        assert!((angle - cone.max_angle_rad()).abs() < 1e-9, "{angle}");
+        assert!(guard.counters().orientation_clamped > 0);
+        // Taken over pointing up: the first ticks turn it in, no faster than the limit.
+        guard.reset_to(&up.ee_in_base);
+        let max_step_rad = config.max_angular_speed_rad_per_s * config.tick_period_s;
+        let mut previous = up.ee_in_base.rotation;
+        for _ in 0..1000 {
+            let out = guard.guard(&up, &jacobian).ee_in_base.rotation;
+            assert!(out.angle_to(&previous) <= max_step_rad + 1e-9);
+            assert!(cone.angle_rad(&out) <= cone.angle_rad(&previous) + 1e-12);
+            previous = out;
+        }
+        assert!(cone.contains(&previous));
+    }
+
+    #[test]
+    fn a_step_the_joints_cannot_follow_is_slowed_and_a_broken_jacobian_holds() {
+        // Elbow nearly straight: moving the TCP along the arm needs fast joints.
+        let q = crate::Vector7::from([0.0, 0.3, 0.0, -0.1, 0.0, 0.5, 0.785]);
+        let kinematics = crate::PandaKinematics::default();
+        let (start, jacobian) = kinematics.tcp_pose_and_jacobian(&q);
+        let config = TargetGuardConfig {
+            workspace: WorkspaceBox::new(Vector3::repeat(-2.0), Vector3::repeat(2.0)).unwrap(),
+            ..TargetGuardConfig::default()
+        };
+        let mut guard = TargetGuard::new(
+            config,
+            &CartesianTarget::new(start, ImpedanceGains::DEFAULT),
+        )
+        .unwrap();
+        let mut previous = *guard.commanded();
+        let outward = start.translation.vector.normalize() * 0.3;
+        let goal = CartesianTarget::new(
+            Isometry3::from_parts(
+                Translation3::from(start.translation.vector + outward),
+                start.rotation,
+            ),
+            ImpedanceGains::DEFAULT,
+        );
+        for tick in 0..50 {
+            let out = guard.guard(&goal, &jacobian);
+            assert_joint_speed(&config, &previous, &out, &jacobian, tick);
+            previous = out;
+        }
+        assert!(guard.counters().joint_speed_limited > 0);
+        let moved = (previous.ee_in_base.translation.vector - start.translation.vector).norm();
+        let max_step_m = config.max_linear_speed_m_per_s * config.tick_period_s;
+        assert!(moved > 0.0 && moved < 50.0 * max_step_m, "{moved} m");
+        let mut broken = jacobian;
+        broken[(0, 0)] = f64::NAN;
+        let held = *guard.commanded();
+        assert_eq!(guard.guard(&goal, &broken).ee_in_base, held.ee_in_base);
+    }
+
     #[test]
     fn property_no_input_escapes_the_box_or_the_speed_limit() {
         let mut rng = TestRng::new(0xC0FFEE);
@@ -439,6 +585,9 @@ mod tests {
         let max_step_rad = config.max_angular_speed_rad_per_s * config.tick_period_s;
         let mut guard = guard_at(pose(0.4, 0.0, 0.4));
         let mut previous = *guard.commanded();
+        let jacobian = ready_jacobian();
+        // After a take-over outside the cone the output turns in at the angular speed limit.
+        let mut outside_cone_until = 0;
         for tick in 0..200_000 {
             if tick % 5_000 == 0 {
                 // Occasional take-over from an arbitrary (possibly outside) measured pose.
@@ -448,6 +597,15 @@ mod tests {
                     rng.uniform(-2.0, 2.0),
                 ));
                 previous = *guard.commanded();
+            }
+            if tick % 5_000 == 2_500 {
+                // And from an orientation outside the cone (straight up).
+                guard.reset_to(&Isometry3::from_parts(
+                    previous.ee_in_base.translation,
+                    UnitQuaternion::identity(),
+                ));
+                previous = *guard.commanded();
+                outside_cone_until = tick + 2_500;
             }
             let quaternion = Quaternion::new(
                 rng.hostile(1.0),
@@ -468,7 +626,7 @@ mod tests {
                     nullspace_stiffness: rng.hostile(200.0),
                 },
             );
-            let out = guard.guard(&raw);
+            let out = guard.guard(&raw, &jacobian);
             let p = out.ee_in_base.translation.vector;
             assert!(out.is_finite(), "tick {tick}");
             assert!(config.workspace.contains(&p), "tick {tick}: {p}");
@@ -483,6 +641,10 @@ mod tests {
                     <= max_step_rad + 1e-9
             );
             assert!((out.ee_in_base.rotation.norm() - 1.0).abs() < 1e-9);
+            if tick >= outside_cone_until {
+                assert_in_cone(&config, &out, tick);
+            }
+            assert_joint_speed(&config, &previous, &out, &jacobian, tick);
             let mut gains = out.gains;
             assert!(
                 !gains.clamp_to_valid_range(),
@@ -491,37 +653,5 @@ mod tests {
             previous = out;
         }
         assert!(guard.counters().rejected_non_finite > 0);
-    }
-
-    #[test]
-    fn repulsion_is_zero_mid_range_and_pushes_away_near_limits() {
-        let barrier = JointLimitRepulsion::default();
-        let mid = Vector7::from_fn(|i, _| 0.5 * (Q_MIN[i] + Q_MAX[i]));
-        assert_eq!(
-            barrier.torque(&mid, &Vector7::repeat(1.0)),
-            Vector7::zeros()
-        );
-        let near_low = Vector7::from_fn(|i, _| Q_MIN[i] + 0.05);
-        let near_high = Vector7::from_fn(|i, _| Q_MAX[i] - 0.05);
-        let still = Vector7::zeros();
-        let low = barrier.torque(&near_low, &still);
-        let high = barrier.torque(&near_high, &still);
-        for i in 0..7 {
-            assert!((low[i] - 0.05 * barrier.stiffness_nm_per_rad[i]).abs() < 1e-9);
-            assert!((high[i] + 0.05 * barrier.stiffness_nm_per_rad[i]).abs() < 1e-9);
-        }
-        // Moving toward the limit adds damping; moving away does not.
-        let toward = barrier.torque(&near_low, &Vector7::repeat(-1.0));
-        let away = barrier.torque(&near_low, &Vector7::repeat(1.0));
-        assert!((0..7).all(|i| toward[i] > low[i] && (away[i] - low[i]).abs() < 1e-12));
-        // Continuous at the margin edge.
-        let edge = Vector7::from_fn(|i, _| Q_MIN[i] + barrier.margin_rad - 1e-9);
-        assert!(barrier.torque(&edge, &Vector7::repeat(-1.0)).amax() < 1e-6);
-        // Bounded past the limit.
-        let past = Vector7::from_fn(|i, _| Q_MIN[i] - 1.0);
-        let bounded = barrier.torque(&past, &still);
-        assert!((0..7).all(|i| {
-            (bounded[i] - barrier.stiffness_nm_per_rad[i] * barrier.margin_rad).abs() < 1e-9
-        }));
     }
 }

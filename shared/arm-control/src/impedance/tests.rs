@@ -189,6 +189,64 @@ fn reset_takes_over_without_a_jump() {
 }
 
 #[test]
+fn near_a_limit_the_law_asks_for_no_outward_torque() {
+    // Every joint 5 cm inside its upper limit, targets pulling every way: the torque of each
+    // joint is never outward beyond what the rate limit takes to remove it, and from zero it
+    // never becomes outward.
+    let q = Vector7::from_fn(|i, _| Q_MAX[i] - 0.05);
+    let (mut controller, state) = controller_at(&q);
+    let mut rng = TestRng::new(7);
+    let mut previous = controller.previous_torque();
+    for tick in 0..2000 {
+        let offset = Vector3::new(
+            rng.uniform(-0.2, 0.2),
+            rng.uniform(-0.2, 0.2),
+            rng.uniform(-0.2, 0.2),
+        );
+        let target = CartesianTarget::new(shifted(&state.ee_in_base, offset), ImpedanceGains::MAX);
+        let mut moving = state;
+        moving.dq = Vector7::from_fn(|_, _| rng.uniform(-1.0, 1.0));
+        let tau = controller.step(&moving, &target);
+        for i in 0..7 {
+            assert!(
+                tau[i] <= (previous[i] - 1.0).max(0.0) + 1e-12,
+                "tick {tick} joint {i}: {} after {}",
+                tau[i],
+                previous[i]
+            );
+        }
+        previous = Vector7::from(tau);
+    }
+}
+
+#[test]
+fn a_joint_faster_than_the_brake_onset_is_braked() {
+    let (controller, state) = controller_at(&home_q());
+    let mut unbraked_config = *controller.config();
+    unbraked_config.joint_velocity_brake = JointVelocityBrake::disabled();
+    let unbraked = ImpedanceController::new(
+        unbraked_config,
+        &state.q,
+        &state.ee_in_base,
+        ImpedanceGains::DEFAULT,
+    )
+    .unwrap();
+    let mut fast = state;
+    fast.dq[6] = 1.2 * crate::limits::DQ_MAX[6];
+    let braked_tau = controller.law_torque(&fast);
+    let free_tau = unbraked.law_torque(&fast);
+    let brake = controller.config().joint_velocity_brake;
+    let expected =
+        brake.damping_nm_s_per_rad[6] * (1.2 - brake.onset_fraction) * crate::limits::DQ_MAX[6];
+    assert!(
+        (free_tau[6] - braked_tau[6] - expected).abs() < 1e-9,
+        "{} vs {}",
+        braked_tau[6],
+        free_tau[6]
+    );
+}
+
+#[test]
 fn bad_config_is_refused() {
     let q = home_q();
     let pose = PandaKinematics::default().tcp_in_base(&q);
