@@ -1,6 +1,7 @@
-//! The pure 1 kHz hand law (no I/O, no allocation): target intake (finite check, joint-limit
-//! clamp), a per-joint target-rate limit, the stale-target watchdog with its latched hold, and a
-//! joint-space PD with a torque clamp.
+//! The pure 1 kHz hand law (no I/O, no allocation): target intake (finite check, stamps in
+//! order and not from the future, joint-limit clamp), a per-joint target-rate limit (the hand
+//! has no velocity limit of its own: `max_rate_rad_s` is it), the stale-target watchdog with its
+//! latched hold (clamped to the limits), and a joint-space PD with a torque clamp.
 
 use station_msgs::{ControlMode, HAND_ACTUATED, HAND_JOINTS, HandHardwareState, HandTarget};
 
@@ -179,15 +180,24 @@ fn finite(a: &[f64]) -> bool {
     a.iter().all(|v| v.is_finite())
 }
 
+/// `q` clamped to the joint limits, a non-finite angle to 0 (inside every joint's range).
+fn within_limits(q: &[f64; HAND_ACTUATED]) -> [f64; HAND_ACTUATED] {
+    let mut out = [0.0; HAND_ACTUATED];
+    for i in 0..HAND_ACTUATED {
+        out[i] = if q[i].is_finite() {
+            q[i].clamp(Q_MIN[i], Q_MAX[i])
+        } else {
+            0.0f64.clamp(Q_MIN[i], Q_MAX[i])
+        };
+    }
+    out
+}
+
 impl HandLaw {
-    /// Starts holding `measured` (the pose the hand is in), so taking over causes no jump.
+    /// Starts holding `measured` (the pose the hand is in, clamped to the joint limits), so
+    /// taking over causes no jump.
     pub fn new(config: HandLawConfig, measured: &[f64; HAND_ACTUATED]) -> Self {
-        let mut setpoint = *measured;
-        for i in 0..HAND_ACTUATED {
-            if !setpoint[i].is_finite() {
-                setpoint[i] = 0.0;
-            }
-        }
+        let setpoint = within_limits(measured);
         Self {
             config,
             goal: setpoint,
@@ -260,13 +270,16 @@ impl HandLaw {
             self.setpoint = *q;
             self.mode = ControlMode::Braked;
         } else if !fresh {
-            // Latch the measured pose once when the hold begins; hold it after that.
+            // Latch the measured pose once when the hold begins; hold it after that. Clamped
+            // to the limits: a finger pushed past one is drawn back, never held out there.
             if self.mode != ControlMode::Hold {
-                self.setpoint = *q;
+                self.setpoint = within_limits(q);
             }
             self.mode = ControlMode::Hold;
         } else {
-            // Tracking (also the resume from a hold: the setpoint starts at the held pose).
+            // Tracking (also the resume from a hold: the setpoint starts at the held pose). The
+            // goal is within the limits and the setpoint moves toward it by at most the rate
+            // limit, so it never moves further out (after Braked it starts at the measured q).
             let step = self.config.max_rate_rad_s * self.config.tick_period_s;
             for i in 0..HAND_ACTUATED {
                 let delta = (self.goal[i] - self.setpoint[i]).clamp(-step, step);
@@ -457,6 +470,18 @@ mod tests {
         assert_eq!(law.goal(), &[0.25; 16]);
         let out = law.tick(&state(now + 1_000_000, [0.0; 16]));
         assert_eq!(out.mode, ControlMode::Tracking);
+    }
+
+    #[test]
+    fn a_hold_latched_past_a_limit_is_drawn_back_inside() {
+        let past = [3.0; 16];
+        let mut law = HandLaw::new(HandLawConfig::default(), &past);
+        assert_eq!(law.setpoint(), &Q_MAX);
+        let out = law.tick(&state(1_000_000, past));
+        assert_eq!(out.mode, ControlMode::Hold);
+        assert_eq!(out.setpoint_rad, Q_MAX);
+        // The PD pulls every joint in, never further out.
+        assert!(out.tau_nm.iter().all(|t| *t < 0.0));
     }
 
     #[test]
