@@ -40,6 +40,9 @@ pub struct Station {
     pub ready_timeout: Duration,
     /// Grace between SIGTERM and SIGKILL.
     pub stop_timeout: Duration,
+    /// `[station] rt_required`: a service with `rt_priority > 0` whose SCHED_FIFO or mlockall
+    /// the kernel refuses fails to start (default false: it runs with a warning).
+    pub rt_required: bool,
     /// The simulated world (`[station] scene`): read by the sim and by every `sim` camera, so
     /// they cannot disagree. `None` in a station without either.
     pub scene: Option<Scene>,
@@ -427,6 +430,7 @@ impl Cx<'_> {
         let ready_timeout =
             self.millis(&st.ready_timeout_ms, "station.ready_timeout_ms", 10_000)?;
         let stop_timeout = self.millis(&st.stop_timeout_ms, "station.stop_timeout_ms", 3000)?;
+        let rt_required = st.rt_required.as_ref().is_some_and(|r| *r.get_ref());
         let scene = st.scene.as_ref().map(|s| *s.get_ref());
 
         let mut services: Vec<ServiceSpec> = Vec::with_capacity(raw.service.len());
@@ -463,6 +467,16 @@ impl Cx<'_> {
             services.push(spec);
         }
         let start_order = self.start_order(&raw.service, &services)?;
+        if let Some(r) = &st.rt_required
+            && *r.get_ref()
+            && services.iter().all(|s| s.rt_priority == 0)
+        {
+            return Err(self.err(
+                r.span(),
+                "station.rt_required",
+                "is true, but no service sets rt_priority > 0: there is no real-time set-up to require",
+            ));
+        }
         self.scene_users(&raw, scene, &services)?;
         self.recorder_cameras(&raw, &services)?;
 
@@ -479,6 +493,7 @@ impl Cx<'_> {
             heartbeat_timeout,
             ready_timeout,
             stop_timeout,
+            rt_required,
             scene,
             services,
             start_order,

@@ -31,6 +31,8 @@ pub(crate) struct RawStation {
     pub heartbeat_timeout_ms: Option<Spanned<i64>>,
     pub ready_timeout_ms: Option<Spanned<i64>>,
     pub stop_timeout_ms: Option<Spanned<i64>>,
+    /// A refused SCHED_FIFO or mlockall fails the service's start instead of a warning.
+    pub rt_required: Option<Spanned<bool>>,
     /// The simulated world every sim-side service of the station shows.
     pub scene: Option<Spanned<Scene>>,
 }

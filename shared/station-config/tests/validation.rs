@@ -388,6 +388,18 @@ fn malformed_files_name_line_and_field() {
             "station.stop_timeout_ms",
         ),
         ("no station table", svc("a", ""), 1, "station"),
+        (
+            "rt_required not a boolean",
+            station(CAM_A).replace("\n\n", "\nrt_required = \"yes\"\n"),
+            4,
+            "station.rt_required",
+        ),
+        (
+            "rt_required with no real-time service",
+            station(CAM_A).replace("\n\n", "\nrt_required = true\n"),
+            4,
+            "station.rt_required",
+        ),
     ];
 
     let fx = Fixture::new();
@@ -649,6 +661,19 @@ fn default_station_file_parses() {
         assert_eq!(s.cpu_affinity, [1]);
         assert!(!s.critical);
     }
+}
+
+#[test]
+fn rt_required_is_off_unless_the_station_sets_it() {
+    let fx = Fixture::new();
+    let rt = svc("loop", "rt_priority = 10\n");
+    assert!(!fx.load(&station(&rt)).unwrap().rt_required);
+    let required = station(&rt).replace("\n\n", "\nrt_required = true\n");
+    assert!(
+        fx.load(&required)
+            .unwrap_or_else(|e| panic!("{e}"))
+            .rt_required
+    );
 }
 
 #[test]

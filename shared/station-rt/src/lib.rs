@@ -10,7 +10,8 @@ mod timer;
 
 pub use histogram::LatencyHistogram;
 pub use setup::{
-    CPU_DMA_LATENCY, CpuLatencyGuard, RtError, RtReport, RtSettings, apply,
-    hold_cpu_wakeup_latency, lock_memory, set_cpu_affinity, set_fifo_priority,
+    CPU_DMA_LATENCY, CpuLatencyGuard, Kernel, RtError, RtKernel, RtReport, RtRequiredError,
+    RtSettings, apply, apply_with, hold_cpu_wakeup_latency, lock_memory, set_cpu_affinity,
+    set_fifo_priority,
 };
 pub use timer::{PeriodicTimer, Tick, monotonic_ns, sleep_until_ns};

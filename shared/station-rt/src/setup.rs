@@ -59,6 +59,23 @@ pub fn hold_cpu_wakeup_latency(max_us: u32) -> Result<CpuLatencyGuard, RtError> 
     })
 }
 
+/// A refused step of a set-up that was required ([`RtSettings::required`]).
+#[derive(Debug, thiserror::Error)]
+#[error("{who}: real-time set-up is required, and the kernel refused it: {}", joined(.refused))]
+pub struct RtRequiredError {
+    pub who: String,
+    /// The refused required steps (SCHED_FIFO, mlockall), in that order.
+    pub refused: Vec<RtError>,
+}
+
+fn joined(errors: &[RtError]) -> String {
+    errors
+        .iter()
+        .map(|e| e.to_string())
+        .collect::<Vec<_>>()
+        .join("; ")
+}
+
 /// What a process asks of the scheduler, from its station-file entry.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct RtSettings {
@@ -71,6 +88,10 @@ pub struct RtSettings {
     /// Hold every CPU's wake-up latency at or below this many microseconds while the process
     /// lives ([`hold_cpu_wakeup_latency`]); `None` = leave the idle states alone.
     pub max_cpu_wakeup_latency_us: Option<u32>,
+    /// A refused SCHED_FIFO or mlockall is an error, not a warning: a 1 kHz loop on normal
+    /// scheduling, or one a page fault can stall, is not what was asked for. A refused
+    /// affinity or wake-up latency request stays a warning (the loop is still real-time).
+    pub required: bool,
 }
 
 /// What `apply` achieved; a refused step is a fallback, not a failure.
@@ -103,22 +124,76 @@ impl RtReport {
     }
 }
 
-/// Applies the settings to the calling process. Where the kernel refuses a step (no privilege,
-/// a CPU that does not exist) the process carries on with normal scheduling and prints one
-/// warning line naming `who` and every refused step.
-pub fn apply(who: &str, settings: &RtSettings) -> RtReport {
+/// The calls [`apply_with`] makes: [`Kernel`] makes them of the kernel; a test passes its own
+/// to see what a refusal does.
+pub trait RtKernel {
+    fn set_cpu_affinity(&self, cpus: &[usize]) -> Result<(), RtError>;
+    fn set_fifo_priority(&self, priority: u8) -> Result<(), RtError>;
+    fn lock_memory(&self) -> Result<(), RtError>;
+    fn hold_cpu_wakeup_latency(&self, max_us: u32) -> Result<CpuLatencyGuard, RtError>;
+}
+
+/// The running kernel.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Kernel;
+
+impl RtKernel for Kernel {
+    fn set_cpu_affinity(&self, cpus: &[usize]) -> Result<(), RtError> {
+        set_cpu_affinity(cpus)
+    }
+
+    fn set_fifo_priority(&self, priority: u8) -> Result<(), RtError> {
+        set_fifo_priority(priority)
+    }
+
+    fn lock_memory(&self) -> Result<(), RtError> {
+        lock_memory()
+    }
+
+    fn hold_cpu_wakeup_latency(&self, max_us: u32) -> Result<CpuLatencyGuard, RtError> {
+        hold_cpu_wakeup_latency(max_us)
+    }
+}
+
+/// Applies the settings to the calling process ([`apply_with`] on the running kernel).
+pub fn apply(who: &str, settings: &RtSettings) -> Result<RtReport, RtRequiredError> {
+    apply_with(&Kernel, who, settings)
+}
+
+/// Applies the settings through `kernel`. Where it refuses a step (no privilege, a CPU that
+/// does not exist) the process carries on with normal scheduling and prints one warning line
+/// naming `who` and every refused step; unless the settings are `required` and the refused
+/// step is SCHED_FIFO or mlockall: then the error names `who` and those refusals.
+pub fn apply_with(
+    kernel: &impl RtKernel,
+    who: &str,
+    settings: &RtSettings,
+) -> Result<RtReport, RtRequiredError> {
     let mut report = RtReport::default();
     if !settings.cpu_affinity.is_empty() {
-        report.affinity = Some(set_cpu_affinity(&settings.cpu_affinity));
+        report.affinity = Some(kernel.set_cpu_affinity(&settings.cpu_affinity));
     }
     if settings.rt_priority > 0 {
-        report.fifo = Some(set_fifo_priority(settings.rt_priority));
+        report.fifo = Some(kernel.set_fifo_priority(settings.rt_priority));
     }
     if settings.lock_memory {
-        report.mlock = Some(lock_memory());
+        report.mlock = Some(kernel.lock_memory());
     }
     if let Some(max_us) = settings.max_cpu_wakeup_latency_us {
-        report.cpu_latency = Some(hold_cpu_wakeup_latency(max_us));
+        report.cpu_latency = Some(kernel.hold_cpu_wakeup_latency(max_us));
+    }
+    let required_refused =
+        matches!(report.fifo, Some(Err(_))) || matches!(report.mlock, Some(Err(_)));
+    if settings.required && required_refused {
+        let refused = [report.fifo.take(), report.mlock.take()]
+            .into_iter()
+            .flatten()
+            .filter_map(Result::err)
+            .collect();
+        return Err(RtRequiredError {
+            who: who.to_string(),
+            refused,
+        });
     }
     let refused: Vec<String> = report.refusals().map(|e| e.to_string()).collect();
     if !refused.is_empty() {
@@ -127,7 +202,7 @@ pub fn apply(who: &str, settings: &RtSettings) -> RtReport {
             refused.join("; ")
         );
     }
-    report
+    Ok(report)
 }
 
 pub fn set_cpu_affinity(cpus: &[usize]) -> Result<(), RtError> {
@@ -180,9 +255,86 @@ mod tests {
         let _ = set_cpu_affinity(&all);
     }
 
+    /// A kernel that grants affinity and refuses the rest, as one without CAP_SYS_NICE,
+    /// CAP_IPC_LOCK, an rtprio or memlock limit, or root does.
+    struct Unprivileged;
+
+    impl RtKernel for Unprivileged {
+        fn set_cpu_affinity(&self, _cpus: &[usize]) -> Result<(), RtError> {
+            Ok(())
+        }
+
+        fn set_fifo_priority(&self, priority: u8) -> Result<(), RtError> {
+            Err(RtError::Fifo {
+                priority,
+                source: nix::Error::EPERM,
+            })
+        }
+
+        fn lock_memory(&self) -> Result<(), RtError> {
+            Err(RtError::Mlock {
+                source: nix::Error::ENOMEM,
+            })
+        }
+
+        fn hold_cpu_wakeup_latency(&self, max_us: u32) -> Result<CpuLatencyGuard, RtError> {
+            Err(RtError::CpuLatency {
+                path: CPU_DMA_LATENCY,
+                max_us,
+                source: std::io::Error::from(std::io::ErrorKind::PermissionDenied),
+            })
+        }
+    }
+
+    fn loop_settings(required: bool) -> RtSettings {
+        RtSettings {
+            cpu_affinity: vec![1],
+            rt_priority: 80,
+            lock_memory: true,
+            max_cpu_wakeup_latency_us: Some(0),
+            required,
+        }
+    }
+
+    #[test]
+    fn a_refusal_is_a_warning_unless_required() {
+        let report = apply_with(&Unprivileged, "arm", &loop_settings(false))
+            .expect("not required: the service runs on");
+        assert!(!report.fully_applied());
+        assert_eq!(report.refusals().count(), 3);
+        assert!(matches!(report.affinity, Some(Ok(()))));
+    }
+
+    #[test]
+    fn a_required_set_up_refused_names_the_service_and_each_refusal() {
+        let e = apply_with(&Unprivileged, "arm", &loop_settings(true))
+            .expect_err("required: the start fails");
+        assert_eq!(e.who, "arm");
+        assert!(matches!(
+            e.refused[..],
+            [RtError::Fifo { priority: 80, .. }, RtError::Mlock { .. }]
+        ));
+        let text = e.to_string();
+        for part in [
+            "arm:",
+            "required",
+            "SCHED_FIFO priority 80",
+            "mlockall refused",
+        ] {
+            assert!(text.contains(part), "{part:?} missing in {text}");
+        }
+        // Only SCHED_FIFO and mlockall are required: with neither asked for, nothing fails.
+        let no_fifo = RtSettings {
+            rt_priority: 0,
+            lock_memory: false,
+            ..loop_settings(true)
+        };
+        assert!(apply_with(&Unprivileged, "arm", &no_fifo).is_ok());
+    }
+
     #[test]
     fn nothing_requested_means_nothing_refused() {
-        let report = apply("test", &RtSettings::default());
+        let report = apply("test", &RtSettings::default()).expect("nothing was required");
         assert!(report.fully_applied());
         assert!(report.affinity.is_none() && report.fifo.is_none() && report.mlock.is_none());
         assert!(report.cpu_latency.is_none());

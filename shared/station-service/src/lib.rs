@@ -43,6 +43,11 @@ pub enum ServiceError {
         service: String,
         source: station_ipc::IpcError,
     },
+    #[error("{source} ({file} sets station.rt_required = true)")]
+    RtRequired {
+        file: PathBuf,
+        source: station_rt::RtRequiredError,
+    },
 }
 
 /// The arguments every service gets from the orchestrator. A service's settings are its role
@@ -197,6 +202,29 @@ pub struct ServiceContext {
     pub ipc: Ipc,
 }
 
+/// The service's real-time settings from its entry, applied through `kernel`. Memory is
+/// locked, and the CPUs kept out of slow-waking idle states, only for real-time services: a
+/// camera buys nothing with either. A refused SCHED_FIFO or mlockall fails the start where the
+/// station sets `rt_required`.
+fn real_time_set_up(
+    kernel: &impl station_rt::RtKernel,
+    station: &Station,
+    spec: &ServiceSpec,
+) -> Result<station_rt::RtReport, ServiceError> {
+    let settings = RtSettings {
+        cpu_affinity: spec.cpu_affinity.clone(),
+        rt_priority: spec.rt_priority,
+        lock_memory: spec.rt_priority > 0,
+        max_cpu_wakeup_latency_us: (spec.rt_priority > 0).then_some(0),
+        required: station.rt_required,
+    };
+    let who = format!("service {}", spec.name);
+    station_rt::apply_with(kernel, &who, &settings).map_err(|source| ServiceError::RtRequired {
+        file: station.path.clone(),
+        source,
+    })
+}
+
 /// Steps 1 of the lifecycle (see the crate docs). Errors name the file, service or topic.
 pub fn start() -> Result<ServiceContext, ServiceError> {
     start_with(ServiceArgs::parse_from(std::env::args())?)
@@ -216,17 +244,7 @@ pub fn start_with(args: ServiceArgs) -> Result<ServiceContext, ServiceError> {
                 file: args.station_file.clone(),
                 service: args.service.clone(),
             })?;
-    // Memory is locked, and the CPUs kept out of slow-waking idle states, only for real-time
-    // services: a camera buys nothing with either.
-    let rt = station_rt::apply(
-        &spec.name,
-        &RtSettings {
-            cpu_affinity: spec.cpu_affinity.clone(),
-            rt_priority: spec.rt_priority,
-            lock_memory: spec.rt_priority > 0,
-            max_cpu_wakeup_latency_us: (spec.rt_priority > 0).then_some(0),
-        },
-    );
+    let rt = real_time_set_up(&station_rt::Kernel, &station, &spec)?;
     let process = process_name(&spec.name, args.instance);
     let ipc = Ipc::new(&process, &ipc_settings(&station)).map_err(|source| ServiceError::Ipc {
         service: process.clone(),
@@ -314,6 +332,99 @@ mod tests {
         assert_eq!(split_process_name("arm"), Some(("arm", 1)));
         assert_eq!(split_process_name("arm#1"), None);
         assert_eq!(split_process_name("arm#x"), None);
+    }
+
+    /// A kernel that refuses SCHED_FIFO (and every other step), as one without CAP_SYS_NICE
+    /// or an rtprio limit does.
+    struct NoRealTime;
+
+    impl station_rt::RtKernel for NoRealTime {
+        fn set_cpu_affinity(&self, cpus: &[usize]) -> Result<(), station_rt::RtError> {
+            Err(station_rt::RtError::Affinity {
+                cpus: cpus.to_vec(),
+                source: nix_eperm(),
+            })
+        }
+
+        fn set_fifo_priority(&self, priority: u8) -> Result<(), station_rt::RtError> {
+            Err(station_rt::RtError::Fifo {
+                priority,
+                source: nix_eperm(),
+            })
+        }
+
+        fn lock_memory(&self) -> Result<(), station_rt::RtError> {
+            Err(station_rt::RtError::Mlock {
+                source: nix_eperm(),
+            })
+        }
+
+        fn hold_cpu_wakeup_latency(
+            &self,
+            max_us: u32,
+        ) -> Result<station_rt::CpuLatencyGuard, station_rt::RtError> {
+            Err(station_rt::RtError::CpuLatency {
+                path: station_rt::CPU_DMA_LATENCY,
+                max_us,
+                source: std::io::Error::from(std::io::ErrorKind::PermissionDenied),
+            })
+        }
+    }
+
+    fn nix_eperm() -> nix::Error {
+        nix::Error::EPERM
+    }
+
+    /// A station with one SCHED_FIFO service `arm_loop`, `rt_required` as given; the files
+    /// live in a temporary directory removed on return.
+    fn with_rt_station(rt_required: bool, f: impl FnOnce(&Station)) {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = std::env::temp_dir().join(format!(
+            "station-service-rt-{}-{rt_required}",
+            std::process::id()
+        ));
+        std::fs::create_dir_all(dir.join("bin")).unwrap();
+        let tool = dir.join("bin/tool");
+        std::fs::write(&tool, "#!/bin/sh\n").unwrap();
+        std::fs::set_permissions(&tool, std::fs::Permissions::from_mode(0o755)).unwrap();
+        std::fs::write(dir.join("iceoryx2.toml"), "").unwrap();
+        let path = dir.join("station.toml");
+        std::fs::write(
+            &path,
+            format!(
+                "[station]\nname = \"t\"\niceoryx2_config = \"iceoryx2.toml\"\n\
+                 rt_required = {rt_required}\n\n[[service]]\nname = \"arm_loop\"\n\
+                 binary = \"tool\"\nrt_priority = 80\n"
+            ),
+        )
+        .unwrap();
+        let station = Station::load(&path, &[dir.join("bin")]);
+        let _ = std::fs::remove_dir_all(&dir);
+        f(&station.unwrap_or_else(|e| panic!("{e}")));
+    }
+
+    #[test]
+    fn a_refused_real_time_set_up_fails_the_start_only_where_required() {
+        with_rt_station(true, |station| {
+            let spec = station.service("arm_loop").unwrap();
+            let e = real_time_set_up(&NoRealTime, station, spec)
+                .expect_err("rt_required: a refused SCHED_FIFO is a start failure");
+            let text = e.to_string();
+            assert!(text.starts_with("service arm_loop: "), "{text}");
+            for part in [
+                "station.toml sets station.rt_required = true",
+                "SCHED_FIFO priority 80 refused",
+                "mlockall refused",
+            ] {
+                assert!(text.contains(part), "{part:?} missing in {text}");
+            }
+        });
+        with_rt_station(false, |station| {
+            let spec = station.service("arm_loop").unwrap();
+            let report = real_time_set_up(&NoRealTime, station, spec)
+                .expect("not required: the service runs on with a warning");
+            assert!(!report.fully_applied());
+        });
     }
 
     #[test]

@@ -47,6 +47,7 @@ fn simulated_station_validates() {
     let bins = Bins::new("sim");
     let st = bins.load("station.toml");
     assert_eq!(st.name, "sim-station");
+    assert!(!st.rt_required, "CI machines cannot have SCHED_FIFO");
     let sim = st.service("sim").expect("sim");
     assert_eq!(sim.binary, bins.0.join("sim"));
     assert!(sim.args.is_empty(), "a sim reads [service.sim], not args");
@@ -119,6 +120,10 @@ fn franka_station_validates() {
     let bins = Bins::new("franka");
     let st = bins.load("station.franka.toml");
     assert_eq!(st.name, "franka-station");
+    assert!(
+        st.rt_required,
+        "the robot PC runs no 1 kHz loop without SCHED_FIFO"
+    );
     assert!(st.service("sim").is_none(), "the robot PC runs no sim");
     let arm = st.service("arm").expect("arm");
     let table = arm.arm.as_ref().expect("[service.arm]");
