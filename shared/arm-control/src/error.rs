@@ -16,7 +16,8 @@ pub enum ConfigError {
 /// Why an incoming stamped target was not taken.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Error)]
 pub enum TargetRejected {
-    #[error("target has a non-finite pose or gain")]
+    /// A NaN/inf pose or gain, or a quaternion that is not a unit one.
+    #[error("target has a non-finite pose or gain, or a non-unit quaternion")]
     NonFinite,
     #[error("target stamp {stamp_ns} ns is not newer than the newest held ({newest_ns} ns)")]
     NotNewer { stamp_ns: u64, newest_ns: u64 },

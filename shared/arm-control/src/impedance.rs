@@ -23,7 +23,7 @@ use crate::joint_limits::{JointLimitRepulsion, JointVelocityBrake};
 use crate::kinematics::PandaKinematics;
 use crate::limits::TAU_MAX;
 use crate::rotation::{orientation_error_in_base, slerp_shortest};
-use crate::target::{CartesianTarget, is_pose_finite};
+use crate::target::{CartesianTarget, is_pose_valid};
 use crate::types::{Matrix6x7, Matrix7, Vector7};
 
 /// What the law needs to know about the arm this tick.
@@ -61,7 +61,7 @@ impl ArmKinematicState {
         let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
         finite(self.q.as_slice())
             && finite(self.dq.as_slice())
-            && is_pose_finite(&self.ee_in_base)
+            && is_pose_valid(&self.ee_in_base)
             && finite(self.jacobian_in_base.as_slice())
             && self.coriolis.is_none_or(|c| finite(c.as_slice()))
     }
@@ -132,7 +132,7 @@ impl ImpedanceController {
         gains: ImpedanceGains,
     ) -> Result<Self, ConfigError> {
         config.validate()?;
-        if !is_pose_finite(ee_in_base) || !q.iter().all(|v| v.is_finite()) {
+        if !is_pose_valid(ee_in_base) || !q.iter().all(|v| v.is_finite()) {
             return Err(ConfigError::NotFinite {
                 field: "controller start pose / q",
             });
@@ -166,7 +166,7 @@ impl ImpedanceController {
         ee_in_base: &Isometry3<f64>,
         last_commanded_torque: &Vector7,
     ) {
-        if is_pose_finite(ee_in_base) {
+        if is_pose_valid(ee_in_base) {
             self.filtered_ee_in_base = *ee_in_base;
         }
         if q.iter().all(|v| v.is_finite()) {
@@ -196,7 +196,7 @@ impl ImpedanceController {
         };
         let torque = self.rate_limited_and_clamped(&desired);
         self.previous_torque = torque;
-        if target.is_finite() {
+        if target.is_valid() {
             self.filter_toward(target);
         }
         torque.into()

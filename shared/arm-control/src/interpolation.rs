@@ -34,7 +34,7 @@ pub struct TargetInterpolator {
 impl TargetInterpolator {
     /// Accepts a finite target strictly newer than the newest held.
     pub fn push(&mut self, stamped: StampedTarget) -> Result<(), TargetRejected> {
-        if !stamped.target.is_finite() {
+        if !stamped.target.is_valid() {
             return Err(TargetRejected::NonFinite);
         }
         if let Some(newest) = self.newest
@@ -203,7 +203,7 @@ impl SetpointSource {
     }
 
     fn admit(&mut self, mut stamped: StampedTarget, now_ns: u64) -> Result<(), TargetRejected> {
-        if !stamped.target.is_finite() {
+        if !stamped.target.is_valid() {
             return Err(TargetRejected::NonFinite);
         }
         let max_lead_ns = self.config.max_stamp_lead_ns;

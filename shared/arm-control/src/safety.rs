@@ -13,7 +13,7 @@ use crate::error::{ConfigError, check_fraction, check_positive};
 use crate::joint_limits::commanded_joint_speed_ratio;
 use crate::orientation_limit::OrientationCone;
 use crate::rotation::slerp_shortest;
-use crate::target::is_pose_finite;
+use crate::target::is_pose_valid;
 use crate::types::Matrix6x7;
 use crate::{CartesianTarget, ImpedanceGains};
 
@@ -116,7 +116,8 @@ impl TargetGuardConfig {
 /// What the guard had to do, for the service's health report.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct TargetGuardCounters {
-    /// Ticks whose target had a NaN/inf pose or gain (the previous target was kept).
+    /// Ticks whose target had a NaN/inf pose or gain or a non-unit quaternion (the previous
+    /// target was kept).
     pub rejected_non_finite: u64,
     /// Ticks whose target position lay outside the workspace box.
     pub position_clamped: u64,
@@ -144,7 +145,7 @@ impl TargetGuard {
     /// Starts commanding `start` (its position clamped into the box, gains into range).
     pub fn new(config: TargetGuardConfig, start: &CartesianTarget) -> Result<Self, ConfigError> {
         config.validate()?;
-        if !start.is_finite() {
+        if !start.is_valid() {
             return Err(ConfigError::NotFinite {
                 field: "guard start target",
             });
@@ -164,7 +165,7 @@ impl TargetGuard {
     /// force bounded by its error clip. An orientation outside the cone is kept: the next ticks
     /// turn it in at the angular speed limit. A non-finite pose is ignored.
     pub fn reset_to(&mut self, ee_in_base: &Isometry3<f64>) {
-        if !is_pose_finite(ee_in_base) {
+        if !is_pose_valid(ee_in_base) {
             self.counters.rejected_non_finite += 1;
             return;
         }
@@ -188,7 +189,7 @@ impl TargetGuard {
         raw: &CartesianTarget,
         jacobian_in_base: &Matrix6x7,
     ) -> CartesianTarget {
-        if !raw.is_finite() {
+        if !raw.is_valid() {
             self.counters.rejected_non_finite += 1;
             return self.commanded;
         }
@@ -381,9 +382,10 @@ mod tests {
     fn far_target_is_clamped_into_the_box() {
         let mut guard = guard_at(pose(0.4, 0.0, 0.4));
         let far = CartesianTarget::new(pose(5.0, -3.0, -2.0), ImpedanceGains::DEFAULT);
-        let mut out = guard.guard(&far, &ready_jacobian());
+        let jacobian = ready_jacobian();
+        let mut out = guard.guard(&far, &jacobian);
         for _ in 0..20_000 {
-            out = guard.guard(&far, &ready_jacobian());
+            out = guard.guard(&far, &jacobian);
             assert!(
                 guard
                     .config()
@@ -628,7 +630,7 @@ mod tests {
             );
             let out = guard.guard(&raw, &jacobian);
             let p = out.ee_in_base.translation.vector;
-            assert!(out.is_finite(), "tick {tick}");
+            assert!(out.is_valid(), "tick {tick}");
             assert!(config.workspace.contains(&p), "tick {tick}: {p}");
             assert!(
                 (p - previous.ee_in_base.translation.vector).norm() <= max_step_m + 1e-12,

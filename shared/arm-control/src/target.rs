@@ -14,13 +14,21 @@ impl CartesianTarget {
         Self { ee_in_base, gains }
     }
 
-    /// Finite pose (translation and quaternion) and finite gains.
-    pub fn is_finite(&self) -> bool {
-        is_pose_finite(&self.ee_in_base) && self.gains.is_finite()
+    /// A valid pose (see [`is_pose_valid`]) and finite gains.
+    pub fn is_valid(&self) -> bool {
+        is_pose_valid(&self.ee_in_base) && self.gains.is_finite()
     }
 }
 
-pub(crate) fn is_pose_finite(pose: &Isometry3<f64>) -> bool {
+/// How far a quaternion's norm may be from 1 and still be taken as a rotation.
+const UNIT_NORM_TOLERANCE: f64 = 1e-6;
+
+/// Finite translation and quaternion, and the quaternion of unit norm: `UnitQuaternion` does
+/// not guarantee it (`new_unchecked`, or `new_normalize` of a quaternion whose norm overflows
+/// or vanishes, gives a finite zero quaternion), and a zero one makes every rotation built on
+/// it meaningless.
+pub(crate) fn is_pose_valid(pose: &Isometry3<f64>) -> bool {
     pose.translation.vector.iter().all(|v| v.is_finite())
         && pose.rotation.coords.iter().all(|v| v.is_finite())
+        && (pose.rotation.coords.norm() - 1.0).abs() <= UNIT_NORM_TOLERANCE
 }
