@@ -16,10 +16,19 @@ pub enum ConfigError {
 /// Why an incoming stamped target was not taken.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Error)]
 pub enum TargetRejected {
-    #[error("target has a non-finite pose or gain")]
+    /// A NaN/inf pose or gain, or a quaternion that is not a unit one.
+    #[error("target has a non-finite pose or gain, or a non-unit quaternion")]
     NonFinite,
     #[error("target stamp {stamp_ns} ns is not newer than the newest held ({newest_ns} ns)")]
     NotNewer { stamp_ns: u64, newest_ns: u64 },
+    #[error(
+        "target stamp {stamp_ns} ns is more than {max_lead_ns} ns ahead of the controller's clock ({now_ns} ns)"
+    )]
+    FromTheFuture {
+        stamp_ns: u64,
+        now_ns: u64,
+        max_lead_ns: u64,
+    },
 }
 
 pub(crate) fn check_positive(field: &'static str, value: f64) -> Result<(), ConfigError> {
