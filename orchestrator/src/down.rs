@@ -7,8 +7,8 @@ use nix::unistd::Pid;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-pub fn down(station_path: &Path) -> anyhow::Result<()> {
-    let station = load_station(station_path)?;
+pub fn down(station_path: &Path, overlay: Option<&Path>) -> anyhow::Result<()> {
+    let station = load_station(station_path, overlay)?;
     // The tool's node is gone before the orchestrator cleans up, so it leaves nothing behind.
     let pid = with_cli_node(&station, "down", |ipc| {
         Ok(fetch_status(ipc, &station, Duration::from_secs(2))?.orchestrator_pid as i32)

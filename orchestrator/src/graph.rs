@@ -9,8 +9,12 @@ use layout::gv::{DotParser, GraphBuilder};
 use station_config::Graph;
 use std::path::{Path, PathBuf};
 
-pub fn graph(station_path: &Path, out: Option<&Path>) -> anyhow::Result<()> {
-    let station = station_service::load_station(station_path)?;
+pub fn graph(
+    station_path: &Path,
+    overlay: Option<&Path>,
+    out: Option<&Path>,
+) -> anyhow::Result<()> {
+    let station = station_service::load_station(station_path, overlay)?;
     let graph = Graph::of(&station);
     print!("{}", graph.to_text());
     let dot = graph.to_dot(&station.name);

@@ -12,6 +12,12 @@ use std::process::ExitCode;
     about = "Starts, watches, restarts and stops the station's processes"
 )]
 struct Cli {
+    /// A TOML file of the station file's shape whose keys replace the station file's (a
+    /// `[station]` key, or a whole key of the `[[service]]` entry it names, such as its role
+    /// table): run a station file with other settings without editing it. Give the same overlay
+    /// to every command of one station.
+    #[arg(long, global = true, value_name = "OVERLAY_TOML")]
+    overlay: Option<PathBuf>,
     #[command(subcommand)]
     command: Command,
 }
@@ -73,20 +79,21 @@ enum Command {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    let overlay = cli.overlay.as_deref();
     let result = match cli.command {
-        Command::Up { station } => supervisor::up(&station),
-        Command::Down { station } => down::down(&station),
-        Command::Graph { station, out } => graph::graph(&station, out.as_deref()),
+        Command::Up { station } => supervisor::up(&station, overlay),
+        Command::Down { station } => down::down(&station, overlay),
+        Command::Graph { station, out } => graph::graph(&station, overlay, out.as_deref()),
         Command::Status {
             station,
             topics: false,
             ..
-        } => status::print_status(&station),
+        } => status::print_status(&station, overlay),
         Command::Status {
             station,
             topics: true,
             window,
-        } => status::print_topics(&station, window),
+        } => status::print_topics(&station, overlay, window),
         Command::Swap {
             service,
             checkpoint,
@@ -99,6 +106,7 @@ fn main() -> ExitCode {
             )),
             timeout => swap::swap(&swap::SwapArgs {
                 station,
+                overlay: cli.overlay.clone(),
                 service,
                 checkpoint,
                 shadow_pairs: shadow,

@@ -77,20 +77,23 @@ pub(crate) fn reap(stopping: &mut Vec<(String, Child, Instant)>, now: Instant) {
     });
 }
 
-/// Starts one process of a service: `--station <file> --service <name>`, for a policy service
-/// `--checkpoint <dir> --instance <N>`, then an external service's `args` after `--`.
+/// Starts one process of a service: `--station <file> [--overlay <file>] --service <name>`, for
+/// a policy service `--checkpoint <dir> --instance <N>`, then an external service's `args` after
+/// `--`.
 pub(crate) fn spawn_process(
     station_path: &Path,
+    overlay: Option<&Path>,
     spec: &ServiceSpec,
     instance: u64,
     checkpoint: Option<&Path>,
     stderr_tail: &StderrTail,
 ) -> anyhow::Result<Child> {
     let mut cmd = Command::new(&spec.binary);
-    cmd.arg("--station")
-        .arg(station_path)
-        .arg("--service")
-        .arg(&spec.name);
+    cmd.arg("--station").arg(station_path);
+    if let Some(overlay) = overlay {
+        cmd.arg("--overlay").arg(overlay);
+    }
+    cmd.arg("--service").arg(&spec.name);
     if let Some(checkpoint) = checkpoint {
         cmd.arg("--checkpoint")
             .arg(checkpoint)

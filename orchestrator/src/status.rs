@@ -35,8 +35,8 @@ pub fn fetch_status(
     )
 }
 
-pub fn print_status(station_path: &Path) -> anyhow::Result<()> {
-    let station = load_station(station_path)?;
+pub fn print_status(station_path: &Path, overlay: Option<&Path>) -> anyhow::Result<()> {
+    let station = load_station(station_path, overlay)?;
     let status = with_cli_node(&station, "status", |ipc| {
         fetch_status(ipc, &station, Duration::from_secs(2))
     })?;
@@ -296,8 +296,12 @@ pub fn watch_topics(
     Ok(reports)
 }
 
-pub fn print_topics(station_path: &Path, window_s: f64) -> anyhow::Result<()> {
-    let station = load_station(station_path)?;
+pub fn print_topics(
+    station_path: &Path,
+    overlay: Option<&Path>,
+    window_s: f64,
+) -> anyhow::Result<()> {
+    let station = load_station(station_path, overlay)?;
     let window = Duration::from_secs_f64(window_s.max(0.1));
     let reports = with_cli_node(&station, "topics", |ipc| {
         watch_topics(ipc, &station, window)

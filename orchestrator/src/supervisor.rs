@@ -84,8 +84,8 @@ enum Exit {
     StartupFailed(String),
 }
 
-pub fn up(station_path: &Path) -> anyhow::Result<()> {
-    let station = load_station(station_path)?;
+pub fn up(station_path: &Path, overlay: Option<&Path>) -> anyhow::Result<()> {
+    let station = load_station(station_path, overlay)?;
     shutdown::install().context("installing the SIGINT/SIGTERM handler")?;
     let settings = ipc_settings(&station);
     let config = station_ipc::load_config(&settings)?;
@@ -310,6 +310,7 @@ impl Supervisor<'_> {
         svc.stderr_tail.clear();
         let child = spawn_process(
             &self.station.path,
+            self.station.overlay.as_deref(),
             &svc.spec,
             svc.instance,
             svc.checkpoint.as_deref(),

@@ -172,6 +172,7 @@ impl Supervisor<'_> {
         let spec = self.services[i].spec.clone();
         let child = spawn_process(
             &self.station.path,
+            self.station.overlay.as_deref(),
             &spec,
             instance,
             Some(&checkpoint),

@@ -155,6 +155,8 @@ pub fn check_checkpoint(path: &Path) -> Result<(), String> {
 #[derive(Debug, Clone)]
 pub struct SwapArgs {
     pub station: PathBuf,
+    /// The overlay the station runs with.
+    pub overlay: Option<PathBuf>,
     pub service: String,
     pub checkpoint: PathBuf,
     pub shadow_pairs: u32,
@@ -163,7 +165,7 @@ pub struct SwapArgs {
 
 /// Asks the running `up` to swap and prints its progress; Ok once the new instance is live.
 pub fn swap(args: &SwapArgs) -> anyhow::Result<()> {
-    let station = load_station(&args.station)?;
+    let station = load_station(&args.station, args.overlay.as_deref())?;
     // Relative to where the command is typed, like any path argument.
     let checkpoint = std::path::absolute(&args.checkpoint)
         .with_context(|| format!("checkpoint {}", args.checkpoint.display()))?;

@@ -5,10 +5,12 @@
 
 mod graph;
 mod locate;
+mod overlay;
 mod raw;
 mod tables;
 
 pub use graph::{Graph, GraphEdge, GraphNode, TopicInstance};
+pub use overlay::OverlayError;
 pub use station_msgs::roles::Role;
 pub use tables::*;
 
@@ -29,6 +31,9 @@ use station_msgs::roles::Role as RoleKind;
 pub struct Station {
     /// The station file itself.
     pub path: PathBuf,
+    /// The overlay laid over it ([`Station::load_with_overlay`]), absolute; every process of
+    /// the station loads the file with the same overlay.
+    pub overlay: Option<PathBuf>,
     /// Its directory: relative paths in the file resolve against it.
     pub dir: PathBuf,
     pub name: String,
@@ -215,6 +220,59 @@ impl Station {
         let text = std::fs::read_to_string(path)
             .map_err(|e| file_error(path, format!("cannot read: {e}")))?;
         Station::parse(&text, path, binary_dirs)
+    }
+
+    /// [`Station::load`] with `overlay` (a TOML file of the station file's shape, see the
+    /// `overlay` module) laid over the file first: each key the overlay gives replaces the file's
+    /// whole. Relative paths still resolve against the station file's directory. An error in
+    /// the merged station names its field; its line and column are 0 (they would point into
+    /// neither file).
+    pub fn load_with_overlay(
+        path: &Path,
+        overlay: Option<&Path>,
+        binary_dirs: &[PathBuf],
+    ) -> Result<Station, ConfigError> {
+        let Some(overlay_path) = overlay else {
+            return Station::load(path, binary_dirs);
+        };
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| file_error(path, format!("cannot read: {e}")))?;
+        let mut table: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+            let cx = Cx {
+                file: path,
+                text: &text,
+                dir: Path::new("/"),
+                binary_dirs,
+            };
+            cx.toml_error(&e, "(syntax)")
+        })?;
+        let overlay_text = std::fs::read_to_string(overlay_path)
+            .map_err(|e| file_error(overlay_path, format!("cannot read the overlay: {e}")))?;
+        overlay::apply(&mut table, &overlay_text, overlay_path).map_err(|e| match e {
+            OverlayError::Read { message, .. } => file_error(overlay_path, message),
+            OverlayError::Field { field, message, .. } => ConfigError {
+                file: overlay_path.to_path_buf(),
+                line: 0,
+                column: 0,
+                field,
+                message,
+            },
+        })?;
+        // The merged table is always serialisable: it was parsed from TOML.
+        let merged = toml::to_string(&table).expect("a parsed TOML table serialises");
+        let mut station = Station::parse(&merged, path, binary_dirs).map_err(|mut e| {
+            (e.line, e.column) = (0, 0);
+            e.message = format!(
+                "{} (with the overlay {})",
+                e.message,
+                overlay_path.display()
+            );
+            e
+        })?;
+        let abs = std::path::absolute(overlay_path)
+            .map_err(|e| file_error(overlay_path, format!("bad path: {e}")))?;
+        station.overlay = Some(abs);
+        Ok(station)
     }
 
     /// Validates `text` as if it were the contents of `path` (used for messages and relative paths).
@@ -486,6 +544,7 @@ impl Cx<'_> {
                 .map(Path::to_path_buf)
                 .unwrap_or_else(|| PathBuf::from("/")),
             path,
+            overlay: None,
             name,
             iceoryx2_config,
             ipc_prefix,

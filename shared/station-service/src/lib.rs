@@ -60,6 +60,10 @@ pub struct ServiceArgs {
     /// The station file.
     #[arg(long = "station", value_name = "STATION_TOML")]
     pub station_file: PathBuf,
+    /// The overlay the station runs with (the orchestrator's `--overlay`): keys that replace
+    /// the station file's.
+    #[arg(long, value_name = "OVERLAY_TOML")]
+    pub overlay: Option<PathBuf>,
     /// This service's `name` in the station file.
     #[arg(long)]
     pub service: String,
@@ -141,9 +145,13 @@ pub fn own_binary_dirs() -> Vec<PathBuf> {
         .collect()
 }
 
-/// Loads a station file, looking up bare binary names beside the running program.
-pub fn load_station(path: &std::path::Path) -> Result<Station, station_config::ConfigError> {
-    Station::load(path, &own_binary_dirs())
+/// Loads a station file (with `overlay` laid over it, see [`Station::load_with_overlay`]),
+/// looking up bare binary names beside the running program.
+pub fn load_station(
+    path: &std::path::Path,
+    overlay: Option<&std::path::Path>,
+) -> Result<Station, station_config::ConfigError> {
+    Station::load_with_overlay(path, overlay, &own_binary_dirs())
 }
 
 /// Runs a command-line tool (`orchestrator status`, `station-cmd`, ...) on a short-lived node of
@@ -235,7 +243,7 @@ pub fn start_with(args: ServiceArgs) -> Result<ServiceContext, ServiceError> {
         service: args.service.clone(),
         message: format!("cannot install signal handlers: {e}"),
     })?;
-    let station = Station::load(&args.station_file, &own_binary_dirs())?;
+    let station = load_station(&args.station_file, args.overlay.as_deref())?;
     let spec =
         station
             .service(&args.service)
@@ -288,7 +296,18 @@ mod tests {
         assert_eq!(a.station_file, PathBuf::from("s.toml"));
         assert_eq!(a.service, "cam");
         assert_eq!(a.extra, vec!["--verbose".to_string()]);
-        assert_eq!((a.instance, a.checkpoint), (1, None));
+        assert_eq!((a.instance, a.checkpoint, a.overlay), (1, None, None));
+        let a = args(&[
+            "arm",
+            "--station",
+            "s.toml",
+            "--overlay",
+            "fakes.toml",
+            "--service",
+            "arm",
+        ])
+        .unwrap();
+        assert_eq!(a.overlay, Some(PathBuf::from("fakes.toml")));
         let e = args(&[
             "camera",
             "--station",

@@ -11,7 +11,12 @@ use std::time::{Duration, Instant};
 /// Service binaries (and the orchestrator) are looked up beside this tool's own executable
 /// first, as the orchestrator does: the tool drives the build it belongs to.
 pub fn load_station(path: &Path) -> anyhow::Result<Station> {
-    Ok(station_service::load_station(path)?)
+    Ok(station_service::load_station(path, None)?)
+}
+
+/// [`load_station`] with an overlay laid over the file (the orchestrator's `--overlay`).
+pub fn load_station_with(path: &Path, overlay: Option<&Path>) -> anyhow::Result<Station> {
+    Ok(station_service::load_station(path, overlay)?)
 }
 
 /// This tool's node (`<what>_<pid>`); see [`station_service::with_tool_node`].

@@ -152,3 +152,60 @@ fn franka_station_validates() {
     devices.dedup();
     assert_eq!(devices.len(), 3, "each camera its own device");
 }
+
+/// The robot-PC file runs against fakes through an overlay, without an edit: the arm at the
+/// fake robot's address, a camera synthetic (its V4L2 `device` gone with the table it replaces).
+/// A mistake in the overlay is named with the overlay's file and field.
+#[test]
+fn an_overlay_replaces_what_it_gives_of_the_robot_pc_file() {
+    let bins = Bins::new("overlay");
+    let dir = bins.0.clone();
+    let overlay = dir.join("fakes.toml");
+    std::fs::write(
+        &overlay,
+        "[station]\nready_timeout_ms = 30000\n\n\
+         [[service]]\nname = \"arm\"\n[service.arm]\nbackend = \"franka\"\nrobot_ip = \"127.0.0.1\"\n\n\
+         [[service]]\nname = \"camera_overhead\"\n[service.camera]\nname = \"overhead\"\n\
+         source = \"synthetic\"\nwidth = 320\nheight = 240\nrate_hz = 30\npixel_format = \"rgb8\"\n",
+    )
+    .unwrap();
+    let file = configs().join("station.franka.toml");
+    let st = Station::load_with_overlay(&file, Some(&overlay), std::slice::from_ref(&dir))
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(st.overlay.as_deref(), Some(overlay.as_path()));
+    assert_eq!(st.ready_timeout, std::time::Duration::from_secs(30));
+    assert!(st.rt_required, "what the overlay does not give stays");
+    let arm = st.service("arm").and_then(|s| s.arm.as_ref()).unwrap();
+    assert_eq!(arm.robot_ip, Some("127.0.0.1".parse().unwrap()));
+    let (_, cam) = st
+        .cameras()
+        .find(|(s, _)| s.name == "camera_overhead")
+        .unwrap();
+    assert_eq!(
+        (cam.source, cam.device.as_ref(), cam.width),
+        (CameraSource::Synthetic, None, 320)
+    );
+    let (_, top) = st
+        .cameras()
+        .find(|(s, _)| s.name == "camera_wrist_top")
+        .unwrap();
+    assert_eq!(top.source, CameraSource::V4l2);
+
+    std::fs::write(&overlay, "[[service]]\nname = \"arm\"\n[service.arm]\nbackend = \"franka\"\nrobot_ip = \"nowhere\"\n").unwrap();
+    let e =
+        Station::load_with_overlay(&file, Some(&overlay), std::slice::from_ref(&dir)).unwrap_err();
+    assert_eq!(e.field, "service[0].arm.robot_ip", "{e}");
+    assert!(e.to_string().contains("fakes.toml"), "{e}");
+    std::fs::write(
+        &overlay,
+        "[[service]]\nname = \"gripper\"\nbinary = \"x\"\n",
+    )
+    .unwrap();
+    let e =
+        Station::load_with_overlay(&file, Some(&overlay), std::slice::from_ref(&dir)).unwrap_err();
+    assert_eq!(
+        (e.file.as_path(), e.field.as_str()),
+        (overlay.as_path(), "service[0].name"),
+        "{e}"
+    );
+}

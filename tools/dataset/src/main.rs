@@ -147,7 +147,7 @@ fn folder(cli: &Cli) -> anyhow::Result<PathBuf> {
     if let Some(d) = &cli.dir {
         return Ok(d.clone());
     }
-    let station = station_service::load_station(&cli.station)?;
+    let station = station_service::load_station(&cli.station, None)?;
     station
         .services
         .iter()
@@ -297,7 +297,8 @@ fn run() -> anyhow::Result<()> {
                 bail!(
                     "{}: no training data to export{} (label episodes a success, or name them with --episode)",
                     dir.display(),
-                    task.as_ref().map_or(String::new(), |t| format!(" for task {t}"))
+                    task.as_ref()
+                        .map_or(String::new(), |t| format!(" for task {t}"))
                 );
             }
             let codec = match codec {
@@ -314,18 +315,24 @@ fn run() -> anyhow::Result<()> {
             );
             let n = chosen.len();
             let started = std::time::Instant::now();
-            let reports = dataset::export::export(&store, &chosen, out, *fps, codec, |ep, done, total| {
-                bar.set_length(total);
-                bar.set_position(done);
-                bar.set_message(format!("{}/{n}", ep + 1));
-            })?;
+            let reports =
+                dataset::export::export(&store, &chosen, out, *fps, codec, |ep, done, total| {
+                    bar.set_length(total);
+                    bar.set_position(done);
+                    bar.set_message(format!("{}/{n}", ep + 1));
+                })?;
             bar.finish_and_clear();
             let frames: u64 = reports.iter().map(|r| r.frames).sum();
             for r in &reports {
                 let cams: Vec<String> = r
                     .cameras
                     .iter()
-                    .map(|c| format!("{} ±{:.1} ms {}r {}s", c.camera, c.max_offset_ms, c.repeated, c.skipped))
+                    .map(|c| {
+                        format!(
+                            "{} ±{:.1} ms {}r {}s",
+                            c.camera, c.max_offset_ms, c.repeated, c.skipped
+                        )
+                    })
                     .collect();
                 println!(
                     "episode {} -> {}: {} frames ({:.1} s), state ±{:.2} ms, cameras: {}{}",
@@ -335,7 +342,9 @@ fn run() -> anyhow::Result<()> {
                     r.frames as f64 / r.fps as f64,
                     r.max_state_offset_ms,
                     cams.join(", "),
-                    r.cut_short.as_ref().map_or(String::new(), |c| format!(" (cut short: {c})"))
+                    r.cut_short
+                        .as_ref()
+                        .map_or(String::new(), |c| format!(" (cut short: {c})"))
                 );
             }
             println!(
@@ -348,15 +357,21 @@ fn run() -> anyhow::Result<()> {
         Command::Import { root, label } => {
             let label = Label::from(*label);
             let bar = indicatif::ProgressBar::new(0);
-            let made = dataset::import::import(root, &store, "lerobot-import", label, |n, total| {
-                bar.set_length(total as u64);
-                bar.set_position(n as u64);
-            })?;
+            let made =
+                dataset::import::import(root, &store, "lerobot-import", label, |n, total| {
+                    bar.set_length(total as u64);
+                    bar.set_position(n as u64);
+                })?;
             bar.finish_and_clear();
             for (from, to) in &made {
                 println!("LeRobot episode {from} -> episode {to}");
             }
-            println!("{}: {} episodes imported into {}", root.display(), made.len(), dir.display());
+            println!(
+                "{}: {} episodes imported into {}",
+                root.display(),
+                made.len(),
+                dir.display()
+            );
         }
         Command::Check { .. } => unreachable!("handled before the store is opened"),
     }

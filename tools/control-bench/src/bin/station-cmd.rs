@@ -9,7 +9,7 @@
 use anyhow::{Context, bail};
 use clap::{Parser, Subcommand};
 use control_bench::{
-    format_pose, load_station, rpy_to_quat, send_episode_event, wait_latest, with_node,
+    format_pose, load_station_with, rpy_to_quat, send_episode_event, wait_latest, with_node,
 };
 use station_ipc::{Ipc, shutdown};
 use station_msgs::{
@@ -35,6 +35,9 @@ struct Cli {
     /// The station file of the running station.
     #[arg(long, default_value = "configs/station.toml", global = true)]
     station: PathBuf,
+    /// The overlay the station runs with (the orchestrator's `--overlay`).
+    #[arg(long, global = true, value_name = "OVERLAY_TOML")]
+    overlay: Option<PathBuf>,
     #[command(subcommand)]
     command: Command,
 }
@@ -159,7 +162,7 @@ fn main() -> ExitCode {
 fn run() -> anyhow::Result<()> {
     let cli = Cli::parse();
     shutdown::install().context("cannot install the Ctrl-C handler")?;
-    let station = load_station(&cli.station)?;
+    let station = load_station_with(&cli.station, cli.overlay.as_deref())?;
     with_node(&station, "station_cmd", |ipc| match cli.command {
         Command::ArmPose {
             x,
