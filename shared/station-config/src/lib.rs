@@ -665,7 +665,7 @@ impl Cx<'_> {
             self.arm(i, r.get_ref(), r.span())
         })?;
         let hand = self.table(i, role, RoleKind::Hand, &s.hand, |r| {
-            self.hand(i, r.get_ref())
+            self.hand(i, r.get_ref(), r.span())
         })?;
         let executor = self.table(i, role, RoleKind::Executor, &s.executor, |r| {
             self.executor(i, r.get_ref())
@@ -973,17 +973,88 @@ impl Cx<'_> {
         ))
     }
 
-    fn hand(&self, i: usize, r: &raw::RawHand) -> Res<HandSpec> {
+    fn hand(&self, i: usize, r: &raw::RawHand, table: Range<usize>) -> Res<HandSpec> {
         let f = |k: &str| format!("service[{i}].hand.{k}");
         let d = HandSpec::default();
+        let backend = r.backend.unwrap_or(d.backend);
         Ok(HandSpec {
-            backend: r.backend.unwrap_or(d.backend),
+            backend,
             state_timeout: self.state_timeout(&r.state_timeout_ms, &f("state_timeout_ms"))?,
             first_state_timeout: self.millis(
                 &r.first_state_timeout_ms,
                 &f("first_state_timeout_ms"),
                 d.first_state_timeout.as_millis() as u64,
             )?,
+            tendon: match backend {
+                HandBackendKind::Tendon => Some(self.tendon_bus(i, r, table)?),
+                HandBackendKind::Sim => {
+                    let given = [
+                        ("port", r.port.as_ref().map(|v| v.span())),
+                        ("baud_rate", r.baud_rate.as_ref().map(|v| v.span())),
+                        ("rate_hz", r.rate_hz.as_ref().map(|v| v.span())),
+                        ("hand_file", r.hand_file.as_ref().map(|v| v.span())),
+                    ];
+                    if let Some((k, Some(span))) = given.into_iter().find(|(_, s)| s.is_some()) {
+                        return Err(self.err(span, f(k), "only a \"tendon\" hand has a servo bus"));
+                    }
+                    None
+                }
+            },
+        })
+    }
+
+    /// `port`, `baud_rate`, `rate_hz`, `hand_file` of a `tendon` hand.
+    fn tendon_bus(&self, i: usize, r: &raw::RawHand, table: Range<usize>) -> Res<TendonBusSpec> {
+        let f = |k: &str| format!("service[{i}].hand.{k}");
+        let needs = |k: &str, example: &str| {
+            self.err(
+                table.clone(),
+                f(k),
+                format!("backend \"tendon\" needs `{k} = {example}`"),
+            )
+        };
+        let port = match &r.port {
+            Some(p) if p.get_ref().is_empty() => {
+                return Err(self.err(p.span(), f("port"), "must not be empty"));
+            }
+            Some(p) => PathBuf::from(p.get_ref()),
+            None => return Err(needs("port", "\"/dev/ttyUSB0\" (the servo bus's serial device)")),
+        };
+        let hand_file = match &r.hand_file {
+            Some(p) if p.get_ref().is_empty() => {
+                return Err(self.err(p.span(), f("hand_file"), "must not be empty"));
+            }
+            Some(p) => self.relative(p.get_ref()),
+            None => return Err(needs("hand_file", "\"hands/tendon_hand/tendon_hand.toml\"")),
+        };
+        let baud_rate = match &r.baud_rate {
+            Some(v) => {
+                let b = *v.get_ref();
+                match TendonBusSpec::BAUD_RATES.iter().find(|&&rate| i64::from(rate) == b) {
+                    Some(&rate) => rate,
+                    None => {
+                        return Err(self.err(
+                            v.span(),
+                            f("baud_rate"),
+                            format!(
+                                "{b} is not a rate the servos take (one of {:?})",
+                                TendonBusSpec::BAUD_RATES
+                            ),
+                        ));
+                    }
+                }
+            }
+            None => TendonBusSpec::DEFAULT_BAUD_RATE,
+        };
+        let rate_hz = match &r.rate_hz {
+            Some(v) => self.int(v, &f("rate_hz"), 1, i64::from(TendonBusSpec::MAX_RATE_HZ))? as u32,
+            None => TendonBusSpec::DEFAULT_RATE_HZ,
+        };
+        Ok(TendonBusSpec {
+            port,
+            baud_rate,
+            rate_hz,
+            hand_file,
         })
     }
 

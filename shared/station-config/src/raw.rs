@@ -99,6 +99,11 @@ pub(crate) struct RawHand {
     pub backend: Option<HandBackendKind>,
     pub state_timeout_ms: Option<Spanned<i64>>,
     pub first_state_timeout_ms: Option<Spanned<i64>>,
+    /// The `tendon` backend's servo bus and hand file.
+    pub port: Option<Spanned<String>>,
+    pub baud_rate: Option<Spanned<i64>>,
+    pub rate_hz: Option<Spanned<i64>>,
+    pub hand_file: Option<Spanned<String>>,
 }
 
 #[derive(Deserialize)]

@@ -168,6 +168,8 @@ pub struct HandSpec {
     pub backend: HandBackendKind,
     pub state_timeout: Duration,
     pub first_state_timeout: Duration,
+    /// The servo bus, with `backend = "tendon"` (and only then).
+    pub tendon: Option<TendonBusSpec>,
 }
 
 impl Default for HandSpec {
@@ -176,8 +178,34 @@ impl Default for HandSpec {
             backend: HandBackendKind::Sim,
             state_timeout: Duration::from_millis(5),
             first_state_timeout: Duration::from_secs(5),
+            tendon: None,
         }
     }
+}
+
+/// The real hand's servo bus: `port`, `baud_rate`, `rate_hz`, `hand_file` of `[service.hand]`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TendonBusSpec {
+    /// The serial device of the USB-RS485 adapter.
+    pub port: PathBuf,
+    /// One of the servos' baud rates ([`TendonBusSpec::BAUD_RATES`]).
+    pub baud_rate: u32,
+    /// Bus cycles (feedback read, goal write) per second: the hand controller's rate.
+    pub rate_hz: u32,
+    /// The hand file (muscle groups, calibration, limits), relative paths from the station
+    /// file's directory.
+    pub hand_file: PathBuf,
+}
+
+impl TendonBusSpec {
+    /// The rates an XM430/XH430 can be set to.
+    pub const BAUD_RATES: [u32; 9] = [
+        9_600, 57_600, 115_200, 1_000_000, 2_000_000, 3_000_000, 4_000_000, 4_500_000, 10_500_000,
+    ];
+    pub const DEFAULT_BAUD_RATE: u32 = 1_000_000;
+    pub const DEFAULT_RATE_HZ: u32 = 200;
+    /// The controller's law is written for at most 1 kHz.
+    pub const MAX_RATE_HZ: u32 = 1000;
 }
 
 /// What the executor plays when it starts (and after a restart with no remembered mode).
