@@ -1,11 +1,13 @@
-//! The hand controller: every hardware state (1 kHz, paced by the hand) is answered with
-//! joint-space PD torques toward the newest `hand/target` (clamped to the joint limits, rate
+//! The hand controller: every hardware state (paced by the hand: 1 kHz in the sim, the bus
+//! rate on the real hand) is answered with joint-space PD torques and their setpoint toward the
+//! newest `hand/target` (clamped to the joint limits, rate
 //! limited, held on a stale target), and published as `hand/state`. It runs as a
 //! [`HardwareLoop`] of `station-service`, which paces it by the hardware's states and keeps its
 //! heartbeat; the loop allocates nothing and never waits on anything but the hardware.
 //!
 //! - [`law`]: the pure control law ([`HandLaw`]); [`backend`]: the hardware interface (the sim
-//!   over `sim/hand/*`, the unavailable real driver).
+//!   over `sim/hand/*`, torque-driven; the real tendon hand on its servo bus, which takes the
+//!   setpoint as goal positions).
 
 // Joint arrays of the messages and the gains run in parallel: index loops read best.
 #![allow(clippy::needless_range_loop)]
@@ -13,7 +15,9 @@
 pub mod backend;
 pub mod law;
 
-pub use backend::{AnyHandBackend, Backend, BackendError, SimHand, TendonHandBackend};
+pub use backend::{
+    AnyHandBackend, Backend, BackendError, HandCommand, SimHand, TendonHandBackend, loop_settings,
+};
 pub use law::{
     COUPLING_TOLERANCE_RAD, HandGains, HandLaw, HandLawConfig, HandLawCounters, HandTick, Q_MAX,
     Q_MIN, TargetRejected, coupling_errors,
@@ -120,7 +124,7 @@ impl HandController {
 
 impl Controller for HandController {
     type State = HandHardwareState;
-    type Command = [f64; HAND_ACTUATED];
+    type Command = HandCommand;
     type Report = HandState;
 
     fn report_topic() -> station_msgs::Topic<HandState> {
@@ -136,7 +140,7 @@ impl Controller for HandController {
         &mut self,
         state: &HandHardwareState,
         health: &mut Health,
-    ) -> Result<[f64; HAND_ACTUATED], IpcError> {
+    ) -> Result<HandCommand, IpcError> {
         // The intake's clock: the later of the state's stamp and our CLOCK_MONOTONIC (the one
         // clock publishers stamp with), so that a state which waited to be answered does not
         // make a target sent meanwhile look as if it came from the future.
@@ -157,14 +161,17 @@ impl Controller for HandController {
                 self.coupling.violations()
             ));
         }
-        Ok(out.tau_nm)
+        Ok(HandCommand {
+            tau_nm: out.tau_nm,
+            setpoint_rad: out.setpoint_rad,
+        })
     }
 
     fn report(
         &mut self,
         seq: u64,
         state: &HandHardwareState,
-        _command: &[f64; HAND_ACTUATED],
+        _command: &HandCommand,
     ) -> HandState {
         HandState {
             seq,

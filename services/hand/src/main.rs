@@ -1,10 +1,8 @@
-//! `hand --station <file> --service <name>`: the 1 kHz joint-space controller of the 16-DoF
-//! hand, on the backend of its `[service.hand]` table. Only the `sim` backend exists in this
-//! build; `tendon` fails at start with a clear error.
+//! `hand --station <file> --service <name>`: the joint-space controller of the 16-DoF hand, on
+//! the backend of its `[service.hand]` table: `sim` (1 kHz), or `tendon`, the real hand on its
+//! servo bus (`port`, `baud_rate`, `rate_hz`, `hand_file`), at the bus rate.
 
 use hand::{AnyHandBackend, HandController, HandLawConfig, HandLoop};
-use station_config::HandBackendKind;
-use station_service::hardware::HardwareConfig;
 use std::process::ExitCode;
 
 fn main() -> ExitCode {
@@ -15,19 +13,12 @@ fn run() -> anyhow::Result<()> {
     let mut ctx = station_service::start()?;
     // Every hand service has its table (defaults filled in by the station file).
     let spec = ctx.spec.hand.clone().unwrap_or_default();
-    let backend_name = match spec.backend {
-        HandBackendKind::Sim => "sim",
-        HandBackendKind::Tendon => "tendon",
-    };
-    let backend = AnyHandBackend::open(&ctx.ipc, backend_name)?;
-    let hardware = HardwareConfig {
-        state_timeout: spec.state_timeout,
-        first_state_timeout: spec.first_state_timeout,
-        ..hand::HARDWARE
-    };
-    let controller = HandController::configure(&ctx.ipc, HandLawConfig::default())?;
+    let (hardware, law) = hand::loop_settings(&spec, hand::HARDWARE, HandLawConfig::default());
+    // A real hand's servos get the law's torque limits as their goal currents.
+    let backend = AnyHandBackend::open(&ctx.ipc, &spec, &law.gains.tau_max)?;
+    let controller = HandController::configure(&ctx.ipc, law)?;
     let mut hand = HandLoop::configure(&ctx.ipc, backend, controller, hardware)?;
-    // Activate (the first state), then the 1 kHz loop: paced by the hardware's states, no
+    // Activate (the first state), then the loop: paced by the hardware's states, no
     // allocation, no other wait.
     station_service::lifecycle::run(&mut ctx.health, &mut hand)?;
     Ok(())

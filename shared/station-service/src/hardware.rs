@@ -14,8 +14,8 @@ use crate::lifecycle::Lifecycle;
 use station_ipc::iceoryx2::prelude::ZeroCopySend;
 use station_ipc::{Ipc, IpcError, PublishError, Publisher, Subscriber};
 use station_msgs::{
-    ArmHardwareState, ArmTorqueCommand, ControlMode, HandActuatorCommand, HandHardwareState, Topic,
-    monotonic_ns,
+    ARM_JOINTS, ArmHardwareState, ArmTorqueCommand, ControlMode, HAND_ACTUATED,
+    HandActuatorCommand, HandHardwareState, Topic, monotonic_ns,
 };
 use std::time::Duration;
 
@@ -45,13 +45,40 @@ pub enum BackendError {
     Unavailable { name: String, reason: &'static str },
 }
 
+/// What a controller answers a state with; the loop sends it only if every value is finite.
+pub trait ControlCommand {
+    fn is_finite(&self) -> bool;
+}
+
+/// Joint torques.
+impl<const N: usize> ControlCommand for [f64; N] {
+    fn is_finite(&self) -> bool {
+        self.iter().all(|v| v.is_finite())
+    }
+}
+
+/// The hand controller's answer: the joint torques its PD computed, which a torque-driven hand
+/// (the sim's) applies, and the rate-limited, clamped setpoint they track, which a
+/// position-driven hand (the tendon servos in current-based position mode) takes as its goal.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct HandCommand {
+    pub tau_nm: [f64; HAND_ACTUATED],
+    pub setpoint_rad: [f64; HAND_ACTUATED],
+}
+
+impl ControlCommand for HandCommand {
+    fn is_finite(&self) -> bool {
+        self.tau_nm.is_finite() && self.setpoint_rad.is_finite()
+    }
+}
+
 /// One device, as the controller sees it: the hardware sends a state each period and expects an
 /// answer to it.
 pub trait Backend {
     /// One state of the hardware.
     type State;
-    /// What answers a state: joint torques, `[f64; N]`.
-    type Command: AsRef<[f64]>;
+    /// What answers a state: joint torques (`[f64; N]`), or a [`HandCommand`].
+    type Command: ControlCommand;
     fn name(&self) -> &'static str;
     /// Waits up to `timeout` for the next state (the newest one); `None` on timeout.
     fn next_state(&mut self, timeout: Duration) -> Result<Option<Self::State>, BackendError>;
@@ -63,7 +90,7 @@ pub trait Backend {
 /// says what to report. Nothing here waits; the loop publishes the report.
 pub trait Controller {
     type State;
-    type Command: AsRef<[f64]>;
+    type Command: ControlCommand;
     /// What the controller publishes after each answer (`arm/state`, `hand/state`).
     type Report: core::fmt::Debug + Copy + ZeroCopySend + 'static;
     /// Where the report goes.
@@ -249,7 +276,7 @@ where
             .controller
             .control(&state, health)
             .map_err(|source| HardwareError::Ipc { device, source })?;
-        if command.as_ref().iter().any(|v| !v.is_finite()) {
+        if !command.is_finite() {
             return Err(HardwareError::NonFinite {
                 device,
                 backend: self.backend.name(),
@@ -325,36 +352,33 @@ where
 /// A hardware state message of the sim and the torque command that answers it.
 pub trait SimCommand: core::fmt::Debug + Copy + ZeroCopySend + 'static {
     type State: core::fmt::Debug + Copy + ZeroCopySend + 'static;
-    type Torque: AsRef<[f64]>;
+    /// What the controller answers with (the sim applies its torques).
+    type Command: ControlCommand;
     /// The `seq`-th command, answering `state`.
-    fn answer(seq: u64, stamp_ns: u64, state: &Self::State, tau_nm: &Self::Torque) -> Self;
+    fn answer(seq: u64, stamp_ns: u64, state: &Self::State, command: &Self::Command) -> Self;
 }
 
 macro_rules! sim_command {
-    ($command:ty, $state:ty, $n:expr) => {
-        impl SimCommand for $command {
+    ($message:ty, $state:ty, $command:ty, |$c:ident| $tau_nm:expr) => {
+        impl SimCommand for $message {
             type State = $state;
-            type Torque = [f64; $n];
-            fn answer(seq: u64, stamp_ns: u64, state: &$state, tau_nm: &[f64; $n]) -> Self {
-                let state_seq = state.seq;
-                let tau_nm = *tau_nm;
+            type Command = $command;
+            fn answer(seq: u64, stamp_ns: u64, state: &$state, $c: &$command) -> Self {
                 Self {
                     seq,
                     stamp_ns,
-                    state_seq,
-                    tau_nm,
+                    state_seq: state.seq,
+                    tau_nm: $tau_nm,
                 }
             }
         }
     };
 }
 
-sim_command!(ArmTorqueCommand, ArmHardwareState, station_msgs::ARM_JOINTS);
-sim_command!(
-    HandActuatorCommand,
-    HandHardwareState,
-    station_msgs::HAND_ACTUATED
-);
+sim_command!(ArmTorqueCommand, ArmHardwareState, [f64; ARM_JOINTS], |c| *c);
+// The sim's hand is torque-driven: it applies the PD's torques, not the setpoint.
+sim_command!(HandActuatorCommand, HandHardwareState, HandCommand, |c| c
+    .tau_nm);
 
 /// A device of `services/sim` over its shared-memory hardware topics: a state topic it reads and
 /// a command topic it answers on.
@@ -414,7 +438,7 @@ impl<C: SimCommand> SimBackend<C> {
 
 impl<C: SimCommand> Backend for SimBackend<C> {
     type State = C::State;
-    type Command = C::Torque;
+    type Command = C::Command;
 
     fn name(&self) -> &'static str {
         "sim"
@@ -433,9 +457,9 @@ impl<C: SimCommand> Backend for SimBackend<C> {
         Ok(newest.map(|s| *s.payload()))
     }
 
-    fn send(&mut self, state: &C::State, tau_nm: &C::Torque) -> Result<(), BackendError> {
+    fn send(&mut self, state: &C::State, command: &C::Command) -> Result<(), BackendError> {
         self.command_seq += 1;
-        let command = C::answer(self.command_seq, monotonic_ns(), state, tau_nm);
+        let command = C::answer(self.command_seq, monotonic_ns(), state, command);
         self.command
             .send(&command)
             .map_err(|source| BackendError::Publish {

@@ -1,11 +1,18 @@
-//! The servo bus: Dynamixel Protocol 2.0 through the `dynamixel2` crate (packet framing, byte
-//! stuffing, CRC-16), with our own deadlines (the crate's default waits 34 ms per reply) and
-//! errors that say which servo failed and how. Sync reads call back per reply and sync writes
-//! take an iterator, so neither allocates.
+//! The servo bus: Dynamixel Protocol 2.0. The `dynamixel2` crate opens the port and writes the
+//! instructions (framing, byte stuffing, CRC-16); status packets are read here, on a clone of
+//! its port, with our own deadlines (the crate's default waits 34 ms per reply) and errors that
+//! say which servo failed and how. Sync reads call back per reply and sync writes take an
+//! iterator: neither allocates.
+//!
+//! Why not the crate's reader: dynamixel2 0.9.1 un-stuffs `FF FF FF FD FD` wrongly (its matcher
+//! restarts after a third `FF` without counting it as a first), so a servo reporting a velocity
+//! of -1 and a position whose low byte is `FD` arrives one byte long. Its CRC table is used.
 
 use crate::control_table::{HARDWARE_ERROR_STATUS, HardwareErrors, status_error_name};
+use dynamixel2::checksum::calculate_checksum;
 use dynamixel2::instructions::{SyncWriteData, instruction_id, packet_id};
-use dynamixel2::{Bus, InvalidMessage, ReadError, TransferError, WriteError};
+use dynamixel2::serial2::SerialPort;
+use dynamixel2::{Bus, WriteError};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -43,6 +50,7 @@ const STARTUP_REPLY: Duration = Duration::from_millis(100);
 
 pub struct ServoBus {
     bus: Bus<Vec<u8>, Vec<u8>>,
+    replies: StatusReader,
 }
 
 impl ServoBus {
@@ -50,8 +58,24 @@ impl ServoBus {
     pub fn open(port: &Path, baud_rate: u32, servos: usize) -> std::io::Result<Self> {
         // Header, address, length, then id + 4 bytes per servo; doubled for byte stuffing.
         let write_len = 2 * (14 + 5 * servos);
-        let bus = Bus::open_with_buffers(port, baud_rate, vec![0; 1024], vec![0; write_len])?;
-        Ok(Self { bus })
+        let bus = Bus::open_with_buffers(port, baud_rate, vec![0; 16], vec![0; write_len])?;
+        let replies = StatusReader::new(bus.serial_port().try_clone()?);
+        Ok(Self { bus, replies })
+    }
+
+    /// Sends an instruction; the replies to an earlier one are dropped (the crate discards the
+    /// port's input before it writes).
+    fn send(
+        &mut self,
+        id: u8,
+        instruction: u8,
+        params: usize,
+        encode: impl FnOnce(&mut [u8]),
+    ) -> Result<(), BusError> {
+        self.replies.clear();
+        self.bus
+            .write_instruction(id, instruction, params, encode)
+            .map_err(BusError::Write)
     }
 
     /// Sync read of `count` bytes at `address` from each of `ids`; `on_reply(k, bytes)` for
@@ -66,43 +90,41 @@ impl ServoBus {
         mut on_reply: impl FnMut(usize, &[u8]),
     ) -> Result<(), BusError> {
         let started = Instant::now();
-        self.bus
-            .write_instruction(
-                packet_id::BROADCAST,
-                instruction_id::SYNC_READ,
-                4 + ids.len(),
-                |params| {
-                    params[0..2].copy_from_slice(&address.to_le_bytes());
-                    params[2..4].copy_from_slice(&count.to_le_bytes());
-                    params[4..].copy_from_slice(ids);
-                },
-            )
-            .map_err(BusError::Write)?;
+        self.send(
+            packet_id::BROADCAST,
+            instruction_id::SYNC_READ,
+            4 + ids.len(),
+            |params| {
+                params[0..2].copy_from_slice(&address.to_le_bytes());
+                params[2..4].copy_from_slice(&count.to_le_bytes());
+                params[4..].copy_from_slice(ids);
+            },
+        )?;
         let mut alert = None;
         for (k, &id) in ids.iter().enumerate() {
-            let fault = match self.bus.read_status_response_deadline(deadline) {
-                Ok(reply) if reply.packet_id() != id => {
-                    let actual = reply.packet_id();
-                    Some(if ids[k + 1..].contains(&actual) {
-                        ServoFault::Skipped { next: actual }
-                    } else {
-                        ServoFault::WrongId { actual }
-                    })
+            let fault = match self.replies.next(deadline, started) {
+                Ok(reply) if reply.id != id => Some(if ids[k + 1..].contains(&reply.id) {
+                    ServoFault::Skipped { next: reply.id }
+                } else {
+                    ServoFault::WrongId { actual: reply.id }
+                }),
+                Ok(reply) if reply.error & 0x7F != 0 => {
+                    Some(ServoFault::Refused { raw: reply.error })
                 }
-                Ok(reply) if reply.parameters().len() != usize::from(count) => {
+                Ok(reply) if reply.params.len() != usize::from(count) => {
                     Some(ServoFault::Malformed(format!(
                         "{} data bytes, {count} asked for",
-                        reply.parameters().len()
+                        reply.params.len()
                     )))
                 }
                 Ok(reply) => {
-                    if reply.alert() && alert.is_none() {
+                    if reply.error & ALERT != 0 && alert.is_none() {
                         alert = Some(id);
                     }
-                    on_reply(k, reply.parameters());
+                    on_reply(k, reply.params);
                     None
                 }
-                Err(e) => Some(fault_of(e, started)),
+                Err(fault) => Some(fault),
             };
             if let Some(fault) = fault {
                 return Err(BusError::Servo { id, fault });
@@ -138,48 +160,152 @@ impl ServoBus {
 
     /// One byte to one servo, which answers.
     pub fn write_u8(&mut self, id: u8, address: u16, value: u8) -> Result<(), BusError> {
-        let started = Instant::now();
-        self.bus
-            .write_instruction(id, instruction_id::WRITE, 3, |params| {
-                params[0..2].copy_from_slice(&address.to_le_bytes());
-                params[2] = value;
-            })
-            .map_err(BusError::Write)?;
-        self.bus
-            .read_status_response_deadline(started + STARTUP_REPLY)
+        self.single(id, instruction_id::WRITE, &[address.to_le_bytes()[0], address.to_le_bytes()[1], value], 0)
             .map(drop)
-            .map_err(|e| BusError::Servo {
-                id,
-                fault: fault_of(e, started),
-            })
     }
 
     /// One byte from one servo.
     pub fn read_u8(&mut self, id: u8, address: u16) -> Result<u8, BusError> {
+        let a = address.to_le_bytes();
+        self.single(id, instruction_id::READ, &[a[0], a[1], 1, 0], 1)
+    }
+
+    /// An instruction to one servo and its reply (`want` data bytes; the first returned).
+    fn single(&mut self, id: u8, instruction: u8, params: &[u8], want: usize) -> Result<u8, BusError> {
         let started = Instant::now();
+        self.send(id, instruction, params.len(), |p| p.copy_from_slice(params))?;
         let servo = |fault| BusError::Servo { id, fault };
-        let reply = self.bus.read_u8(id, address).map_err(|e| match e {
-            TransferError::WriteError(e) => BusError::Write(e),
-            TransferError::ReadError(e) => servo(fault_of(e, started)),
-        })?;
-        Ok(reply.data)
+        let reply = self
+            .replies
+            .next(started + STARTUP_REPLY, started)
+            .map_err(servo)?;
+        if reply.id != id {
+            return Err(servo(ServoFault::WrongId { actual: reply.id }));
+        }
+        if reply.error & 0x7F != 0 {
+            return Err(servo(ServoFault::Refused { raw: reply.error }));
+        }
+        if reply.params.len() != want {
+            let got = reply.params.len();
+            return Err(servo(ServoFault::Malformed(format!(
+                "{got} data bytes, {want} asked for"
+            ))));
+        }
+        Ok(reply.params.first().copied().unwrap_or(0))
     }
 }
 
-fn fault_of(e: ReadError, started: Instant) -> ServoFault {
-    match e {
-        ReadError::Io(e) if e.kind() == std::io::ErrorKind::TimedOut => ServoFault::Silent {
-            waited_us: started.elapsed().as_micros() as u64,
-        },
-        ReadError::Io(e) => ServoFault::Io(e),
-        ReadError::InvalidMessage(InvalidMessage::InvalidChecksum(c)) => ServoFault::BadCrc {
-            sent: c.message,
-            computed: c.computed,
-        },
-        ReadError::InvalidMessage(InvalidMessage::InvalidPacketId(p)) => {
-            ServoFault::WrongId { actual: p.actual }
+/// The alert bit of a status packet's error byte: see Hardware Error Status.
+const ALERT: u8 = 0x80;
+const HEADER: [u8; 4] = [0xFF, 0xFF, 0xFD, 0x00];
+const STATUS: u8 = 0x55;
+
+/// One status packet, its parameters un-stuffed.
+struct Reply<'a> {
+    id: u8,
+    error: u8,
+    params: &'a [u8],
+}
+
+/// Reads status packets from the bus into fixed buffers.
+struct StatusReader {
+    port: SerialPort,
+    buf: Vec<u8>,
+    len: usize,
+    params: Vec<u8>,
+}
+
+impl StatusReader {
+    fn new(port: SerialPort) -> Self {
+        Self {
+            port,
+            buf: vec![0; 2048],
+            len: 0,
+            params: vec![0; 1024],
         }
-        ReadError::MotorError(e) => ServoFault::Refused { raw: e.raw },
-        other => ServoFault::Malformed(other.to_string()),
+    }
+
+    fn clear(&mut self) {
+        self.len = 0;
+    }
+
+    fn consume(&mut self, n: usize) {
+        self.buf.copy_within(n..self.len, 0);
+        self.len -= n;
+    }
+
+    /// The next status packet, by `deadline` (`started` dates a timeout's wait).
+    fn next(&mut self, deadline: Instant, started: Instant) -> Result<Reply<'_>, ServoFault> {
+        loop {
+            // Drop bytes before a header (or the start of one at the end).
+            let start = (0..self.len)
+                .find(|&i| {
+                    let n = HEADER.len().min(self.len - i);
+                    self.buf[i..i + n] == HEADER[..n]
+                })
+                .unwrap_or(self.len);
+            self.consume(start);
+            if self.len >= 9 {
+                let total = 7 + usize::from(u16::from_le_bytes([self.buf[5], self.buf[6]]));
+                if total < 11 || total > self.buf.len() {
+                    // Not a packet a servo sends: skip this header.
+                    self.consume(1);
+                    continue;
+                }
+                if self.len >= total {
+                    return self.take(total);
+                }
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                return Err(ServoFault::Silent {
+                    waited_us: (now - started).as_micros() as u64,
+                });
+            }
+            self.port
+                .set_read_timeout(deadline - now)
+                .map_err(ServoFault::Io)?;
+            match self.port.read(&mut self.buf[self.len..]) {
+                Ok(n) => self.len += n,
+                Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
+                Err(e) => return Err(ServoFault::Io(e)),
+            }
+        }
+    }
+
+    /// The whole packet of `total` bytes at the front: CRC, then un-stuffing.
+    fn take(&mut self, total: usize) -> Result<Reply<'_>, ServoFault> {
+        let sent = u16::from_le_bytes([self.buf[total - 2], self.buf[total - 1]]);
+        let computed = calculate_checksum(0, &self.buf[..total - 2]);
+        let (id, instruction, error) = (self.buf[4], self.buf[7], self.buf[8]);
+        // Un-stuff: drop the FD the sender put after each FF FF FD it sent (matched on the
+        // output, so a run of FFs of any length is handled, and a data FD after a dropped one is
+        // kept).
+        let mut n = 0;
+        let mut after_pattern = false;
+        for i in 9..total - 2 {
+            let b = self.buf[i];
+            if after_pattern && b == 0xFD {
+                after_pattern = false;
+                continue;
+            }
+            self.params[n] = b;
+            n += 1;
+            after_pattern = b == 0xFD && n >= 3 && self.params[n - 3..n - 1] == [0xFF, 0xFF];
+        }
+        self.consume(total);
+        if sent != computed {
+            return Err(ServoFault::BadCrc { sent, computed });
+        }
+        if instruction != STATUS {
+            return Err(ServoFault::Malformed(format!(
+                "instruction {instruction:#04x} where a status packet was due"
+            )));
+        }
+        Ok(Reply {
+            id,
+            error,
+            params: &self.params[..n],
+        })
     }
 }

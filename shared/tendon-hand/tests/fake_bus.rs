@@ -140,6 +140,29 @@ fn a_joint_target_moves_the_servos_and_reads_back() {
 }
 
 #[test]
+fn a_status_packet_that_needs_byte_stuffing_reads_right() {
+    let model = model();
+    let bus = FakeServoBus::start(FakeBusConfig::at_zero(&model)).unwrap();
+    // Position 2045 (FD 07 00 00) after a velocity of -1 (FF FF FF FF): the reply carries
+    // FF FF FF FD, which the servo stuffs to FF FF FF FD FD.
+    bus.with_servo(5, |s| {
+        s.set_position(2045);
+        s.reported_velocity = Some(-1);
+    });
+    let config = BusConfig {
+        port: bus.port_path().to_path_buf(),
+        baud_rate: 4_000_000,
+        rate_hz: 200.0,
+    };
+    let mut hand = TendonHand::open(model, &config, &TORQUE_LIMIT_NM).unwrap();
+    let feedback = hand.read(READ_TIMEOUT).unwrap();
+    assert_eq!(hand.goal_counts()[0], 2045, "servo 5's position read whole");
+    // Servo 5 alone 3 counts off zero: the index abduction and MCP split it.
+    assert!(feedback.q_rad[4].abs() > 1e-3 && feedback.q_rad[5].abs() > 1e-3);
+    assert!(feedback.dq_rad_s[5] != 0.0, "its velocity of -1 unit came through");
+}
+
+#[test]
 fn a_goal_beyond_a_servos_limits_is_clamped_and_counted() {
     let text = std::fs::read_to_string(HAND_FILE)
         .unwrap()

@@ -31,6 +31,8 @@ pub struct FakeServo {
     pub corrupt_replies: u32,
     /// An error number put in every status packet's error byte while set (0: none).
     pub error_number: u8,
+    /// Present Velocity as reported while set, whatever the motor does (an encoder's jitter).
+    pub reported_velocity: Option<i32>,
 }
 
 impl FakeServo {
@@ -43,6 +45,7 @@ impl FakeServo {
             silent: false,
             corrupt_replies: 0,
             error_number: 0,
+            reported_velocity: None,
         };
         servo.put(MODEL_NUMBER, &MODEL_XM430_W350.to_le_bytes());
         servo.put(7, &[id]);
@@ -137,7 +140,9 @@ impl FakeServo {
 
     fn sync_present(&mut self, counts_s: f64, current: f64) {
         // 4096 counts a turn; velocity in 0.229 rpm.
-        let velocity = (counts_s * 60.0 / 4096.0 / 0.229).round() as i32;
+        let velocity = self
+            .reported_velocity
+            .unwrap_or((counts_s * 60.0 / 4096.0 / 0.229).round() as i32);
         self.put(PRESENT_CURRENT, &(current.round() as i16).to_le_bytes());
         self.put(PRESENT_VELOCITY, &velocity.to_le_bytes());
         self.put(PRESENT_POSITION, &(self.position.round() as i32).to_le_bytes());
