@@ -72,7 +72,10 @@ pub struct TendonHandBackend {
 impl TendonHandBackend {
     /// Loads the hand file of `bus`, opens the bus and takes the hand over where it stands,
     /// with each servo's goal current from `tau_max_nm`, the law's joint torque limits.
-    pub fn open(bus: &TendonBusSpec, tau_max_nm: &[f64; HAND_ACTUATED]) -> Result<Self, BackendError> {
+    pub fn open(
+        bus: &TendonBusSpec,
+        tau_max_nm: &[f64; HAND_ACTUATED],
+    ) -> Result<Self, BackendError> {
         let model = HandModel::load(&bus.hand_file).map_err(|e| device_error(e.into()))?;
         let config = BusConfig {
             port: bus.port.clone(),
@@ -122,7 +125,11 @@ impl Backend for TendonHandBackend {
     }
 
     /// Sends the law's setpoint as goal positions (the torques are the sim's).
-    fn send(&mut self, _state: &HandHardwareState, command: &HandCommand) -> Result<(), BackendError> {
+    fn send(
+        &mut self,
+        _state: &HandHardwareState,
+        command: &HandCommand,
+    ) -> Result<(), BackendError> {
         self.hand
             .command(&command.setpoint_rad)
             .map_err(device_error)
@@ -174,7 +181,11 @@ impl Backend for AnyHandBackend {
         }
     }
 
-    fn send(&mut self, state: &HandHardwareState, command: &HandCommand) -> Result<(), BackendError> {
+    fn send(
+        &mut self,
+        state: &HandHardwareState,
+        command: &HandCommand,
+    ) -> Result<(), BackendError> {
         match self {
             Self::Sim(b) => b.send(state, command),
             Self::Tendon(b) => b.send(state, command),

@@ -167,12 +167,7 @@ impl Controller for HandController {
         })
     }
 
-    fn report(
-        &mut self,
-        seq: u64,
-        state: &HandHardwareState,
-        _command: &HandCommand,
-    ) -> HandState {
+    fn report(&mut self, seq: u64, state: &HandHardwareState, _command: &HandCommand) -> HandState {
         HandState {
             seq,
             stamp_ns: state.stamp_ns,

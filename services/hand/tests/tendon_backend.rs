@@ -3,6 +3,9 @@
 //! that stops answering stops the loop with that servo named in the heartbeat, the way any
 //! backend error is reported, and the hand's torque goes off.
 
+// Joint arrays run in parallel (target, state, names): index loops read best.
+#![allow(clippy::needless_range_loop)]
+
 use hand::{HandController, HandLawConfig, HandLoop, TendonHandBackend, loop_settings};
 use station_config::{HandBackendKind, HandSpec, TendonBusSpec};
 use station_msgs::{HAND_ACTUATED, HandTarget, ServiceState, monotonic_ns};
@@ -41,13 +44,11 @@ fn spec(bus: &FakeServoBus) -> HandSpec {
     }
 }
 
-fn open_loop(
-    station: &ScratchService,
-    bus: &FakeServoBus,
-) -> HandLoop<TendonHandBackend> {
+fn open_loop(station: &ScratchService, bus: &FakeServoBus) -> HandLoop<TendonHandBackend> {
     let spec = spec(bus);
     let (hardware, law) = loop_settings(&spec, hand::HARDWARE, HandLawConfig::default());
-    let backend = TendonHandBackend::open(spec.tendon.as_ref().unwrap(), &law.gains.tau_max).unwrap();
+    let backend =
+        TendonHandBackend::open(spec.tendon.as_ref().unwrap(), &law.gains.tau_max).unwrap();
     let controller = HandController::configure(&station.ipc, law).unwrap();
     HandLoop::configure(&station.ipc, backend, controller, hardware)
         .and_then(|hand| hand.activated())
@@ -89,13 +90,25 @@ fn a_target_reaches_the_servos_and_the_state_reads_it_back() {
             TARGET[j]
         );
     }
-    assert_eq!(state.joints_rad[7], state.joints_rad[6], "the index DIP reads its PIP");
+    assert_eq!(
+        state.joints_rad[7], state.joints_rad[6],
+        "the index DIP reads its PIP"
+    );
     // The goals on the bus are the driver's; the servos sit on them.
     let driver = hand.backend().driver();
     for (k, s) in driver.model().servos.iter().enumerate() {
         let fake = bus.servo(s.id);
-        assert_eq!(fake.goal_position(), driver.goal_counts()[k], "servo {}", s.id);
-        assert!((fake.present_position() - fake.goal_position()).abs() <= 1, "servo {}", s.id);
+        assert_eq!(
+            fake.goal_position(),
+            driver.goal_counts()[k],
+            "servo {}",
+            s.id
+        );
+        assert!(
+            (fake.present_position() - fake.goal_position()).abs() <= 1,
+            "servo {}",
+            s.id
+        );
     }
     assert_eq!(driver.total_position_clamps(), 0);
 }
@@ -118,16 +131,27 @@ fn a_servo_that_stops_answering_stops_the_loop_named_in_the_heartbeat() {
         station_service::lifecycle::run(&mut station.health, &mut hand)
     });
     let e = result.unwrap_err().to_string();
-    assert!(e.starts_with("hand: tendon backend: servo 9: no status packet"), "{e}");
-    assert!(e.contains("muscle group middle: joints middle_abd, middle_mcp"), "{e}");
+    assert!(
+        e.starts_with("hand: tendon backend: servo 9: no status packet"),
+        "{e}"
+    );
+    assert!(
+        e.contains("muscle group middle: joints middle_abd, middle_mcp"),
+        "{e}"
+    );
     let mut last = None;
     while let Some(b) = beats.receive().unwrap() {
         last = Some(*b.payload());
     }
     let beat = last.expect("a heartbeat");
-    assert_eq!(ServiceState::from_code(beat.state), Some(ServiceState::Degraded));
+    assert_eq!(
+        ServiceState::from_code(beat.state),
+        Some(ServiceState::Degraded)
+    );
     assert!(
-        beat.last_error.as_str().starts_with("hand: tendon backend: servo 9: no status packet"),
+        beat.last_error
+            .as_str()
+            .starts_with("hand: tendon backend: servo 9: no status packet"),
         "{}",
         beat.last_error
     );

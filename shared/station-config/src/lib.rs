@@ -1018,7 +1018,12 @@ impl Cx<'_> {
                 return Err(self.err(p.span(), f("port"), "must not be empty"));
             }
             Some(p) => PathBuf::from(p.get_ref()),
-            None => return Err(needs("port", "\"/dev/ttyUSB0\" (the servo bus's serial device)")),
+            None => {
+                return Err(needs(
+                    "port",
+                    "\"/dev/ttyUSB0\" (the servo bus's serial device)",
+                ));
+            }
         };
         let hand_file = match &r.hand_file {
             Some(p) if p.get_ref().is_empty() => {
@@ -1030,7 +1035,10 @@ impl Cx<'_> {
         let baud_rate = match &r.baud_rate {
             Some(v) => {
                 let b = *v.get_ref();
-                match TendonBusSpec::BAUD_RATES.iter().find(|&&rate| i64::from(rate) == b) {
+                match TendonBusSpec::BAUD_RATES
+                    .iter()
+                    .find(|&&rate| i64::from(rate) == b)
+                {
                     Some(&rate) => rate,
                     None => {
                         return Err(self.err(

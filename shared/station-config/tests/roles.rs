@@ -118,7 +118,11 @@ fn a_franka_arm_needs_its_address_and_a_sim_arm_has_none() {
 #[test]
 fn a_tendon_hand_needs_its_bus_and_a_sim_hand_has_none() {
     let f = Fixture::new();
-    let tendon = |fields: &str| f.load(&format!("{ROBOT}[service.hand]\nbackend = \"tendon\"\n{fields}"));
+    let tendon = |fields: &str| {
+        f.load(&format!(
+            "{ROBOT}[service.hand]\nbackend = \"tendon\"\n{fields}"
+        ))
+    };
     let e = tendon("hand_file = \"hand.toml\"\n").unwrap_err();
     assert_eq!(e.field, "service[2].hand.port", "{e}");
     assert!(e.message.contains("needs `port = \"/dev/ttyUSB0\""), "{e}");
@@ -127,17 +131,30 @@ fn a_tendon_hand_needs_its_bus_and_a_sim_hand_has_none() {
     let e = tendon("port = \"/dev/ttyUSB0\"\nhand_file = \"h.toml\"\nbaud_rate = 115201\n")
         .unwrap_err();
     assert_eq!(e.field, "service[2].hand.baud_rate", "{e}");
-    assert!(e.message.contains("115201 is not a rate the servos take"), "{e}");
-    let e = tendon("port = \"/dev/ttyUSB0\"\nhand_file = \"h.toml\"\nrate_hz = 2000\n")
-        .unwrap_err();
+    assert!(
+        e.message.contains("115201 is not a rate the servos take"),
+        "{e}"
+    );
+    let e =
+        tendon("port = \"/dev/ttyUSB0\"\nhand_file = \"h.toml\"\nrate_hz = 2000\n").unwrap_err();
     assert_eq!(e.field, "service[2].hand.rate_hz", "{e}");
     let st = tendon("port = \"/dev/ttyUSB0\"\nhand_file = \"hands/h.toml\"\nbaud_rate = 3000000\n")
         .unwrap();
-    let bus = st.services[2].hand.as_ref().unwrap().tendon.clone().unwrap();
+    let bus = st.services[2]
+        .hand
+        .as_ref()
+        .unwrap()
+        .tendon
+        .clone()
+        .unwrap();
     assert_eq!(bus.port, PathBuf::from("/dev/ttyUSB0"));
     assert_eq!(bus.baud_rate, 3_000_000);
     assert_eq!(bus.rate_hz, 200, "the default");
-    assert_eq!(bus.hand_file, f.0.join("hands/h.toml"), "relative to the station file");
+    assert_eq!(
+        bus.hand_file,
+        f.0.join("hands/h.toml"),
+        "relative to the station file"
+    );
     let e = f
         .load(&format!("{ROBOT}[service.hand]\nport = \"/dev/ttyUSB0\"\n"))
         .unwrap_err();

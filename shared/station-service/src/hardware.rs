@@ -375,7 +375,9 @@ macro_rules! sim_command {
     };
 }
 
-sim_command!(ArmTorqueCommand, ArmHardwareState, [f64; ARM_JOINTS], |c| *c);
+sim_command!(ArmTorqueCommand, ArmHardwareState, [f64; ARM_JOINTS], |c| {
+    *c
+});
 // The sim's hand is torque-driven: it applies the PD's torques, not the setpoint.
 sim_command!(HandActuatorCommand, HandHardwareState, HandCommand, |c| c
     .tau_nm);

@@ -160,8 +160,13 @@ impl ServoBus {
 
     /// One byte to one servo, which answers.
     pub fn write_u8(&mut self, id: u8, address: u16, value: u8) -> Result<(), BusError> {
-        self.single(id, instruction_id::WRITE, &[address.to_le_bytes()[0], address.to_le_bytes()[1], value], 0)
-            .map(drop)
+        self.single(
+            id,
+            instruction_id::WRITE,
+            &[address.to_le_bytes()[0], address.to_le_bytes()[1], value],
+            0,
+        )
+        .map(drop)
     }
 
     /// One byte from one servo.
@@ -171,7 +176,13 @@ impl ServoBus {
     }
 
     /// An instruction to one servo and its reply (`want` data bytes; the first returned).
-    fn single(&mut self, id: u8, instruction: u8, params: &[u8], want: usize) -> Result<u8, BusError> {
+    fn single(
+        &mut self,
+        id: u8,
+        instruction: u8,
+        params: &[u8],
+        want: usize,
+    ) -> Result<u8, BusError> {
         let started = Instant::now();
         self.send(id, instruction, params.len(), |p| p.copy_from_slice(params))?;
         let servo = |fault| BusError::Servo { id, fault };

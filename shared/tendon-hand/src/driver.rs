@@ -176,11 +176,17 @@ impl TendonHand {
         // Torque enable (64) .. hardware error status (70): a servo in error needs a reboot.
         let mut in_error = None;
         self.bus
-            .sync_read(&ids, TORQUE_ENABLE, 7, Instant::now() + STARTUP_READ, |k, b| {
-                if b[6] != 0 && in_error.is_none() {
-                    in_error = Some((k, b[6]));
-                }
-            })
+            .sync_read(
+                &ids,
+                TORQUE_ENABLE,
+                7,
+                Instant::now() + STARTUP_READ,
+                |k, b| {
+                    if b[6] != 0 && in_error.is_none() {
+                        in_error = Some((k, b[6]));
+                    }
+                },
+            )
             .map_err(|e| self.error(e))?;
         if let Some((k, status)) = in_error {
             return Err(self.servo_error(k, ServoFault::Hardware(HardwareErrors(status))));
@@ -226,11 +232,17 @@ impl TendonHand {
         self.torque_on = true;
         let mut off = None;
         self.bus
-            .sync_read(&ids, TORQUE_ENABLE, 1, Instant::now() + STARTUP_READ, |k, b| {
-                if b[0] != 1 && off.is_none() {
-                    off = Some(k);
-                }
-            })
+            .sync_read(
+                &ids,
+                TORQUE_ENABLE,
+                1,
+                Instant::now() + STARTUP_READ,
+                |k, b| {
+                    if b[0] != 1 && off.is_none() {
+                        off = Some(k);
+                    }
+                },
+            )
             .map_err(|e| self.error(e))?;
         if let Some(k) = off {
             return Err(DriverError::TorqueNotEnabled {
@@ -243,7 +255,11 @@ impl TendonHand {
 
     /// One cycle's bytes: the sync read and its replies, the sync write, each servo's return
     /// delay; 10 bits a byte.
-    fn check_cycle_fits(&self, config: &BusConfig, return_delay_us: u64) -> Result<(), DriverError> {
+    fn check_cycle_fits(
+        &self,
+        config: &BusConfig,
+        return_delay_us: u64,
+    ) -> Result<(), DriverError> {
         let n = self.ids.len() as u64;
         let bytes = (14 + n) + n * (11 + u64::from(FEEDBACK_LEN)) + (14 + 5 * n);
         let cycle_us = bytes * 10 * 1_000_000 / u64::from(config.baud_rate) + return_delay_us;
@@ -264,7 +280,9 @@ impl TendonHand {
     /// servo's own current limit (clamped and remembered).
     fn set_goal_currents(&mut self, joint_torque_limit_nm: &[f64; HAND_ACTUATED]) {
         let units = &self.model.units;
-        let torque = self.kinematics.servo_torque_limits_nm(joint_torque_limit_nm);
+        let torque = self
+            .kinematics
+            .servo_torque_limits_nm(joint_torque_limit_nm);
         for (k, s) in self.model.servos.iter().enumerate() {
             let wanted_ma = torque[k] / units.torque_constant_nm_per_a * 1000.0;
             self.current_clamped[k] = wanted_ma > s.current_limit_ma;
@@ -320,7 +338,8 @@ impl TendonHand {
         if !self.torque_on {
             return Err(DriverError::TorqueOff);
         }
-        self.kinematics.joints_to_tendons(q_rad, &mut self.tendon_mm);
+        self.kinematics
+            .joints_to_tendons(q_rad, &mut self.tendon_mm);
         self.kinematics
             .tendons_to_servos(&self.tendon_mm, &mut self.servo_rad);
         let rad_per_count = self.model.units.rad_per_count();
@@ -433,7 +452,8 @@ impl TendonHand {
                 DriverError::Servo {
                     id,
                     fault,
-                    role: k.map_or_else(|| "not in the hand file".into(), |k| self.roles[k].clone()),
+                    role: k
+                        .map_or_else(|| "not in the hand file".into(), |k| self.roles[k].clone()),
                 }
             }
             source => DriverError::Bus {

@@ -157,7 +157,11 @@ impl HandModel {
         let joints: Vec<&str> = s
             .joints
             .iter()
-            .filter(|&&j| s.tendons.iter().any(|&t| self.tendons[t].moment_arms_mm[j] != 0.0))
+            .filter(|&&j| {
+                s.tendons
+                    .iter()
+                    .any(|&t| self.tendons[t].moment_arms_mm[j] != 0.0)
+            })
             .map(|&j| HAND_ACTUATED_NAMES[j])
             .collect();
         let tendons: Vec<String> = s
@@ -251,7 +255,12 @@ impl Checker<'_> {
                 "motor_ids",
                 n_m,
             )?;
-            same_len("current_limit_ma", g.current_limit_ma.len(), "motor_ids", n_m)?;
+            same_len(
+                "current_limit_ma",
+                g.current_limit_ma.len(),
+                "motor_ids",
+                n_m,
+            )?;
 
             let first_servo = servos.len();
             for (k, &id) in g.motor_ids.iter().enumerate() {
@@ -282,7 +291,8 @@ impl Checker<'_> {
                         format!("[{lo}, {hi}] must hold the zero: [negative, positive] around zero_count"),
                     ));
                 }
-                if (zero + lo).abs() > POSITION_RANGE_COUNT || (zero + hi).abs() > POSITION_RANGE_COUNT
+                if (zero + lo).abs() > POSITION_RANGE_COUNT
+                    || (zero + hi).abs() > POSITION_RANGE_COUNT
                 {
                     return Err(self.err(
                         at("position_limits_count"),
@@ -293,7 +303,10 @@ impl Checker<'_> {
                 }
                 let current = g.current_limit_ma[k];
                 if !(current.is_finite() && current > 0.0) {
-                    return Err(self.err(at("current_limit_ma"), format!("must be > 0, got {current}")));
+                    return Err(self.err(
+                        at("current_limit_ma"),
+                        format!("must be > 0, got {current}"),
+                    ));
                 }
                 servos.push(ServoSpec {
                     id: id as u8,
@@ -322,25 +335,26 @@ impl Checker<'_> {
                 let Some(m) = g.motor_ids.iter().position(|&id| id == motor) else {
                     return Err(self.err(
                         at("motor_map"),
-                        format!("servo {motor} is not in this group's motor_ids {:?}", g.motor_ids),
+                        format!(
+                            "servo {motor} is not in this group's motor_ids {:?}",
+                            g.motor_ids
+                        ),
                     ));
                 };
                 let spool = g.spool_rad_mm[k];
                 if !(spool.is_finite() && spool != 0.0) {
                     return Err(self.err(
                         at("spool_rad_mm"),
-                        format!("must be finite and not 0 (its sign is the wind direction), got {spool}"),
+                        format!(
+                            "must be finite and not 0 (its sign is the wind direction), got {spool}"
+                        ),
                     ));
                 }
                 let row = &g.moment_arms_mm[k];
                 if row.len() != joints.len() {
                     return Err(self.err(
                         at("moment_arms_mm"),
-                        format!(
-                            "has {} entries, joint_ids has {}",
-                            row.len(),
-                            joints.len()
-                        ),
+                        format!("has {} entries, joint_ids has {}", row.len(), joints.len()),
                     ));
                 }
                 let mut moment_arms_mm = [0.0; HAND_ACTUATED];
@@ -367,7 +381,10 @@ impl Checker<'_> {
                 if s.tendons.is_empty() {
                     return Err(self.err(
                         format!("{}[{k}]", f("motor_ids")),
-                        format!("servo {} winds no tendon (it is in no motor_map entry)", s.id),
+                        format!(
+                            "servo {} winds no tendon (it is in no motor_map entry)",
+                            s.id
+                        ),
                     ));
                 }
             }
@@ -375,7 +392,10 @@ impl Checker<'_> {
         if let Some(j) = joint_group.iter().position(Option::is_none) {
             return Err(self.err(
                 "muscle_groups",
-                format!("joint {j} ({}) is in no muscle group", HAND_ACTUATED_NAMES[j]),
+                format!(
+                    "joint {j} ({}) is in no muscle group",
+                    HAND_ACTUATED_NAMES[j]
+                ),
             ));
         }
         Ok(HandModel {

@@ -157,7 +157,9 @@ fn invalid(model: &HandModel, field: &str, message: String) -> HandFileError {
 fn rank(m: &DMatrix<f64>) -> usize {
     let sv = m.clone().svd(false, false).singular_values;
     let max = sv.iter().cloned().fold(0.0, f64::max);
-    sv.iter().filter(|&&v| v > max * RANK_TOLERANCE && v > 0.0).count()
+    sv.iter()
+        .filter(|&&v| v > max * RANK_TOLERANCE && v > 0.0)
+        .count()
 }
 
 /// Per muscle group: its tendons must determine its joints (`R_g` of full column rank) and its

@@ -91,28 +91,41 @@ fn start_up_reads_the_positions_sets_them_as_goals_then_turns_the_torque_on() {
     let hand = TendonHand::open(model, &config, &TORQUE_LIMIT_NM).unwrap();
     assert!(hand.torque_on());
     let events = bus.events();
-    let position = |e: &BusEvent| {
-        matches!(e, BusEvent::SyncRead { address, .. } if *address <= PRESENT_POSITION && *address + 10 > PRESENT_POSITION)
-    };
+    let position = |e: &BusEvent| matches!(e, BusEvent::SyncRead { address, .. } if *address <= PRESENT_POSITION && *address + 10 > PRESENT_POSITION);
     let goal = |e: &BusEvent| matches!(e, BusEvent::SyncWrite { address, .. } if *address == GOAL_POSITION);
-    let torque_on = |e: &BusEvent| {
-        matches!(e, BusEvent::SyncWrite { address, writes } if *address == TORQUE_ENABLE && writes.iter().all(|(_, d)| d == &[1]))
-    };
+    let torque_on = |e: &BusEvent| matches!(e, BusEvent::SyncWrite { address, writes } if *address == TORQUE_ENABLE && writes.iter().all(|(_, d)| d == &[1]));
     let at = |f: &dyn Fn(&BusEvent) -> bool| events.iter().position(f).unwrap();
     assert!(at(&position) < at(&goal), "{events:#?}");
     assert!(at(&goal) < at(&torque_on), "{events:#?}");
     for s in bus.servos() {
         assert!(s.torque_on(), "servo {}", s.id);
-        assert_eq!(s.operating_mode(), 5, "servo {}: current-based position", s.id);
-        assert_eq!(s.goal_position(), s.present_position(), "servo {} jumped", s.id);
+        assert_eq!(
+            s.operating_mode(),
+            5,
+            "servo {}: current-based position",
+            s.id
+        );
+        assert_eq!(
+            s.goal_position(),
+            s.present_position(),
+            "servo {} jumped",
+            s.id
+        );
         assert!(s.goal_current() > 0, "servo {}", s.id);
     }
     assert_eq!(bus.servo(7).goal_position(), 2048 - 900);
     // The goal currents went out in one sync write, below each servo's limit.
-    assert!(events.iter().any(|e| matches!(e, BusEvent::SyncWrite { address, .. } if *address == GOAL_CURRENT)));
+    assert!(
+        events
+            .iter()
+            .any(|e| matches!(e, BusEvent::SyncWrite { address, .. } if *address == GOAL_CURRENT))
+    );
     for k in 0..16 {
         let (units, clamped) = hand.goal_current(k);
-        assert!(!clamped && f64::from(units) * 2.69 < 1500.0, "servo {k}: {units}");
+        assert!(
+            !clamped && f64::from(units) * 2.69 < 1500.0,
+            "servo {k}: {units}"
+        );
     }
 }
 
@@ -135,7 +148,10 @@ fn a_joint_target_moves_the_servos_and_reads_back() {
     let take_up = 0.2 / 8.0 / rad_per_count;
     let want = 2048.0 + kinematic - take_up;
     let got = f64::from(bus.servo(7).present_position());
-    assert!((got - want).abs() <= 1.0, "servo 7 at {got}, want {want:.1}");
+    assert!(
+        (got - want).abs() <= 1.0,
+        "servo 7 at {got}, want {want:.1}"
+    );
     assert_eq!(hand.total_position_clamps(), 0);
 }
 
@@ -159,7 +175,10 @@ fn a_status_packet_that_needs_byte_stuffing_reads_right() {
     assert_eq!(hand.goal_counts()[0], 2045, "servo 5's position read whole");
     // Servo 5 alone 3 counts off zero: the index abduction and MCP split it.
     assert!(feedback.q_rad[4].abs() > 1e-3 && feedback.q_rad[5].abs() > 1e-3);
-    assert!(feedback.dq_rad_s[5] != 0.0, "its velocity of -1 unit came through");
+    assert!(
+        feedback.dq_rad_s[5] != 0.0,
+        "its velocity of -1 unit came through"
+    );
 }
 
 #[test]
@@ -196,11 +215,24 @@ fn a_bad_crc_names_the_servo_and_turns_the_torque_off() {
     let e = hand.read(READ_TIMEOUT).unwrap_err();
     let text = e.to_string();
     assert!(
-        matches!(e, DriverError::Servo { id: 9, fault: ServoFault::BadCrc { .. }, .. }),
+        matches!(
+            e,
+            DriverError::Servo {
+                id: 9,
+                fault: ServoFault::BadCrc { .. },
+                ..
+            }
+        ),
         "{text}"
     );
-    assert!(text.starts_with("servo 9: status packet with a bad CRC"), "{text}");
-    assert!(text.contains("muscle group middle: joints middle_abd, middle_mcp; tendons 16, 17"), "{text}");
+    assert!(
+        text.starts_with("servo 9: status packet with a bad CRC"),
+        "{text}"
+    );
+    assert!(
+        text.contains("muscle group middle: joints middle_abd, middle_mcp; tendons 16, 17"),
+        "{text}"
+    );
     assert!(torque_goes_off(&bus, None), "torque off after the error");
     assert!(matches!(hand.command(&POSE), Err(DriverError::TorqueOff)));
 }
@@ -227,7 +259,10 @@ fn an_error_number_and_a_hardware_error_name_the_servo() {
         text.starts_with("servo 3: hardware error: overload (status 0x20)"),
         "{text}"
     );
-    assert!(text.contains("muscle group thumb: joints thumb_mcp; tendons 4, 5"), "{text}");
+    assert!(
+        text.contains("muscle group thumb: joints thumb_mcp; tendons 4, 5"),
+        "{text}"
+    );
 
     // And a servo still in that error refuses the next start.
     let model = model();
@@ -242,7 +277,10 @@ fn an_error_number_and_a_hardware_error_name_the_servo() {
         .err()
         .unwrap()
         .to_string();
-    assert!(text.starts_with("servo 3: hardware error: overheating"), "{text}");
+    assert!(
+        text.starts_with("servo 3: hardware error: overheating"),
+        "{text}"
+    );
     assert!(torque_goes_off(&bus, None));
 }
 
@@ -254,9 +292,18 @@ fn a_servo_that_stops_answering_is_named() {
     // The last servo of the sync read (groups in name order: the thumb IP's): nothing comes
     // back at all.
     bus.with_servo(4, |s| s.silent = true);
-    let text = hand.read(Duration::from_millis(20)).unwrap_err().to_string();
-    assert!(text.starts_with("servo 4: no status packet within"), "{text}");
-    assert!(text.contains("muscle group thumb: joints thumb_mcp, thumb_ip"), "{text}");
+    let text = hand
+        .read(Duration::from_millis(20))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        text.starts_with("servo 4: no status packet within"),
+        "{text}"
+    );
+    assert!(
+        text.contains("muscle group thumb: joints thumb_mcp, thumb_ip"),
+        "{text}"
+    );
     assert!(torque_goes_off(&bus, Some(4)));
 
     // One in the middle: the next servo's reply comes in its place.
@@ -265,7 +312,9 @@ fn a_servo_that_stops_answering_is_named() {
     bus.with_servo(6, |s| s.silent = true);
     let text = hand.read(READ_TIMEOUT).unwrap_err().to_string();
     assert!(
-        text.starts_with("servo 6: no status packet (servo 7, after it in the sync read, answered instead)"),
+        text.starts_with(
+            "servo 6: no status packet (servo 7, after it in the sync read, answered instead)"
+        ),
         "{text}"
     );
 
@@ -282,7 +331,10 @@ fn a_servo_that_stops_answering_is_named() {
         .err()
         .unwrap()
         .to_string();
-    assert!(text.starts_with("servo 4: no status packet within"), "{text}");
+    assert!(
+        text.starts_with("servo 4: no status packet within"),
+        "{text}"
+    );
 }
 
 #[test]
@@ -315,6 +367,9 @@ fn a_rate_the_bus_cannot_carry_is_refused_at_start() {
         .unwrap()
         .to_string();
     // 460 bytes a cycle at 57600 baud: about 80 ms, not 2.
-    assert!(text.starts_with("a bus cycle of 16 servos at 57600 baud takes about"), "{text}");
+    assert!(
+        text.starts_with("a bus cycle of 16 servos at 57600 baud takes about"),
+        "{text}"
+    );
     assert!(torque_goes_off(&bus, None));
 }

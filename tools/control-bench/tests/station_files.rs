@@ -137,7 +137,11 @@ fn franka_station_validates() {
         hand.hand.as_ref().map(|h| h.backend),
         Some(HandBackendKind::Tendon)
     );
-    let bus = hand.hand.as_ref().and_then(|h| h.tendon.clone()).expect("the hand's servo bus");
+    let bus = hand
+        .hand
+        .as_ref()
+        .and_then(|h| h.tendon.clone())
+        .expect("the hand's servo bus");
     assert!(bus.hand_file.is_file(), "{}", bus.hand_file.display());
     let cams: Vec<_> = st.cameras().collect();
     assert_eq!(cams.len(), 3);

@@ -67,14 +67,33 @@ impl FakeBusConfig {
 /// One instruction the bus saw.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum BusEvent {
-    Ping { id: u8 },
-    Read { id: u8, address: u16, len: u16 },
-    Write { id: u8, address: u16, data: Vec<u8> },
-    SyncRead { address: u16, len: u16, ids: Vec<u8> },
-    SyncWrite { address: u16, writes: Vec<(u8, Vec<u8>)> },
+    Ping {
+        id: u8,
+    },
+    Read {
+        id: u8,
+        address: u16,
+        len: u16,
+    },
+    Write {
+        id: u8,
+        address: u16,
+        data: Vec<u8>,
+    },
+    SyncRead {
+        address: u16,
+        len: u16,
+        ids: Vec<u8>,
+    },
+    SyncWrite {
+        address: u16,
+        writes: Vec<(u8, Vec<u8>)>,
+    },
     /// An instruction packet with a bad CRC (ignored, as a servo does).
     BadCrc,
-    Unknown { instruction: u8 },
+    Unknown {
+        instruction: u8,
+    },
 }
 
 #[derive(Debug, Default)]

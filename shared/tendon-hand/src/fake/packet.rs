@@ -137,7 +137,10 @@ mod tests {
     fn the_crc_of_the_manuals_ping_is_its_last_two_bytes() {
         assert_eq!(crc16(&PING_1[..8]), 0x4E19);
         // The driver's crate agrees (a table, not our bit loop).
-        assert_eq!(dynamixel2::checksum::calculate_checksum(0, &PING_1[..8]), 0x4E19);
+        assert_eq!(
+            dynamixel2::checksum::calculate_checksum(0, &PING_1[..8]),
+            0x4E19
+        );
         assert_eq!(
             parse_instruction(&PING_1),
             Parsed::Packet(
@@ -158,7 +161,9 @@ mod tests {
         status_packet(1, 0, &[0x06, 0x04, 0x26], false, &mut out);
         assert_eq!(
             out,
-            [0xFF, 0xFF, 0xFD, 0x00, 0x01, 0x07, 0x00, 0x55, 0x00, 0x06, 0x04, 0x26, 0x65, 0x5D]
+            [
+                0xFF, 0xFF, 0xFD, 0x00, 0x01, 0x07, 0x00, 0x55, 0x00, 0x06, 0x04, 0x26, 0x65, 0x5D
+            ]
         );
     }
 
@@ -167,7 +172,10 @@ mod tests {
         let body = [1, 0xFF, 0xFF, 0xFD, 2, 0xFF, 0xFF, 0xFD];
         let mut stuffed = Vec::new();
         stuff(&body, &mut stuffed);
-        assert_eq!(stuffed, [1, 0xFF, 0xFF, 0xFD, 0xFD, 2, 0xFF, 0xFF, 0xFD, 0xFD]);
+        assert_eq!(
+            stuffed,
+            [1, 0xFF, 0xFF, 0xFD, 0xFD, 2, 0xFF, 0xFF, 0xFD, 0xFD]
+        );
         assert_eq!(unstuff(&stuffed), body);
         let mut ping = PING_1;
         ping[4] ^= 0x02;

@@ -145,7 +145,10 @@ impl FakeServo {
             .unwrap_or((counts_s * 60.0 / 4096.0 / 0.229).round() as i32);
         self.put(PRESENT_CURRENT, &(current.round() as i16).to_le_bytes());
         self.put(PRESENT_VELOCITY, &velocity.to_le_bytes());
-        self.put(PRESENT_POSITION, &(self.position.round() as i32).to_le_bytes());
+        self.put(
+            PRESENT_POSITION,
+            &(self.position.round() as i32).to_le_bytes(),
+        );
     }
 
     /// A read of `len` bytes at `address`: the data, or the status error number.
