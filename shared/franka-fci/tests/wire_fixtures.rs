@@ -262,6 +262,62 @@ fn tcp_messages_match_the_fixtures() {
 }
 
 #[test]
+fn setter_and_recovery_messages_match_the_fixtures() {
+    // gen_fixtures.cpp numbers the fields 1..8 (collision) and 1..2 (load) like the state's.
+    check_tcp(
+        "SetCollisionBehaviorRequest",
+        3,
+        SetCollisionBehaviorRequest {
+            lower_torque_thresholds_acceleration: pattern(1),
+            upper_torque_thresholds_acceleration: pattern(2),
+            lower_torque_thresholds_nominal: pattern(3),
+            upper_torque_thresholds_nominal: pattern(4),
+            lower_force_thresholds_acceleration: pattern(5),
+            upper_force_thresholds_acceleration: pattern(6),
+            lower_force_thresholds_nominal: pattern(7),
+            upper_force_thresholds_nominal: pattern(8),
+        },
+    );
+    check_tcp(
+        "SetCollisionBehaviorResponse",
+        3,
+        SetCollisionBehaviorResponse {
+            status: SetterStatus::InvalidArgumentRejected,
+        },
+    );
+    check_tcp(
+        "SetLoadRequest",
+        4,
+        SetLoadRequest {
+            m_load: 0.705,
+            F_x_Cload: pattern(1),
+            I_load: pattern(2),
+        },
+    );
+    check_tcp(
+        "SetLoadResponse",
+        4,
+        SetLoadResponse {
+            status: SetterStatus::Success,
+        },
+    );
+    check_tcp(
+        "AutomaticErrorRecoveryRequest",
+        5,
+        AutomaticErrorRecoveryRequest,
+    );
+    check_tcp(
+        "AutomaticErrorRecoveryResponse",
+        5,
+        AutomaticErrorRecoveryResponse {
+            status: ErrorRecoveryStatus::ManualErrorRecoveryRequiredRejected,
+        },
+    );
+    assert_eq!(SetCollisionBehaviorRequest::MESSAGE_SIZE, 428);
+    assert_eq!(SetLoadRequest::MESSAGE_SIZE, 116);
+}
+
+#[test]
 fn wrong_lengths_are_refused_with_the_message_name() {
     let state = fixture("RobotState");
     let err = RobotState::decode(&state[..ROBOT_STATE_SIZE - 1]).unwrap_err();

@@ -3,7 +3,10 @@ use std::net::SocketAddr;
 use std::time::Duration;
 
 use crate::net::CommandChannelError;
-use crate::wire::{ConnectStatus, MoveStatus, RobotMode, StopMoveStatus, WireError};
+use crate::wire::{
+    ConnectStatus, ErrorRecoveryStatus, MoveStatus, RobotMode, SetterStatus, StopMoveStatus,
+    WireError,
+};
 
 /// What went wrong talking to the robot; each variant says which step failed.
 #[derive(Debug, thiserror::Error)]
@@ -63,6 +66,31 @@ pub enum FciError {
     AlreadyControlling,
     #[error("torque for joint {joint} is {value}, not finite; nothing was sent")]
     NonFiniteTorque { joint: usize, value: f64 },
+    #[error("robot refused {command}: status {status:?} (robot mode {robot_mode:?})")]
+    SettingRejected {
+        command: &'static str,
+        status: SetterStatus,
+        robot_mode: RobotMode,
+    },
+    #[error("robot refused AutomaticErrorRecovery: status {status:?} (robot mode {robot_mode:?}){}",
+        recovery_hint(*status))]
+    ErrorRecoveryRejected {
+        status: ErrorRecoveryStatus,
+        robot_mode: RobotMode,
+    },
+    #[error("{command} is already waiting for the robot's answer")]
+    AlreadyPending { command: &'static str },
     #[error("UDP datagram from the robot is {actual} bytes, a RobotState is {expected}")]
     StateSize { expected: usize, actual: usize },
+}
+
+/// What an operator can do about a refused recovery.
+fn recovery_hint(status: ErrorRecoveryStatus) -> &'static str {
+    match status {
+        ErrorRecoveryStatus::ManualErrorRecoveryRequiredRejected => {
+            ": guide the arm out of the error by hand (Desk) first"
+        }
+        ErrorRecoveryStatus::EmergencyAborted => ": release the user stop first",
+        _ => "",
+    }
 }

@@ -1,6 +1,7 @@
 //! `FciClient`: connect, start torque control, then a 1 kHz state/torque exchange.
 
 mod error;
+mod robot_commands;
 
 pub use error::FciError;
 
@@ -12,7 +13,7 @@ use crate::net::{CommandChannelError, MessageStream, RawMessage, remaining, wait
 use crate::wire::{
     COMMAND_PORT, ConnectRequest, ConnectResponse, ConnectStatus, ControllerMode,
     MotionGeneratorMode, MoveRequest, MoveResponse, MoveStatus, PROTOCOL_VERSION,
-    ROBOT_COMMAND_SIZE, ROBOT_STATE_SIZE, RobotCommand, RobotState, StopMoveRequest,
+    ROBOT_COMMAND_SIZE, ROBOT_STATE_SIZE, RobotCommand, RobotMode, RobotState, StopMoveRequest,
     StopMoveResponse, StopMoveStatus, TcpPayload, decode_message, encode_message,
 };
 
@@ -43,6 +44,13 @@ struct StateBuffers {
     newest: usize,
 }
 
+/// A Move on its way: started once a state shows torque control, refused or late otherwise.
+#[derive(Debug, Clone, Copy)]
+struct PendingMove {
+    command_id: u32,
+    deadline: Instant,
+}
+
 /// A connected FCI session (protocol v5). Not thread-safe by design: one control thread owns it.
 pub struct FciClient {
     tcp: MessageStream,
@@ -57,6 +65,12 @@ pub struct FciClient {
     config: ClientConfig,
     /// Command id of the running Move (torque control), if any.
     motion_id: Option<u32>,
+    /// A Move sent but not yet in effect (see `request_torque_control`).
+    pending_move: Option<PendingMove>,
+    /// Command id of an AutomaticErrorRecovery not yet answered.
+    pending_recovery: Option<u32>,
+    /// The robot's mode in the newest state, for errors that say what the robot was doing.
+    robot_mode: RobotMode,
     last_message_id: u64,
     last_tau: [f64; 7],
     state_buffers: Box<StateBuffers>,
@@ -114,6 +128,9 @@ impl FciClient {
             robot_version: 0,
             config,
             motion_id: None,
+            pending_move: None,
+            pending_recovery: None,
+            robot_mode: RobotMode::Other,
             last_message_id: 0,
             last_tau: [0.0; 7],
             state_buffers: Box::new(StateBuffers {
@@ -170,37 +187,43 @@ impl FciClient {
     /// an external controller over a zero joint-velocity generator. Returns the first state in
     /// that mode; answer it (and every later one) with `send_torques`.
     pub fn start_torque_control(&mut self) -> Result<RobotState, FciError> {
-        if self.motion_id.is_some() {
-            return Err(FciError::AlreadyControlling);
-        }
-        let move_id = self.send_request(&MoveRequest::TORQUE_CONTROL)?;
-        let timeout = self.config.response_timeout;
-        let deadline = Instant::now() + timeout;
-        let mut robot_mode = crate::wire::RobotMode::Other;
-        while Instant::now() < deadline {
-            self.tcp.read_available()?;
-            self.collect_responses()?;
-            if let Some(response) = self.take_response::<MoveResponse>(move_id)? {
-                match response.status {
-                    // MotionStarted comes first; the state tells us when it is in effect.
-                    MoveStatus::MotionStarted => {}
-                    status => return Err(FciError::MoveRejected { status }),
-                }
-            }
-            let Some(state) = self.receive_newest(remaining(deadline))? else {
-                break;
-            };
-            robot_mode = state.robot_mode;
-            if is_torque_control_mode(&state) {
-                self.motion_id = Some(move_id);
-                self.last_tau = [0.0; 7];
+        self.request_torque_control()?;
+        loop {
+            // check_motion ends the wait: in torque control, refused, or past the deadline.
+            let state = self.receive_state(self.config.response_timeout)?;
+            if self.is_controlling() {
                 return Ok(state);
             }
         }
-        Err(FciError::StartTimeout {
-            timeout,
-            robot_mode,
-        })
+    }
+
+    /// Sends the Move of [`Self::start_torque_control`] without waiting for it: the states that
+    /// `receive_state` returns meanwhile are not yet under torque control; once one is,
+    /// `is_controlling` turns true (a refusal or no start within the response timeout comes
+    /// back from `receive_state` as an error). For a loop that must keep reading states.
+    pub fn request_torque_control(&mut self) -> Result<(), FciError> {
+        if self.motion_id.is_some() {
+            return Err(FciError::AlreadyControlling);
+        }
+        if self.pending_move.is_some() {
+            return Err(FciError::AlreadyPending { command: "Move" });
+        }
+        let command_id = self.send_request(&MoveRequest::TORQUE_CONTROL)?;
+        self.pending_move = Some(PendingMove {
+            command_id,
+            deadline: Instant::now() + self.config.response_timeout,
+        });
+        Ok(())
+    }
+
+    /// A Move is sent and torque control not yet in effect.
+    pub fn is_starting(&self) -> bool {
+        self.pending_move.is_some()
+    }
+
+    /// The robot's mode in the newest state received.
+    pub fn robot_mode(&self) -> RobotMode {
+        self.robot_mode
     }
 
     /// Waits up to `timeout` for a state newer than the last one and returns the newest
@@ -267,7 +290,7 @@ impl FciClient {
             MoveStatus::Success => Ok(()),
             status => Err(FciError::MotionAborted {
                 status: Some(status),
-                robot_mode: crate::wire::RobotMode::Other,
+                robot_mode: self.robot_mode,
                 reflex_reasons: Vec::new(),
             }),
         }
@@ -275,7 +298,9 @@ impl FciClient {
 
     /// Aborts torque control with StopMove (libfranka's `cancelMotion`), for error paths.
     pub fn cancel(&mut self) -> Result<(), FciError> {
-        let Some(move_id) = self.motion_id.take() else {
+        let running = self.motion_id.take();
+        let starting = self.pending_move.take().map(|p| p.command_id);
+        let Some(move_id) = running.or(starting) else {
             return Ok(());
         };
         let stop_id = self.send_request(&StopMoveRequest)?;
@@ -392,6 +417,9 @@ impl FciClient {
     }
 
     fn check_motion(&mut self, state: RobotState) -> Result<RobotState, FciError> {
+        if let Some(pending) = self.pending_move {
+            return self.check_start(pending, state);
+        }
         let Some(move_id) = self.motion_id else {
             return Ok(state);
         };
@@ -408,6 +436,37 @@ impl FciClient {
             robot_mode: state.robot_mode,
             reflex_reasons: state.reflex_reason.active_names().collect(),
         })
+    }
+
+    /// A pending Move: refused (its response says so), started (the state is in torque
+    /// control), or too late.
+    fn check_start(
+        &mut self,
+        pending: PendingMove,
+        state: RobotState,
+    ) -> Result<RobotState, FciError> {
+        if let Some(response) = self.take_response::<MoveResponse>(pending.command_id)? {
+            match response.status {
+                // MotionStarted comes first; the state tells us when it is in effect.
+                MoveStatus::MotionStarted => {}
+                status => {
+                    self.pending_move = None;
+                    return Err(FciError::MoveRejected { status });
+                }
+            }
+        }
+        if is_torque_control_mode(&state) {
+            self.pending_move = None;
+            self.motion_id = Some(pending.command_id);
+            self.last_tau = [0.0; 7];
+        } else if Instant::now() >= pending.deadline {
+            self.pending_move = None;
+            return Err(FciError::StartTimeout {
+                timeout: self.config.response_timeout,
+                robot_mode: state.robot_mode,
+            });
+        }
+        Ok(state)
     }
 
     fn send_command(
@@ -479,6 +538,7 @@ impl FciClient {
                 let state =
                     RobotState::decode(&self.state_buffers.slots[newest][..ROBOT_STATE_SIZE])?;
                 self.last_message_id = state.message_id;
+                self.robot_mode = state.robot_mode;
                 return Ok(Some(state));
             }
             let left = remaining(deadline);
@@ -497,7 +557,7 @@ impl Drop for FciClient {
     /// If control is still running, ask the robot to stop (best effort, no waiting: a drop must
     /// not block), then close the command connection, which also ends the session on the robot.
     fn drop(&mut self) {
-        if self.motion_id.is_some() {
+        if self.motion_id.is_some() || self.pending_move.is_some() {
             let id = self.next_command_id;
             let _ = self.tcp.send(&encode_message(id, &StopMoveRequest));
         }

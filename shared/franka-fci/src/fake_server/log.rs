@@ -1,6 +1,9 @@
 //! What the fake robot saw, for test assertions.
 
-use crate::wire::{CommandHeader, ConnectRequest, MoveRequest};
+use crate::wire::{
+    CommandHeader, ConnectRequest, MoveRequest, RobotMode, SetCollisionBehaviorRequest,
+    SetLoadRequest,
+};
 
 /// One TCP command as decoded by the fake robot.
 #[derive(Debug, Clone, PartialEq)]
@@ -8,6 +11,10 @@ pub enum RecordedTcpCommand {
     Connect(CommandHeader, ConnectRequest),
     Move(CommandHeader, MoveRequest),
     StopMove(CommandHeader),
+    /// Boxed: 416 bytes of thresholds would size every other entry.
+    SetCollisionBehavior(CommandHeader, Box<SetCollisionBehaviorRequest>),
+    SetLoad(CommandHeader, SetLoadRequest),
+    AutomaticErrorRecovery(CommandHeader),
     /// A well-framed command the fake does not implement (also listed as a violation).
     Unsupported {
         raw_command: u32,
@@ -29,7 +36,7 @@ pub struct ReceivedTorqueCommand {
 /// Upper bound on stored torque commands (two minutes at 1 kHz); counters keep counting.
 pub const MAX_STORED_TORQUE_COMMANDS: usize = 120_000;
 
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct FakeServerLog {
     pub tcp_commands: Vec<RecordedTcpCommand>,
     /// Everything not as libfranka would send it, in words. Empty means well-formed traffic.
@@ -54,6 +61,43 @@ pub struct FakeServerLog {
     pub dq: [f64; 7],
     /// Torques the simulation applied in the last tick.
     pub applied_tau: [f64; 7],
+    /// The robot's mode after the last tick.
+    pub robot_mode: RobotMode,
+    /// The thresholds the robot accepted last, and the load (both `None` until set).
+    pub collision_behavior: Option<SetCollisionBehaviorRequest>,
+    pub load: Option<SetLoadRequest>,
+    /// Why settings were refused as invalid arguments, in words.
+    pub setting_refusals: Vec<String>,
+    /// Recoveries that brought the robot from a reflex back to Idle.
+    pub error_recoveries: u32,
+}
+
+impl Default for FakeServerLog {
+    fn default() -> Self {
+        Self {
+            tcp_commands: Vec::new(),
+            violations: Vec::new(),
+            sessions_accepted: 0,
+            states_sent: 0,
+            motion_states_sent: 0,
+            commands_received: 0,
+            commands_answering_new_state: 0,
+            late_commands: 0,
+            commands_outside_motion: 0,
+            torque_commands: Vec::new(),
+            motions_started: 0,
+            motions_finished: 0,
+            motions_stopped: 0,
+            q: [0.0; 7],
+            dq: [0.0; 7],
+            applied_tau: [0.0; 7],
+            robot_mode: RobotMode::Idle,
+            collision_behavior: None,
+            load: None,
+            setting_refusals: Vec::new(),
+            error_recoveries: 0,
+        }
+    }
 }
 
 impl FakeServerLog {

@@ -1,6 +1,12 @@
-//! A fake Panda on loopback that speaks FCI v5 like the robot: answers Connect, Move and
-//! StopMove over TCP, streams RobotState over UDP at 1 kHz from a simulated arm, applies the
-//! torques it receives, and records (and validates) everything, for tests in any crate.
+//! A fake Panda on loopback that speaks FCI v5 like the robot: answers Connect, Move,
+//! StopMove, SetCollisionBehavior, SetLoad and AutomaticErrorRecovery over TCP, streams
+//! RobotState over UDP at 1 kHz from a simulated arm, applies the torques it receives, and
+//! records (and validates) everything, for tests in any crate.
+//!
+//! It behaves as the robot does where a client can tell: a reflex (a test asks for one, or a
+//! motion's commands stop, or its client vanishes mid-motion) leaves it in Reflex mode, where a
+//! Move is refused until AutomaticErrorRecovery passes through the recovery mode back to Idle;
+//! settings are refused during a motion; the user stop aborts a motion and refuses recovery.
 //!
 //! ```no_run
 //! use franka_fci::fake_server::{FakeFciServer, FakeRobotConfig};
@@ -10,9 +16,13 @@
 //! assert!(log.violations.is_empty());
 //! ```
 
+mod commands;
+mod events;
 mod log;
 mod robot;
 mod sim_arm;
+
+pub use commands::{MAX_LOAD_KG, collision_behavior_problem, load_problem};
 
 pub use log::{
     FakeServerLog, MAX_STORED_TORQUE_COMMANDS, ReceivedTorqueCommand, RecordedTcpCommand,
@@ -26,7 +36,10 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use crate::wire::PROTOCOL_VERSION;
+use crate::wire::{PROTOCOL_VERSION, RobotErrors};
+
+/// `communication_constraints_violation`: the reflex of a motion whose commands stopped.
+pub(crate) const COMMUNICATION_REFLEX: usize = 25;
 
 #[derive(Debug, Clone)]
 pub struct FakeRobotConfig {
@@ -36,6 +49,12 @@ pub struct FakeRobotConfig {
     pub arm: SimulatedArmParams,
     /// Time between states (1 ms on a robot); also the simulation step.
     pub state_period: Duration,
+    /// States the robot spends in AutomaticErrorRecovery mode before it answers a recovery.
+    pub recovery_states: u32,
+    /// A running motion with no new command for this long ends in the communication reflex.
+    /// `None` (the default): only a vanished client does; the robot itself is stricter (tens of
+    /// ms), which a debug build on a loaded test machine cannot promise.
+    pub command_loss_reflex: Option<Duration>,
 }
 
 impl Default for FakeRobotConfig {
@@ -46,6 +65,8 @@ impl Default for FakeRobotConfig {
             initial_q: [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785],
             arm: SimulatedArmParams::default(),
             state_period: Duration::from_millis(1),
+            recovery_states: 20,
+            command_loss_reflex: None,
         }
     }
 }
@@ -54,8 +75,22 @@ impl Default for FakeRobotConfig {
 pub(crate) struct Shared {
     pub(crate) stop: AtomicBool,
     pub(crate) log: Mutex<FakeServerLog>,
-    /// A reflex requested by the test (error flag index), applied on the next tick.
-    pub(crate) pending_reflex: Mutex<Option<usize>>,
+    /// What the test asked for, applied on the next tick.
+    pub(crate) events: Mutex<Vec<TestEvent>>,
+}
+
+/// Something a test does to the robot from outside the session.
+#[derive(Debug, Clone, Copy)]
+pub(crate) enum TestEvent {
+    Reflex {
+        flag: usize,
+        manual_recovery: bool,
+    },
+    UserStop {
+        pressed: bool,
+    },
+    /// A person guided the arm out of an error only they could clear.
+    GuidedOutOfError,
 }
 
 impl Shared {
@@ -88,7 +123,7 @@ impl FakeFciServer {
                 q: config.initial_q,
                 ..FakeServerLog::default()
             }),
-            pending_reflex: Mutex::new(None),
+            events: Mutex::new(Vec::new()),
         });
         let thread_shared = Arc::clone(&shared);
         let thread = std::thread::Builder::new()
@@ -115,19 +150,52 @@ impl FakeFciServer {
         self.shared.log().clone()
     }
 
-    /// Makes the robot abort the running motion as a reflex with the named libfranka error
-    /// flag (e.g. "joint_reflex"): the state turns to Reflex mode and Move answers ReflexAborted.
-    /// Returns false for an unknown flag name.
+    /// Makes the robot stop as a reflex with the named libfranka error flag (e.g.
+    /// "joint_reflex"): the state turns to Reflex mode with the flag in `errors` and
+    /// `reflex_reason`, a running Move is answered ReflexAborted, and the robot moves again only
+    /// after AutomaticErrorRecovery. Returns false for an unknown flag name.
     pub fn trigger_reflex(&self, error_name: &str) -> bool {
-        let Some(index) = crate::wire::RobotErrors::index_of(error_name) else {
+        self.reflex(error_name, false)
+    }
+
+    /// A reflex that AutomaticErrorRecovery refuses (ManualErrorRecoveryRequiredRejected) until
+    /// [`Self::guide_out_of_error`], as after a joint limit violation.
+    pub fn trigger_reflex_needing_manual_recovery(&self, error_name: &str) -> bool {
+        self.reflex(error_name, true)
+    }
+
+    /// The person at the robot cleared what only a person can (guiding mode in Desk).
+    pub fn guide_out_of_error(&self) {
+        self.push(TestEvent::GuidedOutOfError);
+    }
+
+    /// The user stop: a running Move is answered EmergencyAborted, the mode is UserStopped and
+    /// recovery is refused until it is released.
+    pub fn press_user_stop(&self) {
+        self.push(TestEvent::UserStop { pressed: true });
+    }
+
+    pub fn release_user_stop(&self) {
+        self.push(TestEvent::UserStop { pressed: false });
+    }
+
+    fn reflex(&self, error_name: &str, manual_recovery: bool) -> bool {
+        let Some(flag) = RobotErrors::index_of(error_name) else {
             return false;
         };
-        *self
-            .shared
-            .pending_reflex
-            .lock()
-            .unwrap_or_else(|poisoned| poisoned.into_inner()) = Some(index);
+        self.push(TestEvent::Reflex {
+            flag,
+            manual_recovery,
+        });
         true
+    }
+
+    fn push(&self, event: TestEvent) {
+        self.shared
+            .events
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner())
+            .push(event);
     }
 
     /// Stops the server thread and returns the final log.

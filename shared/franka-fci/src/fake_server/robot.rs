@@ -16,36 +16,54 @@ use crate::wire::{
     ROBOT_COMMAND_SIZE, ROBOT_STATE_SIZE, RobotCommand, RobotErrors, RobotMode, RobotState,
     StopMoveRequest, StopMoveResponse, StopMoveStatus, TcpPayload, decode_message, encode_message,
 };
+use crate::wire::{SetCollisionBehaviorRequest, SetLoadRequest};
 
 /// Window of the reported `control_command_success_rate` (last 100 states).
 const SUCCESS_WINDOW: usize = 100;
 
 /// One connected client.
-struct Session {
-    tcp: MessageStream,
+pub(super) struct Session {
+    pub(super) tcp: MessageStream,
     peer_ip: std::net::IpAddr,
     /// Set by a successful Connect: where states go and commands must come from.
-    client_udp: Option<SocketAddr>,
+    pub(super) client_udp: Option<SocketAddr>,
 }
 
 /// The running Move (torque control).
-struct Motion {
-    move_id: u32,
+pub(super) struct Motion {
+    pub(super) move_id: u32,
     /// Whether state `id % SUCCESS_WINDOW` was answered, for the reported success rate.
     answered: [bool; SUCCESS_WINDOW],
     states_in_window: usize,
+    /// When a command last answered a new state (or the motion started).
+    pub(super) last_answer: Instant,
 }
 
-struct FakeRobot {
-    config: FakeRobotConfig,
+/// An AutomaticErrorRecovery under way: the robot answers it when its mode returns to Idle.
+pub(super) struct Recovery {
+    pub(super) command_id: u32,
+    pub(super) states_left: u32,
+}
+
+pub(super) struct FakeRobot {
+    pub(super) config: FakeRobotConfig,
     arm: SimulatedArm,
     commanded_tau: [f64; 7],
     previous_tau: [f64; 7],
     message_id: u64,
     last_answered_id: u64,
-    motion: Option<Motion>,
-    robot_mode: RobotMode,
-    reflex_reason: RobotErrors,
+    pub(super) motion: Option<Motion>,
+    pub(super) robot_mode: RobotMode,
+    /// The errors active now (set by a reflex, cleared by recovery).
+    pub(super) errors: RobotErrors,
+    /// The errors that stopped the last motion.
+    pub(super) reflex_reason: RobotErrors,
+    /// The active error is one only a person can clear (guiding the arm in Desk).
+    pub(super) manual_recovery_required: bool,
+    pub(super) user_stop: bool,
+    pub(super) recovery: Option<Recovery>,
+    pub(super) collision: Option<SetCollisionBehaviorRequest>,
+    pub(super) load: SetLoadRequest,
     state_buffer: Box<[u8; ROBOT_STATE_SIZE]>,
     /// One byte more than a command so oversized datagrams are seen as such.
     command_buffer: [u8; ROBOT_COMMAND_SIZE + 1],
@@ -67,7 +85,17 @@ pub(super) fn run(
         last_answered_id: 0,
         motion: None,
         robot_mode: RobotMode::Idle,
+        errors: RobotErrors::default(),
         reflex_reason: RobotErrors::default(),
+        manual_recovery_required: false,
+        user_stop: false,
+        recovery: None,
+        collision: None,
+        load: SetLoadRequest {
+            m_load: 0.0,
+            F_x_Cload: [0.0; 3],
+            I_load: [0.0; 9],
+        },
         state_buffer: Box::new([0; ROBOT_STATE_SIZE]),
         command_buffer: [0; ROBOT_COMMAND_SIZE + 1],
     };
@@ -94,7 +122,9 @@ pub(super) fn run(
         if let Some(active) = session.as_mut() {
             robot.receive_commands(&udp, active, &shared);
         }
-        robot.apply_pending_reflex(session.as_mut(), &shared);
+        robot.apply_test_events(session.as_mut(), &shared);
+        robot.watch_command_loss(session.as_mut(), &shared);
+        robot.step_recovery(session.as_mut(), &shared);
         let dt = period.as_secs_f64();
         robot.step(dt);
         if let Some(client_udp) = session.as_ref().and_then(|s| s.client_udp) {
@@ -104,6 +134,7 @@ pub(super) fn run(
         log.q = robot.arm.q;
         log.dq = robot.arm.dq;
         log.applied_tau = robot.applied_tau();
+        log.robot_mode = robot.robot_mode;
     }
     if let Some(active) = session {
         active.tcp.shutdown();
@@ -158,14 +189,16 @@ impl FakeRobot {
 
     /// Handles all complete TCP messages; false when the session is over.
     fn serve_tcp(&mut self, session: &mut Session, shared: &Shared) -> bool {
-        match session.tcp.read_available() {
-            Ok(()) => {}
-            Err(CommandChannelError::Closed) => return false,
+        // A client that sends its last command and hangs up (a StopMove on drop) still has
+        // that command handled, as the robot would.
+        let open = match session.tcp.read_available() {
+            Ok(()) => true,
+            Err(CommandChannelError::Closed) => false,
             Err(e) => {
                 shared.log().violation(format!("TCP read: {e}"));
                 return false;
             }
-        }
+        };
         loop {
             match session.tcp.pop_message() {
                 Ok(Some(message)) => {
@@ -173,7 +206,7 @@ impl FakeRobot {
                         return false;
                     }
                 }
-                Ok(None) => return true,
+                Ok(None) => return open,
                 Err(e) => {
                     shared.log().violation(format!("TCP framing: {e}"));
                     return false;
@@ -208,6 +241,18 @@ impl FakeRobot {
             }
             Command::StopMove => {
                 self.handle_stop_move(session, &message, shared);
+                true
+            }
+            Command::SetCollisionBehavior => {
+                self.handle_set_collision_behavior(session, &message, shared);
+                true
+            }
+            Command::SetLoad => {
+                self.handle_set_load(session, &message, shared);
+                true
+            }
+            Command::AutomaticErrorRecovery => {
+                self.handle_error_recovery(session, &message, shared);
                 true
             }
             other => {
@@ -300,6 +345,10 @@ impl FakeRobot {
                 .log()
                 .violation("Move while a motion is running".to_string());
             MoveStatus::CommandNotPossibleRejected
+        } else if self.robot_mode != RobotMode::Idle {
+            // A reflex (until recovered), the user stop, a recovery under way: the robot will
+            // not move. Asking is no protocol error, so no violation.
+            MoveStatus::CommandNotPossibleRejected
         } else if !torque_control {
             shared.log().violation(format!(
                 "Move {:?}/{:?}: the fake robot only does torque control \
@@ -312,6 +361,7 @@ impl FakeRobot {
                 move_id: header.command_id,
                 answered: [false; SUCCESS_WINDOW],
                 states_in_window: 0,
+                last_answer: Instant::now(),
             });
             self.commanded_tau = [0.0; 7];
             self.robot_mode = RobotMode::Move;
@@ -359,7 +409,7 @@ impl FakeRobot {
         );
     }
 
-    fn respond<P: TcpPayload>(
+    pub(super) fn respond<P: TcpPayload>(
         session: &mut Session,
         command_id: u32,
         payload: &P,
@@ -444,6 +494,7 @@ impl FakeRobot {
                 continue;
             };
             log.commands_answering_new_state += 1;
+            motion.last_answer = Instant::now();
             if id < self.message_id {
                 log.late_commands += 1;
             }
@@ -468,31 +519,13 @@ impl FakeRobot {
         }
     }
 
-    fn apply_pending_reflex(&mut self, session: Option<&mut Session>, shared: &Shared) {
-        let Some(index) = shared
-            .pending_reflex
-            .lock()
-            .unwrap_or_else(|poisoned| poisoned.into_inner())
-            .take()
-        else {
-            return;
-        };
-        self.reflex_reason = RobotErrors::default();
-        self.reflex_reason.0[index] = true;
-        self.robot_mode = RobotMode::Reflex;
-        if let (Some(motion), Some(session)) = (self.motion.take(), session) {
-            let response = MoveResponse {
-                status: MoveStatus::ReflexAborted,
-            };
-            Self::respond(session, motion.move_id, &response, shared);
-        }
-    }
-
+    /// The client is gone. A motion it left running ends as one whose commands stopped: the
+    /// communication reflex, which the next session must recover from.
     fn end_motion_on_disconnect(&mut self, shared: &Shared) {
         if self.motion.take().is_some() {
             shared.log().motions_stopped += 1;
+            self.enter_reflex(super::COMMUNICATION_REFLEX, false);
         }
-        self.robot_mode = RobotMode::Idle;
         self.last_answered_id = self.message_id;
     }
 
@@ -580,8 +613,12 @@ impl FakeRobot {
             } else {
                 ControllerMode::JointImpedance
             },
+            errors: self.errors,
             reflex_reason: self.reflex_reason,
             robot_mode: self.robot_mode,
+            m_load: self.load.m_load,
+            F_x_Cload: self.load.F_x_Cload,
+            I_load: self.load.I_load,
             control_command_success_rate: success_rate,
             ..RobotState::default()
         }

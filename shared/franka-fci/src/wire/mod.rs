@@ -6,17 +6,26 @@
 //! little-endian with no padding, one after the other.
 
 mod codec;
+mod recovery_messages;
 mod robot_command;
 mod robot_errors;
 mod robot_state;
+mod setter_messages;
 mod tcp_messages;
 
+pub use recovery_messages::{
+    AutomaticErrorRecoveryRequest, AutomaticErrorRecoveryResponse, ErrorRecoveryStatus,
+};
 pub use robot_command::{
     ControllerCommand, MotionGeneratorCommand, ROBOT_COMMAND_SIZE, RobotCommand,
 };
 pub use robot_errors::{ROBOT_ERROR_COUNT, ROBOT_ERROR_NAMES, RobotErrors};
 pub use robot_state::{
     ControllerMode, MotionGeneratorMode, ROBOT_STATE_SIZE, RobotMode, RobotState,
+};
+pub use setter_messages::{
+    SetCollisionBehaviorRequest, SetCollisionBehaviorResponse, SetLoadRequest, SetLoadResponse,
+    SetterStatus,
 };
 pub use tcp_messages::{
     COMMAND_HEADER_SIZE, Command, CommandHeader, ConnectRequest, ConnectResponse, ConnectStatus,
