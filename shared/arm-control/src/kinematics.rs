@@ -16,13 +16,13 @@ pub use crate::limits::{DQ_MAX, Q_MAX, Q_MIN, TAU_MAX};
 
 /// One row of the modified DH table (metres, radians).
 #[derive(Debug, Clone, Copy)]
-struct DhRow {
+pub(crate) struct DhRow {
     a: f64,
-    d: f64,
+    pub(crate) d: f64,
     alpha: f64,
 }
 
-const JOINT_DH: [DhRow; 7] = [
+pub(crate) const JOINT_DH: [DhRow; 7] = [
     DhRow {
         a: 0.0,
         d: 0.333,
@@ -60,14 +60,14 @@ const JOINT_DH: [DhRow; 7] = [
     },
 ];
 
-const FLANGE_DH: DhRow = DhRow {
+pub(crate) const FLANGE_DH: DhRow = DhRow {
     a: 0.0,
     d: 0.107,
     alpha: 0.0,
 };
 
 /// Frame `i` in frame `i-1` for joint angle `q`.
-fn link_in_parent(row: &DhRow, q: f64) -> Isometry3<f64> {
+pub(crate) fn link_in_parent(row: &DhRow, q: f64) -> Isometry3<f64> {
     let (sin_alpha, cos_alpha) = row.alpha.sin_cos();
     let translation = Translation3::new(row.a, -sin_alpha * row.d, cos_alpha * row.d);
     let rotation = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), row.alpha)

@@ -6,7 +6,9 @@
 //! measured q -> [`ArmKinematicState`] -> [`SetpointSource::setpoint`] (interpolation, watchdog)
 //! -> [`TargetGuard::guard`] (NaN, box, orientation cone, Cartesian and joint speed) ->
 //! [`ImpedanceController::step`] (law, joint velocity brake and position limits, torque rate limit).
+//! The law's Coriolis term comes from [`PandaDynamics`].
 
+pub mod dynamics;
 mod error;
 mod gains;
 pub mod impedance;
@@ -24,6 +26,7 @@ mod types;
 #[cfg(test)]
 mod test_rng;
 
+pub use dynamics::{PandaDynamics, Payload, RigidBodyInertia};
 pub use error::{ConfigError, TargetRejected};
 pub use gains::ImpedanceGains;
 pub use impedance::{ArmKinematicState, ImpedanceConfig, ImpedanceController};
