@@ -3,6 +3,7 @@
 //! [`Station::load`] parses and fully validates the file and returns the first problem found as a
 //! single [`ConfigError`] naming the file, line, column and dotted field path.
 
+mod arm_robot;
 mod graph;
 mod locate;
 mod raw;
@@ -885,6 +886,11 @@ impl Cx<'_> {
         Ok(ArmSpec {
             backend,
             robot_ip,
+            franka: self.franka_session(i, r)?,
+            load: match &r.load {
+                Some(load) => self.load(i, load.get_ref(), load.span())?,
+                None => d.load,
+            },
             state_timeout: self.state_timeout(&r.state_timeout_ms, &f("state_timeout_ms"))?,
             first_state_timeout: self.millis(
                 &r.first_state_timeout_ms,

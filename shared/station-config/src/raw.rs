@@ -8,9 +8,9 @@ use serde::Deserialize;
 use toml::Spanned;
 
 use crate::{
-    ArmBackendKind, BlendKind, CameraSource, ClutchMode, ExecutorStartMode, FingerInput,
-    HandBackendKind, HandSide, PixelFormat, PolicyDevice, PolicyDtype, RecorderCompression,
-    RestartPolicy, Scene, WristInput,
+    ArmBackendKind, BlendKind, CameraSource, ClutchMode, ErrorRecovery, ExecutorStartMode,
+    FingerInput, HandBackendKind, HandSide, PixelFormat, PolicyDevice, PolicyDtype,
+    RecorderCompression, RestartPolicy, Scene, WristInput,
 };
 
 #[derive(Deserialize)]
@@ -91,6 +91,27 @@ pub(crate) struct RawArm {
     pub max_torque_step_nm: Option<Spanned<f64>>,
     pub position_error_clip_m: Option<Spanned<f64>>,
     pub orientation_error_clip: Option<Spanned<f64>>,
+    pub fci_port: Option<Spanned<i64>>,
+    pub error_recovery: Option<ErrorRecovery>,
+    pub collision: Option<Spanned<RawCollision>>,
+    pub load: Option<Spanned<RawLoad>>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(crate) struct RawCollision {
+    pub contact_torque_nm: Option<Spanned<Vec<f64>>>,
+    pub collision_torque_nm: Option<Spanned<Vec<f64>>>,
+    pub contact_force: Option<Spanned<Vec<f64>>>,
+    pub collision_force: Option<Spanned<Vec<f64>>>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(crate) struct RawLoad {
+    pub mass_kg: Option<Spanned<f64>>,
+    pub com_in_flange_m: Option<Spanned<Vec<f64>>>,
+    pub inertia_kg_m2: Option<Spanned<Vec<f64>>>,
 }
 
 #[derive(Deserialize)]

@@ -2,7 +2,7 @@
 //! `[service.executor]`; `[service.camera]` and `[service.policy]` live beside [`crate::Station`])
 //! and the closed vocabularies their fields take.
 
-use arm_control::{ImpedanceConfig, ImpedanceGains};
+use arm_control::{ImpedanceConfig, ImpedanceGains, Payload};
 use serde::Deserialize;
 use std::net::IpAddr;
 use std::path::PathBuf;
@@ -81,12 +81,98 @@ pub enum ArmBackendKind {
     Franka,
 }
 
+/// When the arm clears a reflex's errors (FCI's AutomaticErrorRecovery), so the robot can move
+/// again. Never by itself in a loop: a reflex stopped the robot for a reason a person should see.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ErrorRecovery {
+    /// Only when an operator asks (`station-cmd arm-recover`); a controller that starts on a
+    /// robot in a reflex comes up braked and waits.
+    Manual,
+    /// Also once when the controller starts, so bringing the arm up again is the operator's
+    /// consent to recover; a reflex during the run still waits for the operator.
+    OnStart,
+}
+
+impl ErrorRecovery {
+    pub const fn name(self) -> &'static str {
+        match self {
+            ErrorRecovery::Manual => "manual",
+            ErrorRecovery::OnStart => "on_start",
+        }
+    }
+}
+
+/// The robot's own contact and collision detection (FCI `SetCollisionBehavior`), the same while
+/// accelerating and at constant speed: above a contact threshold the robot reports contact,
+/// above a collision threshold it stops with a reflex.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CollisionThresholds {
+    /// Per joint, Nm.
+    pub contact_torque_nm: [f64; 7],
+    pub collision_torque_nm: [f64; 7],
+    /// At the end effector: N, N, N, Nm, Nm, Nm.
+    pub contact_force: [f64; 6],
+    pub collision_force: [f64; 6],
+}
+
+impl CollisionThresholds {
+    /// What franka_ros's `franka_control` and libfranka's examples set (the SERL setup).
+    pub const FRANKA_ROS: CollisionThresholds = CollisionThresholds {
+        contact_torque_nm: [20.0, 20.0, 18.0, 18.0, 16.0, 14.0, 12.0],
+        collision_torque_nm: [20.0, 20.0, 18.0, 18.0, 16.0, 14.0, 12.0],
+        contact_force: [20.0, 20.0, 20.0, 25.0, 25.0, 25.0],
+        collision_force: [20.0, 20.0, 20.0, 25.0, 25.0, 25.0],
+    };
+    /// The largest threshold a station file may set (Nm, N): above it the robot would not stop
+    /// for a collision a person could survive.
+    pub const MAX: f64 = 100.0;
+}
+
+/// The station's hand as the arm's payload (`[service.arm.load]`), from the sim model
+/// `shared/sim-scene/models/hand.xml` with the fingers straight: palm 0.45 kg, four fingers of
+/// 0.05 kg, a thumb of 0.055 kg, 0.705 kg in all; centre of mass 7.7 cm out of the flange;
+/// inertia about it (ixx, iyy, izz, ixy, ixz, iyz). A test checks it against MuJoCo's own
+/// composite of that model.
+pub const HAND_PAYLOAD: Payload = Payload {
+    mass_kg: 0.705,
+    com_in_flange_m: [0.0056, 0.0009, 0.0768],
+    inertia_kg_m2: [2.07e-3, 2.37e-3, 7.2e-4, -4.4e-5, 6.0e-5, 1.8e-5],
+};
+
+/// The heaviest payload a station file may set: the Panda's rated 3 kg.
+pub const MAX_PAYLOAD_KG: f64 = 3.0;
+
+/// The robot's FCI session (`backend = "franka"`): where, and what it is told before it moves.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrankaSpec {
+    /// The command port (1337 on a robot; a fake robot's in tests).
+    pub fci_port: u16,
+    pub error_recovery: ErrorRecovery,
+    pub collision: CollisionThresholds,
+}
+
+impl Default for FrankaSpec {
+    fn default() -> Self {
+        Self {
+            fci_port: 1337,
+            error_recovery: ErrorRecovery::Manual,
+            collision: CollisionThresholds::FRANKA_ROS,
+        }
+    }
+}
+
 /// `[service.arm]`: the 1 kHz Cartesian impedance controller.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ArmSpec {
     pub backend: ArmBackendKind,
     /// The robot's FCI address; set exactly when `backend = "franka"`.
     pub robot_ip: Option<IpAddr>,
+    /// The FCI session's settings (used by the `franka` backend).
+    pub franka: FrankaSpec,
+    /// What hangs on the flange: the robot's gravity compensation (SetLoad) and the controller's
+    /// Coriolis model use it.
+    pub load: Payload,
     /// A missing state for this long is reported (the hardware's own reflex acts after 20 ms).
     pub state_timeout: Duration,
     /// How long a (re)started controller waits for the robot's first state.
@@ -105,6 +191,8 @@ impl Default for ArmSpec {
         Self {
             backend: ArmBackendKind::Sim,
             robot_ip: None,
+            franka: FrankaSpec::default(),
+            load: HAND_PAYLOAD,
             state_timeout: Duration::from_millis(5),
             first_state_timeout: Duration::from_secs(5),
             gains: ImpedanceGains::DEFAULT,
