@@ -74,6 +74,13 @@ fn service_ports(station: &Station, i: usize) -> (Vec<TopicInstance>, Vec<(Topic
     {
         tables.push(roles::ARM_SIM_BACKEND);
     }
+    if s.arm
+        .as_ref()
+        .is_some_and(|a| a.backend == ArmBackendKind::Franka)
+        && s.role == Role::Arm
+    {
+        tables.push(roles::ARM_FRANKA_BACKEND);
+    }
     if s.hand
         .as_ref()
         .is_some_and(|h| h.backend == HandBackendKind::Sim)

@@ -83,6 +83,8 @@ pub enum TopicKind {
 pub enum TopicId {
     ArmState,
     ArmTarget,
+    /// Error recovery by hand (`station-cmd arm-recover`): any number of tool processes.
+    ArmRequest,
     HandState,
     HandTarget,
     TeleopCommand,
@@ -109,6 +111,7 @@ impl TopicId {
         match self {
             TopicId::ArmState => names::ARM_STATE,
             TopicId::ArmTarget => names::ARM_TARGET,
+            TopicId::ArmRequest => names::ARM_REQUEST,
             TopicId::HandState => names::HAND_STATE,
             TopicId::HandTarget => names::HAND_TARGET,
             TopicId::TeleopCommand => names::TELEOP_COMMAND,
@@ -135,9 +138,10 @@ impl TopicId {
             | TopicId::ExecutorControl
             | TopicId::SimArmCommand
             | TopicId::SimHandCommand => TopicKind::Command,
-            TopicId::PolicyRequest | TopicId::ExecutorRequest | TopicId::EpisodeEvent => {
-                TopicKind::Request
-            }
+            TopicId::PolicyRequest
+            | TopicId::ExecutorRequest
+            | TopicId::ArmRequest
+            | TopicId::EpisodeEvent => TopicKind::Request,
             _ => TopicKind::State,
         }
     }
@@ -200,6 +204,13 @@ pub const ARM: Ports = Ports {
 pub const ARM_SIM_BACKEND: Ports = Ports {
     publishes: &[req(TopicId::SimArmCommand)],
     subscribes: &[req(TopicId::SimArmState)],
+};
+
+/// What the arm's `franka` backend adds: the operator's recovery requests, from tools outside
+/// the station file (station-cmd), so never a publisher here.
+pub const ARM_FRANKA_BACKEND: Ports = Ports {
+    publishes: &[],
+    subscribes: &[opt(TopicId::ArmRequest)],
 };
 
 pub const HAND: Ports = Ports {

@@ -9,6 +9,7 @@ use core::marker::PhantomData;
 pub mod names {
     pub const ARM_STATE: &str = "arm/state/v1";
     pub const ARM_TARGET: &str = "arm/target/v1";
+    pub const ARM_REQUEST: &str = "arm/request/v1";
     pub const HAND_STATE: &str = "hand/state/v1";
     pub const HAND_TARGET: &str = "hand/target/v1";
     pub const TELEOP_COMMAND: &str = "teleop/command/v2";
@@ -203,6 +204,20 @@ pub fn arm_target() -> Topic<ArmTarget> {
     Topic::new(names::ARM_TARGET.into(), COMMAND_QOS)
 }
 
+/// Commands by hand to the arm controller (`station-cmd arm-recover`): any few clients, no
+/// history (a request is for the controller running when it is sent; the client resends).
+pub fn arm_request() -> Topic<ArmRequest> {
+    Topic::new(
+        names::ARM_REQUEST.into(),
+        Qos {
+            history: 0,
+            buffer: 8,
+            max_subscribers: 4,
+            max_publishers: 4,
+        },
+    )
+}
+
 pub fn hand_state() -> Topic<HandState> {
     Topic::new(names::HAND_STATE.into(), STATE_QOS).with_deep_buffer(DEEP_1KHZ)
 }
@@ -324,6 +339,7 @@ mod tests {
             swap_progress().name().to_string(),
             arm_state().name().to_string(),
             arm_target().name().to_string(),
+            arm_request().name().to_string(),
             hand_state().name().to_string(),
             hand_target().name().to_string(),
             teleop_command().name().to_string(),

@@ -172,4 +172,37 @@ pub struct TeleopCommand {
     pub finger_source: u32,
 }
 
-stamped!(ArmState, ArmTarget, HandState, HandTarget, TeleopCommand,);
+wire_enum! {
+    /// What an [`ArmRequest`] asks the arm controller for.
+    pub enum ArmRequestKind {
+        /// Clear the robot's reflex (FCI AutomaticErrorRecovery) and take the arm back under
+        /// torque control, holding where it stands.
+        RecoverFromReflex = 1 => "recover_from_reflex",
+    }
+}
+
+/// A command by hand (`station-cmd arm-recover`) to the arm controller: the operator's decision
+/// that a braked robot may move again. Any number of clients may send, and resend until they
+/// see the answer (`arm/state` leaving `braked`, or the reason in the arm's heartbeat); the arm
+/// handles each `request_id` once.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, serde::Serialize)]
+#[type_name("station.ArmRequest.v1")]
+pub struct ArmRequest {
+    pub seq: u64,
+    pub stamp_ns: u64,
+    /// Chosen by the client (its pid in the high half), never 0.
+    pub request_id: u64,
+    /// An [`ArmRequestKind`] code.
+    pub kind: u32,
+    pub _pad: u32,
+}
+
+stamped!(
+    ArmState,
+    ArmTarget,
+    ArmRequest,
+    HandState,
+    HandTarget,
+    TeleopCommand,
+);
