@@ -57,6 +57,10 @@ pub trait Backend {
     fn next_state(&mut self, timeout: Duration) -> Result<Option<Self::State>, BackendError>;
     /// Answers `state` with `command` (finite: the loop refuses anything else before).
     fn send(&mut self, state: &Self::State, command: &Self::Command) -> Result<(), BackendError>;
+    /// Tells the operator, in `health`, what the device said since the last call (a reflex and
+    /// its reasons, a refused recovery); once per tick, so it must not allocate. Nothing by
+    /// default: a simulated device has nothing to say beyond its states.
+    fn report_events(&mut self, _health: &mut Health) {}
 }
 
 /// The control law's side of the loop: it reads its targets, computes the answer to a state and
@@ -231,11 +235,12 @@ where
             return Err(HardwareError::NotActive { device });
         }
         let timeout = self.config.state_timeout;
-        let Some(state) = self
+        let next = self
             .backend
             .next_state(timeout)
-            .map_err(|source| HardwareError::Backend { device, source })?
-        else {
+            .map_err(|source| HardwareError::Backend { device, source })?;
+        self.backend.report_events(health);
+        let Some(state) = next else {
             health.error_fmt(format_args!(
                 "no state from the {} backend for {} ms",
                 self.backend.name(),
