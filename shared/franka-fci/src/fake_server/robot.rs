@@ -27,6 +27,8 @@ pub(super) struct Session {
     peer_ip: std::net::IpAddr,
     /// Set by a successful Connect: where states go and commands must come from.
     pub(super) client_udp: Option<SocketAddr>,
+    /// The client hung up: its last commands are handled, their answers go nowhere.
+    hung_up: bool,
 }
 
 /// The running Move (torque control).
@@ -161,6 +163,7 @@ fn accept(
                         tcp,
                         peer_ip: peer.ip(),
                         client_udp: None,
+                        hung_up: false,
                     });
                 }
                 Err(e) => shared
@@ -193,7 +196,10 @@ impl FakeRobot {
         // that command handled, as the robot would.
         let open = match session.tcp.read_available() {
             Ok(()) => true,
-            Err(CommandChannelError::Closed) => false,
+            Err(CommandChannelError::Closed) => {
+                session.hung_up = true;
+                false
+            }
             Err(e) => {
                 shared.log().violation(format!("TCP read: {e}"));
                 return false;
@@ -415,7 +421,9 @@ impl FakeRobot {
         payload: &P,
         shared: &Shared,
     ) {
-        if let Err(e) = session.tcp.send(&encode_message(command_id, payload)) {
+        if let Err(e) = session.tcp.send(&encode_message(command_id, payload))
+            && !session.hung_up
+        {
             shared.log().violation(format!("TCP send {}: {e}", P::NAME));
         }
     }
