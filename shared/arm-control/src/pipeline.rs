@@ -3,6 +3,7 @@
 
 use nalgebra::Isometry3;
 
+use crate::dynamics::PandaDynamics;
 use crate::error::{ConfigError, TargetRejected};
 use crate::impedance::{ArmKinematicState, ImpedanceConfig, ImpedanceController};
 use crate::interpolation::{ControlMode, SetpointSource, SetpointSourceConfig, StampedTarget};
@@ -18,6 +19,8 @@ pub struct PipelineConfig {
     pub guard: TargetGuardConfig,
     pub impedance: ImpedanceConfig,
     pub gains: ImpedanceGains,
+    /// The model of the law's Coriolis term (with the station's payload).
+    pub dynamics: PandaDynamics,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -34,6 +37,7 @@ pub struct TickOutput {
 #[derive(Debug, Clone)]
 pub struct ArmControlPipeline {
     kinematics: PandaKinematics,
+    dynamics: PandaDynamics,
     setpoints: SetpointSource,
     guard: TargetGuard,
     controller: ImpedanceController,
@@ -55,6 +59,7 @@ impl ArmControlPipeline {
         controller.reset_to(q, &ee_in_base, last_commanded_torque);
         Ok(Self {
             kinematics: config.kinematics,
+            dynamics: config.dynamics,
             setpoints: SetpointSource::new(config.setpoints, config.gains),
             guard,
             controller,
@@ -79,6 +84,8 @@ impl ArmControlPipeline {
         self.setpoints.push(stamped, now_ns)
     }
 
+    /// One 1 ms tick. `coriolis` is the robot's own model's `C(q, dq) dq` where one is at hand
+    /// (libfranka's `Model::coriolis`); `None` computes it from [`PipelineConfig::dynamics`].
     pub fn tick(
         &mut self,
         now_ns: u64,
@@ -86,7 +93,9 @@ impl ArmControlPipeline {
         dq: &Vector7,
         coriolis: Option<Vector7>,
     ) -> TickOutput {
-        let state = ArmKinematicState::from_joints(&self.kinematics, q, dq).with_coriolis(coriolis);
+        let coriolis = coriolis.unwrap_or_else(|| self.dynamics.coriolis(q, dq));
+        let state =
+            ArmKinematicState::from_joints(&self.kinematics, q, dq).with_coriolis(Some(coriolis));
         let setpoint = self.setpoints.setpoint(now_ns, &state.ee_in_base);
         let commanded = self.guard.guard(&setpoint.target, &state.jacobian_in_base);
         let torque_nm = self.controller.step(&state, &commanded);
