@@ -136,8 +136,10 @@ impl CollisionThresholds {
 /// composite of that model.
 pub const HAND_PAYLOAD: Payload = Payload {
     mass_kg: 0.705,
-    com_in_flange_m: [0.0056, 0.0009, 0.0768],
-    inertia_kg_m2: [2.07e-3, 2.37e-3, 7.2e-4, -4.4e-5, 6.0e-5, 1.8e-5],
+    com_in_flange_m: [0.005628, 0.000936, 0.076809],
+    inertia_kg_m2: [
+        2.0739e-3, 2.3721e-3, 7.2233e-4, -4.390e-5, 6.011e-5, 1.760e-5,
+    ],
 };
 
 /// The heaviest payload a station file may set: the Panda's rated 3 kg.
