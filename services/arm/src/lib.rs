@@ -121,6 +121,15 @@ impl Controller for ArmController {
         // clock publishers stamp with), so that a state which waited to be answered does not
         // make a target sent meanwhile look as if it came from the future.
         let now_ns = monotonic_ns().max(state.stamp_ns);
+        let q = Vector7::from_column_slice(&state.q_rad);
+        let dq = Vector7::from_column_slice(&state.dq_rad_s);
+        let braked = state.mode == ControlMode::Braked as u32;
+        if braked {
+            // The robot holds itself (its reflex, the sim's brake) and takes no torques: follow
+            // where it stands, so control resumes there from zero torque, without a jump. The
+            // newest target is kept for then.
+            self.pipeline.reset_to(&q, &Vector7::zeros());
+        }
         while let Some(target) = self.targets.receive()? {
             match to_stamped_target(&target, self.config.gains) {
                 // A target the pipeline refuses (out of order, NaN gains, from the future) is
@@ -135,17 +144,17 @@ impl Controller for ArmController {
                 None => self.bad_poses += 1,
             }
         }
-        let q = Vector7::from_column_slice(&state.q_rad);
-        let dq = Vector7::from_column_slice(&state.dq_rad_s);
+        if braked {
+            self.last_ee_in_base = self.pipeline.kinematics().tcp_in_base(&q);
+            self.last_mode = ControlMode::Braked;
+            return Ok([0.0; 7]);
+        }
+        // The Coriolis term comes from the pipeline's model of the arm and its payload.
         let out = self.pipeline.tick(state.stamp_ns, &q, &dq, None);
         self.last_ee_in_base = out.ee_in_base;
-        self.last_mode = if state.mode == ControlMode::Braked as u32 {
-            ControlMode::Braked
-        } else {
-            match out.mode {
-                arm_control::ControlMode::Track => ControlMode::Tracking,
-                arm_control::ControlMode::Hold => ControlMode::Hold,
-            }
+        self.last_mode = match out.mode {
+            arm_control::ControlMode::Track => ControlMode::Tracking,
+            arm_control::ControlMode::Hold => ControlMode::Hold,
         };
         Ok(out.torque_nm)
     }

@@ -2,9 +2,9 @@
 //! backend of its `[service.arm]` table (`sim`, or `franka` at `robot_ip`).
 
 use anyhow::bail;
-use arm::backend::{Backend, FrankaBackend, SimArm};
+use arm::backend::{Backend, FrankaBackend, FrankaSettings, SimArm};
 use arm::{ArmController, ArmLoop};
-use arm_control::PipelineConfig;
+use arm_control::{PandaDynamics, PipelineConfig};
 use station_config::{ArmBackendKind, ArmSpec};
 use station_msgs::ArmHardwareState;
 use station_service::hardware::HardwareConfig;
@@ -24,7 +24,7 @@ fn run() -> anyhow::Result<()> {
             control(&mut ctx, backend, &spec)
         }
         (ArmBackendKind::Franka, Some(ip)) => {
-            let backend = FrankaBackend::connect(ip)?;
+            let backend = FrankaBackend::connect(&ctx.ipc, ip, FrankaSettings::from_spec(&spec))?;
             control(&mut ctx, backend, &spec)
         }
         (ArmBackendKind::Franka, None) => bail!(
@@ -36,12 +36,14 @@ fn run() -> anyhow::Result<()> {
 }
 
 /// The controller's settings from `[service.arm]`: the default gains of targets that ask for
-/// none, and the limits (the station file checked they only tighten the controller's own).
+/// none, the limits (the station file checked they only tighten the controller's own), and the
+/// payload of the Coriolis model.
 fn pipeline_config(spec: &ArmSpec) -> PipelineConfig {
     let d = PipelineConfig::default();
     PipelineConfig {
         gains: spec.gains,
         impedance: spec.limits.apply(d.impedance),
+        dynamics: PandaDynamics::with_payload(&spec.load),
         ..d
     }
 }
@@ -71,10 +73,11 @@ mod tests {
 
     #[test]
     fn the_table_sets_gains_and_tightens_limits() {
-        assert_eq!(
-            pipeline_config(&ArmSpec::default()),
-            PipelineConfig::default()
-        );
+        let no_payload = ArmSpec {
+            load: arm_control::Payload::NONE,
+            ..ArmSpec::default()
+        };
+        assert_eq!(pipeline_config(&no_payload), PipelineConfig::default());
         let mut spec = ArmSpec::default();
         spec.gains.translational_stiffness = 800.0;
         spec.limits = ArmLimits {

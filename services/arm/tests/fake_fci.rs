@@ -2,11 +2,12 @@
 //! the fake robot moves to the Cartesian target.
 
 use action_repr::pose_from_isometry;
-use arm::backend::FrankaBackend;
+use arm::backend::{FrankaBackend, FrankaSettings};
 use arm::{ArmController, ArmLoop, StepOutcome};
 use arm_control::{PandaKinematics, PipelineConfig, Vector7};
 use franka_fci::ClientConfig;
 use franka_fci::fake_server::{FakeFciServer, FakeRobotConfig};
+use station_config::ArmSpec;
 use station_ipc::Ipc;
 use station_ipc::resources::ScratchDomain;
 use station_msgs::{ArmTarget, monotonic_ns};
@@ -20,11 +21,12 @@ fn the_controller_tracks_a_cartesian_target_on_the_fake_robot_with_well_formed_p
     let domain = ScratchDomain::new("armfci");
     let ipc = Ipc::new("arm_fci_test", &domain.settings).unwrap();
     let mut health = Health::new(&ipc, "arm_fci_test").unwrap();
-    let config = ClientConfig {
+    let mut settings = FrankaSettings::from_spec(&ArmSpec::default());
+    settings.client = ClientConfig {
         tcp_port: server.tcp_port(),
         ..ClientConfig::default()
     };
-    let backend = FrankaBackend::connect_with(server.address().ip(), config).unwrap();
+    let backend = FrankaBackend::connect(&ipc, server.address().ip(), settings).unwrap();
     let hardware = HardwareConfig {
         first_state_timeout: Duration::from_secs(2),
         state_timeout: Duration::from_millis(20),
