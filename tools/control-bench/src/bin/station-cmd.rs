@@ -3,8 +3,10 @@
 //! It opens an iceoryx2 node of its own with the station's settings. Targets and modes are
 //! requests to the executor (`executor/request`), the one writer of the robot's targets: the
 //! executor holds a target set by hand (in hold mode) and answers in `executor/status`; this
-//! tool then reads `arm/state` (or `hand/state`) to show the robot getting there. On exit it
-//! removes its own node (and the station's last file only when no station runs), nothing else.
+//! tool then reads `arm/state` (or `hand/state`) to show the robot getting there. Error recovery
+//! after a reflex goes to the arm controller itself (`arm/request`), the operator's decision that
+//! the braked robot may move again. On exit it removes its own node (and the station's last file
+//! only when no station runs), nothing else.
 
 use anyhow::{Context, bail};
 use clap::{Parser, Subcommand};
@@ -13,9 +15,9 @@ use control_bench::{
 };
 use station_ipc::{Ipc, shutdown};
 use station_msgs::{
-    ArmState, ControlMode, EpisodeEvent, EpisodeEventKind, EpisodeKind, ExecutorMode,
-    ExecutorRequest, ExecutorStatus, FixedStr, HAND_ACTUATED, Pose, RequestKind, RequestOutcome,
-    StagedFailure, monotonic_ns,
+    ArmRequest, ArmRequestKind, ArmState, ControlMode, EpisodeEvent, EpisodeEventKind, EpisodeKind,
+    ExecutorMode, ExecutorRequest, ExecutorStatus, FixedStr, HAND_ACTUATED, Pose, RequestKind,
+    RequestOutcome, StagedFailure, monotonic_ns,
 };
 use station_rt::PeriodicTimer;
 use std::path::PathBuf;
@@ -62,6 +64,14 @@ enum Command {
         dy: f64,
         dz: f64,
         #[arg(long, default_value_t = 3.0)]
+        seconds: f64,
+    },
+    /// After a reflex: clear the robot's errors (FCI error recovery) and take the arm back under
+    /// torque control where it stands. The arm asks nothing of the executor; what it is sent
+    /// next, it tracks.
+    ArmRecover {
+        /// How long to wait for the arm to leave `braked`.
+        #[arg(long, default_value_t = 5.0)]
         seconds: f64,
     },
     /// Send the hand `open`, `close`, or 16 actuated joint angles in radians (thumb cmc_rot
@@ -193,6 +203,7 @@ fn run() -> anyhow::Result<()> {
             };
             drive_arm(ipc, &now, target, seconds)
         }
+        Command::ArmRecover { seconds } => recover_arm(ipc, &station, seconds),
         Command::HandPose { pose, seconds } => drive_hand(ipc, hand_pose(&pose)?, seconds),
         Command::Mode { mode } => set_mode(ipc, &mode),
         Command::Episode { event } => episode(ipc, event),
@@ -283,6 +294,70 @@ fn drive_arm(ipc: &Ipc, now: &ArmState, target: Pose, seconds: f64) -> anyhow::R
         e * 1000.0,
     );
     Ok(())
+}
+
+/// Asks the arm to recover (resending the one request until it answers) and waits until
+/// `arm/state` leaves `braked`; the arm's heartbeat says why when it does not.
+fn recover_arm(ipc: &Ipc, station: &station_config::Station, seconds: f64) -> anyhow::Result<()> {
+    let states = ipc.subscriber(&station_msgs::arm_state())?;
+    let now = current_arm(ipc)?;
+    if now.mode != ControlMode::Braked as u32 {
+        println!(
+            "the arm is {}, not braked: nothing to recover",
+            mode_name(now.mode)
+        );
+        return Ok(());
+    }
+    let arm = station
+        .services
+        .iter()
+        .find(|s| s.role == station_config::Role::Arm)
+        .context("the station has no arm service")?;
+    let beats = ipc.subscriber(&station_msgs::heartbeat(&arm.name))?;
+    let errors_before = beats.latest()?.map_or(0, |b| b.errors);
+    let publisher = ipc.publisher(&station_msgs::arm_request())?;
+    let stamp_ns = monotonic_ns();
+    let mut request = ArmRequest {
+        stamp_ns,
+        // The pid tells this client's requests from another's; the clock, this one's apart.
+        request_id: ((u64::from(std::process::id()) << 32) | (stamp_ns & 0xffff_ffff)).max(1),
+        kind: ArmRequestKind::RecoverFromReflex as u32,
+        ..Default::default()
+    };
+    println!("arm braked; asking {} to recover", arm.name);
+    let start = Instant::now();
+    let mut next_send = start;
+    while start.elapsed().as_secs_f64() < seconds.max(0.0) && !shutdown::requested() {
+        if Instant::now() >= next_send {
+            request.seq += 1;
+            publisher.send(&request)?;
+            next_send += REQUEST_RESEND;
+        }
+        if let Some(s) = states.latest()?
+            && s.mode != ControlMode::Braked as u32
+        {
+            println!(
+                "arm {} after {:.1} s: recovered, holding {}",
+                mode_name(s.mode),
+                start.elapsed().as_secs_f64(),
+                format_pose(&s.ee_in_base)
+            );
+            return Ok(());
+        }
+        // A refusal shows as a new error in the arm's heartbeat.
+        if let Some(b) = beats.latest()?
+            && b.errors > errors_before
+            && b.last_error.as_str().starts_with("braked")
+        {
+            bail!("{}: {}", arm.name, b.last_error.as_str());
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let why = beats
+        .latest()?
+        .map(|b| b.last_error.as_str().to_string())
+        .unwrap_or_default();
+    bail!("the arm is still braked after {seconds} s (is its backend franka? last error: {why})")
 }
 
 /// `open`, `close`, or 16 numbers.
