@@ -353,6 +353,7 @@ impl Backend for FrankaBackend {
     }
 
     fn report_events(&mut self, health: &mut Health) {
-        self.news.report(health, self.settings.error_recovery);
+        self.news
+            .report(health, self.settings.error_recovery, monotonic_ns());
     }
 }

@@ -1,7 +1,8 @@
 //! What the Franka session tells the operator: a stop and its reasons, a refused recovery, a
 //! resumed control. Stops and refusals go into the arm's heartbeat (`orchestrator status` shows
-//! the last one); progress goes to the log. Kept in a fixed queue and formatted in place, so the
-//! 1 kHz loop allocates nothing for it.
+//! the last one), and while the arm stays braked its reason is said again every few seconds, so
+//! a later error (a late state) does not hide why the robot is not moving; progress goes to the
+//! log. Kept in a fixed queue and formatted in place, so the 1 kHz loop allocates nothing for it.
 
 use core::fmt;
 
@@ -61,14 +62,24 @@ pub(super) enum Event {
 
 /// Events not yet reported; more than this in one tick drops the oldest.
 const QUEUE: usize = 4;
+/// How often the reason of a lasting brake is said again.
+const REMIND_EVERY_NS: u64 = 2_000_000_000;
 
 #[derive(Debug, Default)]
 pub(super) struct News {
     queue: [Option<Event>; QUEUE],
+    /// Why the arm is braked, while it is.
+    braked_because: Option<Event>,
+    next_reminder_ns: u64,
 }
 
 impl News {
     pub(super) fn push(&mut self, event: Event) {
+        if event.brakes() {
+            self.braked_because = Some(event);
+        } else if event == Event::Resumed {
+            self.braked_because = None;
+        }
         match self.queue.iter_mut().find(|slot| slot.is_none()) {
             Some(slot) => *slot = Some(event),
             None => {
@@ -83,10 +94,34 @@ impl News {
         self.queue.iter().flatten()
     }
 
-    pub(super) fn report(&mut self, health: &mut Health, policy: ErrorRecovery) {
+    pub(super) fn report(&mut self, health: &mut Health, policy: ErrorRecovery, now_ns: u64) {
+        let mut reported = false;
         for event in self.queue.iter_mut().filter_map(Option::take) {
             report(event, health, policy);
+            reported = true;
         }
+        if reported {
+            self.next_reminder_ns = now_ns + REMIND_EVERY_NS;
+        } else if let Some(reason) = self.braked_because
+            && now_ns >= self.next_reminder_ns
+        {
+            report(reason, health, policy);
+            self.next_reminder_ns = now_ns + REMIND_EVERY_NS;
+        }
+    }
+}
+
+impl Event {
+    /// The events that leave the arm braked, whose message stays the arm's word while it is.
+    fn brakes(&self) -> bool {
+        matches!(
+            self,
+            Event::Stopped { .. }
+                | Event::BrakedAtStart { .. }
+                | Event::RecoveryRefused { .. }
+                | Event::SettingRefused { .. }
+                | Event::RestartRefused { .. }
+        )
     }
 }
 
@@ -157,10 +192,10 @@ fn report(event: Event, health: &mut Health, policy: ErrorRecovery) {
             status,
             robot_mode,
         } => health.error_fmt(format_args!(
-            "braked: {command} refused after recovery, {status:?} (robot {robot_mode:?})"
+            "braked: recovery failed, {command} refused, {status:?} (robot {robot_mode:?})"
         )),
         Event::RestartRefused { status, robot_mode } => health.error_fmt(format_args!(
-            "braked: no torque control after recovery (Move {}, robot {robot_mode:?}): \
+            "braked: recovery failed, no torque control (Move {}, robot {robot_mode:?}): \
              {RECOVER_HINT}",
             MoveOutcome(status)
         )),
@@ -195,6 +230,23 @@ mod tests {
             })
             .collect();
         assert_eq!(kinds, [2, 3, 4, 5]);
+    }
+
+    #[test]
+    fn a_lasting_brake_is_remembered_until_control_resumes() {
+        let mut news = News::default();
+        let stop = Event::Stopped {
+            status: Some(MoveStatus::ReflexAborted),
+            robot_mode: RobotMode::Reflex,
+            reasons: RobotErrors::default(),
+        };
+        news.push(stop);
+        news.push(Event::Recovering {
+            robot_mode: RobotMode::Reflex,
+        });
+        assert_eq!(news.braked_because, Some(stop), "progress is no reason");
+        news.push(Event::Resumed);
+        assert_eq!(news.braked_because, None);
     }
 
     #[test]

@@ -347,7 +347,7 @@ fn recover_arm(ipc: &Ipc, station: &station_config::Station, seconds: f64) -> an
         // A refusal shows as a new error in the arm's heartbeat.
         if let Some(b) = beats.latest()?
             && b.errors > errors_before
-            && b.last_error.as_str().starts_with("braked")
+            && b.last_error.as_str().starts_with("braked: recovery")
         {
             bail!("{}: {}", arm.name, b.last_error.as_str());
         }
