@@ -132,6 +132,19 @@ fn franka_station_validates() {
     assert_eq!(arm.rt_priority, 80);
     assert!(!arm.cpu_affinity.is_empty());
     assert!(arm.depends_on.is_empty());
+    // Bringing the robot back under torque control is an operator's decision.
+    assert_eq!(arm.restart.policy, station_config::RestartPolicy::Never);
+    assert_eq!(
+        table.franka.error_recovery,
+        station_config::ErrorRecovery::Manual
+    );
+    assert_eq!(table.franka.fci_port, 1337);
+    // The file spells out the defaults, so they can be edited in place.
+    assert_eq!(
+        table.franka.collision,
+        station_config::CollisionThresholds::FRANKA_ROS
+    );
+    assert_eq!(table.load, station_config::HAND_PAYLOAD);
     let hand = st.service("hand").expect("hand");
     assert_eq!(
         hand.hand.as_ref().map(|h| h.backend),
