@@ -2,10 +2,12 @@
 //! by the source, straight into a loaned shared-memory sample and read in place by every reader.
 
 pub mod font;
+pub mod frame_stamp;
 pub mod mjpeg;
 pub mod sim_source;
 pub mod synthetic;
 pub mod v4l2;
+pub mod v4l2_buffer;
 
 use station_config::{CameraSource, CameraSpec};
 use station_ipc::{Ipc, IpcError, SlicePublisher};
@@ -51,7 +53,9 @@ pub trait FrameSource {
 
     /// Writes frame `seq` into `out` (exactly `format().frame_bytes()` bytes, every byte
     /// overwritten) and returns its exposure time in CLOCK_MONOTONIC ns. `due_ns` is when the
-    /// grabber's timer asked for it. Must not allocate: it runs inside the frame loop.
+    /// grabber's timer asked for it. Must not allocate: it runs inside the frame loop (the one
+    /// exception: a V4L2 frame's JPEG decoder, whose per-image state zune-jpeg allocates and frees
+    /// within the call; see [`mjpeg`]).
     fn fill(&mut self, out: &mut [u8], seq: u64, due_ns: u64) -> Result<u64, SourceError>;
 
     /// True when `fill` itself waits for the device's next frame (a real camera sets the pace);
@@ -59,6 +63,10 @@ pub trait FrameSource {
     fn paced_by_device(&self) -> bool {
         false
     }
+
+    /// Tells the operator, in `health`, what the device said since the last call (a V4L2 camera
+    /// whose stamps are not on our clock). Called after each `fill`; must not allocate.
+    fn report(&mut self, _health: &mut Health) {}
 }
 
 pub fn pixel_format(spec: &CameraSpec) -> PixelFormat {
@@ -139,7 +147,8 @@ impl Grabber {
     }
 
     /// One timer tick: loan, let the source write the frame in place, stamp, send. Allocates
-    /// nothing and blocks on nothing; failures are counted in `health`.
+    /// nothing beyond what the source's decoder does (see [`FrameSource::fill`]) and blocks on
+    /// nothing; failures are counted in `health`.
     pub fn grab(&mut self, tick: &Tick, health: &mut Health) {
         let work_start = monotonic_ns();
         health.record_deadline_misses(tick.skipped);
@@ -178,6 +187,7 @@ impl Grabber {
             },
             Err(e) => health.error_fmt(format_args!("{}: {e}", self.publisher.topic())),
         }
+        self.source.report(health);
         let now = monotonic_ns();
         health.set_publish_failures(self.publisher.failures());
         health.record_iteration(now - work_start, tick.lateness_ns);

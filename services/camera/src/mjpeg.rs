@@ -1,6 +1,15 @@
 //! MJPEG decoding for V4L2 cameras: one JPEG per frame, decoded straight into the loaned
 //! shared-memory sample.
 //!
+//! [`MjpegDecoder`] is made once per camera with everything it needs sized at open: the output
+//! format, the decoder options, the buffer a table-less frame is completed in (a table-less frame
+//! larger than it is refused, so it never grows). zune-jpeg itself cannot be kept across frames: its
+//! `JpegDecoder` is bound to one image's bytes and has no way to take the next one (0.5.15, and
+//! the 0.5.16 release candidates alike), so each frame builds one, and it allocates its per-image
+//! state on the heap (17 blocks, about 72 KB at most, for a 640x480 4:2:2 frame), all freed before
+//! `decode_into` returns. Our side adds no allocation; `tests/mjpeg_allocations.rs` holds both
+//! to that.
+//!
 //! UVC cameras usually leave the Huffman tables out of their MJPEG frames (the format fixes them
 //! to the "typical" tables of the JPEG standard, ITU-T T.81 Annex K.3). A decoder needs them, so a
 //! frame without a DHT segment gets the standard tables inserted before it is decoded.
@@ -57,6 +66,8 @@ pub enum MjpegError {
     },
     #[error("output buffer holds {got} bytes, the frame needs {need}")]
     OutputSize { got: usize, need: usize },
+    #[error("JPEG frame of {bytes} bytes without tables is larger than the {max} bytes sized for")]
+    TooLarge { bytes: usize, max: usize },
     #[error("JPEG decode failed: {0}")]
     Decode(String),
 }
@@ -93,16 +104,26 @@ pub struct MjpegDecoder {
     width: usize,
     height: usize,
     format: PixelFormat,
+    options: DecoderOptions,
+    max_frame_bytes: usize,
     with_tables: Vec<u8>,
 }
 
 impl MjpegDecoder {
-    /// `max_frame_bytes` sizes the buffer used when tables must be inserted.
+    /// `max_frame_bytes` sizes the buffer used when tables must be inserted: a frame without
+    /// tables larger than that is refused.
     pub fn new(width: usize, height: usize, format: PixelFormat, max_frame_bytes: usize) -> Self {
+        let colorspace = match format {
+            PixelFormat::Rgb8 => ColorSpace::RGB,
+            PixelFormat::Bgr8 => ColorSpace::BGR,
+            PixelFormat::Gray8 => ColorSpace::Luma,
+        };
         Self {
             width,
             height,
             format,
+            options: DecoderOptions::default().jpeg_set_out_colorspace(colorspace),
+            max_frame_bytes,
             with_tables: Vec::with_capacity(max_frame_bytes + STANDARD_HUFFMAN_TABLES.len()),
         }
     }
@@ -119,6 +140,13 @@ impl MjpegDecoder {
         let data: &[u8] = if has_huffman_tables(jpeg)? {
             jpeg
         } else {
+            // Refused rather than grown: the buffer is sized once, at open.
+            if jpeg.len() > self.max_frame_bytes {
+                return Err(MjpegError::TooLarge {
+                    bytes: jpeg.len(),
+                    max: self.max_frame_bytes,
+                });
+            }
             // SOI, the standard tables, then the rest of the frame.
             self.with_tables.clear();
             self.with_tables.extend_from_slice(&jpeg[..2]);
@@ -126,13 +154,8 @@ impl MjpegDecoder {
             self.with_tables.extend_from_slice(&jpeg[2..]);
             &self.with_tables
         };
-        let colorspace = match self.format {
-            PixelFormat::Rgb8 => ColorSpace::RGB,
-            PixelFormat::Bgr8 => ColorSpace::BGR,
-            PixelFormat::Gray8 => ColorSpace::Luma,
-        };
-        let options = DecoderOptions::default().jpeg_set_out_colorspace(colorspace);
-        let mut decoder = JpegDecoder::new_with_options(ZCursor::new(data), options);
+        // Bound to this frame's bytes: zune-jpeg has no decoder that takes the next image.
+        let mut decoder = JpegDecoder::new_with_options(ZCursor::new(data), self.options);
         decoder
             .decode_headers()
             .map_err(|e| MjpegError::Decode(format!("{e:?}")))?;

@@ -1,13 +1,16 @@
 //! A V4L2 (UVC) camera streaming MJPEG: memory-mapped capture buffers, each frame decoded once
-//! straight into the loaned shared-memory sample. Frames carry the driver's capture time stamp
-//! (CLOCK_MONOTONIC), not the time we got around to publishing them.
+//! straight into the loaned shared-memory sample by the one decoder made at open. Frames carry
+//! the driver's capture time stamp when its flags say it is CLOCK_MONOTONIC (see
+//! [`crate::frame_stamp`]), not the time we got around to publishing them.
 
-use crate::mjpeg::MjpegDecoder;
+use crate::v4l2_buffer::BufferDecoder;
 use crate::{FrameFormat, FrameSource, SourceError};
 use station_config::CameraSpec;
+use station_msgs::monotonic_ns;
+use station_service::Health;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
-use v4l::buffer::{Flags, Type};
+use v4l::buffer::Type;
 use v4l::io::mmap::Stream;
 use v4l::io::traits::CaptureStream;
 use v4l::video::Capture;
@@ -22,7 +25,7 @@ pub struct V4l2Source {
     camera: String,
     device_path: PathBuf,
     format: FrameFormat,
-    decoder: MjpegDecoder,
+    buffers: BufferDecoder,
     timeout: Duration,
     // Declared before `_device` so the stream (and its mappings) goes first.
     stream: Stream<'static>,
@@ -62,7 +65,7 @@ impl V4l2Source {
         let timeout = spec.period().mul_f64(3.0).max(Duration::from_millis(100));
         stream.set_timeout(timeout);
         let max_jpeg = format.frame_bytes() / MAX_JPEG_FRACTION;
-        let decoder = MjpegDecoder::new(
+        let buffers = BufferDecoder::new(
             spec.width as usize,
             spec.height as usize,
             format.pixel_format,
@@ -72,7 +75,7 @@ impl V4l2Source {
             camera: spec.name.clone(),
             device_path: path,
             format,
-            decoder,
+            buffers,
             timeout,
             stream,
             _device: device,
@@ -89,13 +92,6 @@ impl V4l2Source {
             message: format!("{}: {message}", self.device_path.display()),
         }
     }
-}
-
-/// The driver's buffer time stamp in CLOCK_MONOTONIC ns. UVC stamps the start of the frame
-/// (`TSTAMP_SRC_SOE`) or its end (`TSTAMP_SRC_EOF`); either is closer to the exposure than any
-/// time we could take after dequeuing.
-fn buffer_time_ns(sec: i64, usec: i64) -> u64 {
-    (sec.max(0) as u64) * 1_000_000_000 + (usec.max(0) as u64) * 1_000
 }
 
 impl FrameSource for V4l2Source {
@@ -118,26 +114,20 @@ impl FrameSource for V4l2Source {
             }
             Err(e) => return Err(self.error(format_args!("capture failed: {e}"))),
         };
-        if !meta.flags.contains(Flags::TIMESTAMP_MONOTONIC) {
-            // Every mainline driver stamps monotonic; anything else cannot be compared with ours.
-            let flags = meta.flags;
-            return Err(SourceError::Device {
+        let dequeued_ns = monotonic_ns();
+        // Split borrows: the frame's bytes belong to the stream, the decoder is beside it.
+        self.buffers
+            .frame(jpeg, meta, dequeued_ns, out)
+            .map_err(|e| SourceError::Device {
                 camera: self.camera.clone(),
-                message: format!(
-                    "{}: buffer time stamp is not CLOCK_MONOTONIC (flags {flags:?})",
-                    self.device_path.display()
-                ),
-            });
+                message: format!("{}: {e}", self.device_path.display()),
+            })
+    }
+
+    fn report(&mut self, health: &mut Health) {
+        if let Some(notice) = self.buffers.take_notice() {
+            health.error_fmt(format_args!("{}: {notice}", self.device_path.display()));
         }
-        let exposure_ns = buffer_time_ns(meta.timestamp.sec, meta.timestamp.usec);
-        let used = (meta.bytesused as usize).min(jpeg.len());
-        // Split borrows: the decoder is separate from the stream's buffer.
-        let result = self.decoder.decode_into(&jpeg[..used], out);
-        result.map_err(|e| SourceError::Device {
-            camera: self.camera.clone(),
-            message: format!("{}: {e}", self.device_path.display()),
-        })?;
-        Ok(exposure_ns)
     }
 }
 
@@ -167,11 +157,5 @@ mod tests {
             err.contains("wrist_top") && err.contains("/dev/video-does-not-exist"),
             "{err}"
         );
-    }
-
-    #[test]
-    fn buffer_time_stamps_convert_to_ns() {
-        assert_eq!(buffer_time_ns(12, 345_678), 12_345_678_000);
-        assert_eq!(buffer_time_ns(-1, 5), 5_000);
     }
 }
