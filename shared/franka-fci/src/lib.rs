@@ -6,6 +6,15 @@
 //! - [`FciClient`]: connect, version check, start torque control, 1 kHz state/torque exchange.
 //! - [`fake_server`]: a fake robot on loopback for tests in this and other crates.
 //!
+//! The commands the client sends, each answered by the fake as the robot would: Connect, Move
+//! (torque control: external controller over a zero joint-velocity generator), StopMove,
+//! SetCollisionBehavior, SetLoad and AutomaticErrorRecovery; over UDP, RobotCommand with the
+//! torques. Move and AutomaticErrorRecovery can be sent without waiting
+//! ([`FciClient::request_torque_control`], [`FciClient::request_error_recovery`]) so a loop keeps
+//! reading states meanwhile. The other commands of protocol v5 (GetCartesianLimit, the robot's
+//! own impedance setters, SetGuidingMode, SetEEToK, SetNEToEE, SetFilters, LoadModelLibrary) are
+//! not sent; the fake refuses them as violations.
+//!
 //! Per tick a controller calls [`FciClient::receive_state`], computes torques from it, and
 //! answers with [`FciClient::send_torques`] echoing that state's `message_id`.
 
