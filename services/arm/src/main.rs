@@ -43,7 +43,7 @@ fn pipeline_config(spec: &ArmSpec) -> PipelineConfig {
     PipelineConfig {
         gains: spec.gains,
         impedance: spec.limits.apply(d.impedance),
-        dynamics: PandaDynamics::with_payload(&spec.load),
+        coriolis: Some(PandaDynamics::with_payload(&spec.load)),
         ..d
     }
 }
@@ -73,11 +73,14 @@ mod tests {
 
     #[test]
     fn the_table_sets_gains_and_tightens_limits() {
-        let no_payload = ArmSpec {
-            load: arm_control::Payload::NONE,
-            ..ArmSpec::default()
-        };
-        assert_eq!(pipeline_config(&no_payload), PipelineConfig::default());
+        let d = pipeline_config(&ArmSpec::default());
+        assert_eq!(
+            d,
+            PipelineConfig {
+                coriolis: Some(PandaDynamics::with_payload(&station_config::HAND_PAYLOAD)),
+                ..PipelineConfig::default()
+            }
+        );
         let mut spec = ArmSpec::default();
         spec.gains.translational_stiffness = 800.0;
         spec.limits = ArmLimits {

@@ -32,7 +32,13 @@ fn the_controller_tracks_a_cartesian_target_on_the_fake_robot_with_well_formed_p
         state_timeout: Duration::from_millis(20),
         ..arm::HARDWARE
     };
-    let arm = ArmController::configure(&ipc, PipelineConfig::default()).unwrap();
+    let config = PipelineConfig {
+        coriolis: Some(arm_control::PandaDynamics::with_payload(
+            &station_config::HAND_PAYLOAD,
+        )),
+        ..PipelineConfig::default()
+    };
+    let arm = ArmController::configure(&ipc, config).unwrap();
     let mut controller = ArmLoop::configure(&ipc, backend, arm, hardware)
         .and_then(|arm| arm.activated())
         .unwrap();

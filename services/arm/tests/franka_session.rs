@@ -82,7 +82,7 @@ impl Arm {
             ..arm::HARDWARE
         };
         let config = PipelineConfig {
-            dynamics: PandaDynamics::with_payload(&spec.load),
+            coriolis: Some(PandaDynamics::with_payload(&spec.load)),
             ..PipelineConfig::default()
         };
         let controller = ArmController::configure(&ipc, config).unwrap();

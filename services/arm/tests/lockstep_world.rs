@@ -150,7 +150,12 @@ impl Rig {
             state_timeout: Duration::from_secs(1),
             ..arm::HARDWARE
         };
-        let arm = ArmController::configure(&ipc, PipelineConfig::default()).expect("arm ports");
+        // As the arm service runs it: with the Coriolis term (the arm scene has no hand).
+        let config = PipelineConfig {
+            coriolis: Some(arm_control::PandaDynamics::default()),
+            ..PipelineConfig::default()
+        };
+        let arm = ArmController::configure(&ipc, config).expect("arm ports");
         let controller = ArmLoop::configure(&ipc, WorldBackend::new(seed), arm, hardware)
             .and_then(|arm| arm.activated())
             .expect("controller starts on the world's first state");

@@ -33,7 +33,14 @@ fn a_controller_tick_allocates_nothing() {
         first_state_timeout: Duration::from_secs(1),
         ..arm::HARDWARE
     };
-    let controller = ArmController::configure(ipc, PipelineConfig::default()).unwrap();
+    // As the arm service runs it: the Coriolis term of the arm with the hand is in the loop.
+    let config = PipelineConfig {
+        coriolis: Some(arm_control::PandaDynamics::with_payload(
+            &station_config::HAND_PAYLOAD,
+        )),
+        ..PipelineConfig::default()
+    };
+    let controller = ArmController::configure(ipc, config).unwrap();
     let backend = SimArm::open_arm(ipc).unwrap();
     let mut arm = ArmLoop::configure(ipc, backend, controller, hardware).unwrap();
     // After the backend's reader exists: hardware topics keep no history.

@@ -19,8 +19,9 @@ pub struct PipelineConfig {
     pub guard: TargetGuardConfig,
     pub impedance: ImpedanceConfig,
     pub gains: ImpedanceGains,
-    /// The model of the law's Coriolis term (with the station's payload).
-    pub dynamics: PandaDynamics,
+    /// The model of the law's Coriolis term (with the station's payload); `None`: no Coriolis
+    /// term unless the caller passes the robot's own to [`ArmControlPipeline::tick`].
+    pub coriolis: Option<PandaDynamics>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -37,7 +38,7 @@ pub struct TickOutput {
 #[derive(Debug, Clone)]
 pub struct ArmControlPipeline {
     kinematics: PandaKinematics,
-    dynamics: PandaDynamics,
+    coriolis: Option<PandaDynamics>,
     setpoints: SetpointSource,
     guard: TargetGuard,
     controller: ImpedanceController,
@@ -59,7 +60,7 @@ impl ArmControlPipeline {
         controller.reset_to(q, &ee_in_base, last_commanded_torque);
         Ok(Self {
             kinematics: config.kinematics,
-            dynamics: config.dynamics,
+            coriolis: config.coriolis,
             setpoints: SetpointSource::new(config.setpoints, config.gains),
             guard,
             controller,
@@ -85,7 +86,8 @@ impl ArmControlPipeline {
     }
 
     /// One 1 ms tick. `coriolis` is the robot's own model's `C(q, dq) dq` where one is at hand
-    /// (libfranka's `Model::coriolis`); `None` computes it from [`PipelineConfig::dynamics`].
+    /// (libfranka's `Model::coriolis`); `None` computes it from [`PipelineConfig::coriolis`]
+    /// when that is set.
     pub fn tick(
         &mut self,
         now_ns: u64,
@@ -93,9 +95,8 @@ impl ArmControlPipeline {
         dq: &Vector7,
         coriolis: Option<Vector7>,
     ) -> TickOutput {
-        let coriolis = coriolis.unwrap_or_else(|| self.dynamics.coriolis(q, dq));
-        let state =
-            ArmKinematicState::from_joints(&self.kinematics, q, dq).with_coriolis(Some(coriolis));
+        let coriolis = coriolis.or_else(|| self.coriolis.as_ref().map(|d| d.coriolis(q, dq)));
+        let state = ArmKinematicState::from_joints(&self.kinematics, q, dq).with_coriolis(coriolis);
         let setpoint = self.setpoints.setpoint(now_ns, &state.ee_in_base);
         let commanded = self.guard.guard(&setpoint.target, &state.jacobian_in_base);
         let torque_nm = self.controller.step(&state, &commanded);
