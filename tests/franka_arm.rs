@@ -59,12 +59,24 @@ fn a_reflex_brakes_the_arm_until_the_operator_recovers_it() {
     );
     let log = server.log();
     assert!(log.collision_behavior.is_some() && log.load.is_some());
-    assert_eq!(log.load.unwrap().m_load, station_config::HAND_PAYLOAD.mass_kg);
+    assert_eq!(
+        log.load.unwrap().m_load,
+        station_config::HAND_PAYLOAD.mass_kg
+    );
 
     assert!(server.trigger_reflex("joint_reflex"));
-    assert!(wait_arm_mode(&ipc, ControlMode::Braked, Duration::from_secs(5)));
-    let error = wait_last_error(&ipc, "arm", "braked: reflex joint_reflex", Duration::from_secs(5))
-        .unwrap_or_else(|| panic!("no reflex in orchestrator status\n{}", orch.log()));
+    assert!(wait_arm_mode(
+        &ipc,
+        ControlMode::Braked,
+        Duration::from_secs(5)
+    ));
+    let error = wait_last_error(
+        &ipc,
+        "arm",
+        "braked: reflex joint_reflex",
+        Duration::from_secs(5),
+    )
+    .unwrap_or_else(|| panic!("no reflex in orchestrator status\n{}", orch.log()));
     assert!(error.contains("station-cmd arm-recover"), "{error}");
     // The arm stays up and ready: braked is a state of the robot, not a failure of the service.
     assert!(wait_status(&ipc, Duration::from_secs(1), all_ready).is_some());
@@ -73,7 +85,11 @@ fn a_reflex_brakes_the_arm_until_the_operator_recovers_it() {
     let out = station_cmd(&station, &["arm-recover"]);
     let text = output_text(&out);
     assert!(text.contains("recovered"), "{text}");
-    assert!(wait_arm_mode(&ipc, ControlMode::Hold, Duration::from_secs(5)));
+    assert!(wait_arm_mode(
+        &ipc,
+        ControlMode::Hold,
+        Duration::from_secs(5)
+    ));
     let log = server.log();
     assert_eq!((log.error_recoveries, log.motions_started), (1, 2));
     assert_eq!(log.robot_mode, RobotMode::Move);
