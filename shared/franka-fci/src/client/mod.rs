@@ -188,9 +188,20 @@ impl FciClient {
     /// that mode; answer it (and every later one) with `send_torques`.
     pub fn start_torque_control(&mut self) -> Result<RobotState, FciError> {
         self.request_torque_control()?;
+        let timeout = self.config.response_timeout;
         loop {
             // check_motion ends the wait: in torque control, refused, or past the deadline.
-            let state = self.receive_state(self.config.response_timeout)?;
+            let state = match self.receive_state(timeout) {
+                Ok(state) => state,
+                Err(FciError::StateTimeout { .. }) => {
+                    self.pending_move = None;
+                    return Err(FciError::StartTimeout {
+                        timeout,
+                        robot_mode: self.robot_mode,
+                    });
+                }
+                Err(e) => return Err(e),
+            };
             if self.is_controlling() {
                 return Ok(state);
             }
