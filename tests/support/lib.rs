@@ -178,9 +178,27 @@ pub struct Orchestrator {
 
 impl Orchestrator {
     pub fn start(station_file: &Path) -> Self {
-        let mut child = Command::new(bin("orchestrator"))
-            .arg("up")
-            .arg(station_file)
+        Self::spawn(
+            Command::new(bin("orchestrator"))
+                .arg("up")
+                .arg(station_file),
+        )
+    }
+
+    /// `orchestrator --overlay <overlay> up <station_file>`: a station file run with the
+    /// overlay's settings laid over it (the file itself is not touched).
+    pub fn start_with_overlay(station_file: &Path, overlay: &Path) -> Self {
+        Self::spawn(
+            Command::new(bin("orchestrator"))
+                .arg("--overlay")
+                .arg(overlay)
+                .arg("up")
+                .arg(station_file),
+        )
+    }
+
+    fn spawn(command: &mut Command) -> Self {
+        let mut child = command
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
