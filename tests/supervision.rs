@@ -210,3 +210,45 @@ fn status_without_a_running_orchestrator_says_so() {
         station.shm_files()
     );
 }
+
+/// A non-critical service that fails before its first ready (a camera not plugged in) does not
+/// stop the station: it goes through its restart policy, the other services come up, and its
+/// error is in the status.
+#[test]
+fn a_service_failing_before_its_first_ready_is_restarted_and_the_station_stays_up() {
+    let cam = TestCamera::new("good", 160, 120, 30.0);
+    let station = TestStation::new(std::slice::from_ref(&cam));
+    let mut text = std::fs::read_to_string(&station.file).unwrap();
+    text += "\n[[service]]\nname = \"camera_unplugged\"\nbinary = \"camera\"\ncritical = false\n\
+             restart = { policy = \"on-failure\", backoff_initial_ms = 20, backoff_max_ms = 100, max_restarts = 2 }\n\
+             [service.camera]\nname = \"unplugged\"\nsource = \"v4l2\"\ndevice = \"/dev/video99\"\n\
+             width = 640\nheight = 480\nrate_hz = 30\npixel_format = \"rgb8\"\n";
+    std::fs::write(&station.file, text).unwrap();
+    let mut orch = station.up();
+    let ipc = station.node("test_reader");
+    let status = wait_status(&ipc, START, |s| {
+        state_of(s, &cam.service()) == Some(SupervisedState::Ready)
+            && state_of(s, "camera_unplugged") == Some(SupervisedState::Failed)
+    })
+    .unwrap_or_else(|| panic!("{}", orch.log()));
+    let failed = status
+        .services()
+        .iter()
+        .find(|s| s.name.as_str() == "camera_unplugged")
+        .unwrap();
+    assert_eq!(failed.restarts, 2, "{}", orch.log());
+    assert!(
+        failed
+            .last_error
+            .as_str()
+            .contains("gave up after 2 restarts"),
+        "{}",
+        failed.last_error
+    );
+    assert!(
+        orch.child.try_wait().unwrap().is_none(),
+        "the station stopped:\n{}",
+        orch.log()
+    );
+    assert!(orch.log().contains("/dev/video99"), "{}", orch.log());
+}

@@ -58,7 +58,7 @@ pub(crate) struct Supervised {
     /// Failures in a row without a stable run: the exponent of the backoff and what the cap counts.
     pub(crate) consecutive_failures: u32,
     pub(crate) restart_at: Option<Instant>,
-    /// Ready at least once: startup failures are fatal, later ones go through the restart policy.
+    /// Ready at least once: a critical service failing before that fails the start.
     pub(crate) was_ready: bool,
     pub(crate) heartbeat: Subscriber<Heartbeat>,
     pub(crate) last_beat: Option<Heartbeat>,
@@ -430,7 +430,10 @@ impl Supervisor<'_> {
         eprintln!("orchestrator: {name} {why}");
         svc.set_error(why.clone(), Instant::now());
         svc.pid = 0;
-        if !svc.was_ready {
+        // A critical service the station cannot run without fails the start; any other goes
+        // through its restart policy even before its first ready (a camera not plugged in yet
+        // must not keep the arm and the hand from coming up; its dependents wait for it).
+        if !svc.was_ready && svc.spec.critical {
             svc.state = SupervisedState::Failed;
             return Some(Exit::StartupFailed(format!("{name} {why}")));
         }
