@@ -300,6 +300,16 @@ impl PolicyConfig {
                 ));
             }
         }
+        if !u.down_dims[0].is_multiple_of(crate::unet::FINAL_BLOCK_GROUPS) {
+            return Err(err(
+                "unet.down_dims[0]",
+                format!(
+                    "{} is not a multiple of {}, the final block's GroupNorm groups (fixed, as in Diffusion Policy)",
+                    u.down_dims[0],
+                    crate::unet::FINAL_BLOCK_GROUPS
+                ),
+            ));
+        }
         if u.kernel_size.is_multiple_of(2) {
             return Err(err(
                 "unet.kernel_size",

@@ -24,6 +24,11 @@ use candle_nn::VarBuilder;
 use cpu_kernels::{Extra, Weight, col2im, im2col, mish, norm_mish};
 use serde::{Deserialize, Serialize};
 
+/// GroupNorm groups of the final Conv1d block: Diffusion Policy's `ConditionalUnet1D` and
+/// lerobot's `DiffusionConditionalUnet1d` build it with the block's default of 8, whatever
+/// `n_groups` says.
+pub const FINAL_BLOCK_GROUPS: usize = 8;
+
 /// Shape of the UNet; the action and global-condition sizes come from the policy config.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -363,6 +368,12 @@ impl ConditionalUnet1d {
                 );
             }
         }
+        if cfg.down_dims[0] % FINAL_BLOCK_GROUPS != 0 {
+            candle_core::bail!(
+                "UnetConfig: the final block's {FINAL_BLOCK_GROUPS} groups do not divide down_dims[0] {}",
+                cfg.down_dims[0]
+            );
+        }
         let cond_dim = d + global_cond_dim;
         let linear = |p: &str, i: usize, o: usize| -> Result<(Tensor, Tensor)> {
             let vb = vb.pp(p);
@@ -565,7 +576,7 @@ impl ConditionalUnet1d {
             x = us.forward(&x)?;
         }
         let h = self.final_conv.forward(&x)?;
-        let h = norm_mish(&h, &self.final_norm, self.cfg.n_groups, Extra::None, cpu)?;
+        let h = norm_mish(&h, &self.final_norm, FINAL_BLOCK_GROUPS, Extra::None, cpu)?;
         self.final_out.forward(&h)?.permute((1, 2, 0))?.contiguous()
     }
 }

@@ -145,6 +145,15 @@ fn wrong_config_fields_are_named() {
             "action_horizon",
         ),
         (
+            // n_groups 4 divides 36, the final block's fixed 8 groups do not.
+            "final-groups",
+            Box::new(|v| {
+                v["unet"]["n_groups"] = 4.into();
+                v["unet"]["down_dims"] = serde_json::json!([36, 64]);
+            }),
+            "unet.down_dims[0]",
+        ),
+        (
             "image-size",
             Box::new(|v| v["image"]["out_size"] = 96.into()),
             "image.out_size",
