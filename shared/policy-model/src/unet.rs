@@ -1,8 +1,10 @@
 //! Diffusion Policy's `ConditionalUnet1D` (Chi et al.) with FiLM scale/bias conditioning.
 //!
-//! Tensor names are the PyTorch state_dict names of `tools/reference/unet_reference.py`, so a
-//! torch-made safetensors file loads as is. The forward pass is written for CPU inference speed
-//! with rewrites that are exact in real arithmetic (docs/architecture.md section 9):
+//! Tensor names are ours (`blocks.0`/`blocks.1`, `down_modules.i.2.conv`); lerobot's
+//! `DiffusionConditionalUnet1d` names the same tensors `conv1`/`conv2` and `down_modules.i.2`
+//! (tools/reference/unet_reference.py writes lerobot's module's outputs, the tests map the
+//! names). The forward pass is written for CPU inference speed with rewrites that are exact in
+//! real arithmetic (docs/architecture.md section 9):
 //! - activations live channel-major as `[C, B, T]`, so every convolution is one 2-D matmul of a
 //!   weight laid out at load time as `[C_out, C_in*K + 1]` (bias folded in as the last column)
 //!   with an im2col buffer `[C_in*K + 1, B*T]` (last row ones);
@@ -16,6 +18,13 @@
 //!
 //! The kernels live in `cpu_kernels`. Fused kernels compute in f32 whatever the storage dtype.
 //! They run on CPU; other devices use the same algorithm written with stock candle ops.
+//!
+//! Built from variables (a `VarMap`), the same code trains: gradients flow to every tensor the
+//! builder read, through `cpu_kernels`' backward-capable paths, and every matmul is 2-D (candle
+//! 0.11.1's CPU matmul folds batches wrongly when the left operand is transposed). The derived
+//! weights (bias-folded convolution matrices, the concatenated FiLM projections) are copies of
+//! the variables made at build time, so a model built from variables must be built again after
+//! each optimizer step.
 
 mod cpu_kernels;
 
@@ -507,20 +516,22 @@ impl ConditionalUnet1d {
     }
 
     /// Sinusoidal embedding -> Linear -> Mish -> Linear, then the step half of every FiLM
-    /// projection (`[1, N]`); the cond encoders' Mish is applied to the embedding first.
-    fn step_film(&self, timestep: usize) -> Result<Tensor> {
+    /// projection (`[timesteps, N]`); the cond encoders' Mish is applied to the embedding first.
+    fn step_film(&self, timesteps: &[usize]) -> Result<Tensor> {
         let d = self.cfg.diffusion_step_embed_dim;
         let half = d / 2;
         // f32 as torch computes it, so large timesteps round the same way.
         let scale = (10000f64.ln() / (half as f64 - 1.0)) as f32;
-        let mut emb = vec![0f32; d];
-        for i in 0..half {
-            let arg = timestep as f32 * (i as f32 * -scale).exp();
-            emb[i] = arg.sin();
-            emb[half + i] = arg.cos();
+        let mut emb = vec![0f32; timesteps.len() * d];
+        for (row, &timestep) in emb.chunks_exact_mut(d).zip(timesteps) {
+            for i in 0..half {
+                let arg = timestep as f32 * (i as f32 * -scale).exp();
+                row[i] = arg.sin();
+                row[half + i] = arg.cos();
+            }
         }
         let cpu = self.is_cpu();
-        let e = Tensor::from_vec(emb, (1, d), &self.device)?.to_dtype(self.dtype)?;
+        let e = Tensor::from_vec(emb, (timesteps.len(), d), &self.device)?.to_dtype(self.dtype)?;
         let h = e
             .matmul(&self.step_fc1.0)?
             .broadcast_add(&self.step_fc1.1)?;
@@ -533,7 +544,24 @@ impl ConditionalUnet1d {
 
     /// Predicted noise for `sample` (`[B, T, action_dim]`) at `timestep`.
     pub fn forward(&self, sample: &Tensor, timestep: usize, cond: &GlobalCond) -> Result<Tensor> {
+        self.forward_timesteps(sample, &[timestep], cond)
+    }
+
+    /// Predicted noise for `sample` (`[B, T, action_dim]`) with one timestep per batch element,
+    /// or one for all (training noises every sample at its own timestep).
+    pub fn forward_timesteps(
+        &self,
+        sample: &Tensor,
+        timesteps: &[usize],
+        cond: &GlobalCond,
+    ) -> Result<Tensor> {
         let (b, t, a) = sample.dims3()?;
+        if timesteps.len() != 1 && timesteps.len() != b {
+            candle_core::bail!(
+                "{} timesteps for a batch of {b} (give one, or one per sample)",
+                timesteps.len()
+            );
+        }
         if a != self.action_dim {
             candle_core::bail!(
                 "sample has {a} action dims, the UNet expects {}",
@@ -551,7 +579,7 @@ impl ConditionalUnet1d {
             candle_core::bail!("horizon {t} is not a multiple of {m}");
         }
         let cpu = self.is_cpu();
-        let film = cond.film.broadcast_add(&self.step_film(timestep)?)?;
+        let film = cond.film.broadcast_add(&self.step_film(timesteps)?)?;
         let mut x = sample
             .to_dtype(self.dtype)?
             .permute((2, 0, 1))?

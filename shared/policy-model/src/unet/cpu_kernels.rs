@@ -2,6 +2,12 @@
 //! them), im2col and col2im for the convolutions, Mish, and the fused GroupNorm + Mish + FiLM or
 //! residual pass. Each has a CPU implementation (generic over the storage dtype, f32 arithmetic);
 //! all but the panel matmul also have a stock-candle fallback for other devices.
+//!
+//! Training: when an input tracks gradients (weights from a `VarMap`), weights stay dense
+//! tensors, im2col and col2im run with their explicit backward (each is the other's adjoint), and
+//! Mish and the GroupNorm pass take the stock-candle path, whose ops all have one. candle's own
+//! `conv1d` (wrong kernel gradient on CPU: its backward passes a non-contiguous kernel, which the
+//! CPU kernel copies and then does not read) and `conv_transpose1d` (no backward) are never used.
 
 use candle_core::{
     CpuStorage, CustomOp1, CustomOp2, CustomOp3, DType, Layout, Result, Shape, Tensor, WithDType,
@@ -55,9 +61,10 @@ pub(super) struct Weight {
 const PANEL: usize = 8;
 
 impl Weight {
+    /// A weight that tracks gradients stays the dense tensor, so the graph reaches it.
     pub(super) fn new(w: Tensor) -> Result<Self> {
         let (rows, inner) = w.dims2()?;
-        if w.device().is_cpu() && w.dtype() == DType::F32 {
+        if w.device().is_cpu() && w.dtype() == DType::F32 && !w.track_op() {
             let v = w.to_vec2::<f32>()?;
             let panels = rows.div_ceil(PANEL);
             let mut packed = vec![0f32; panels * PANEL * inner];
@@ -252,7 +259,7 @@ impl CustomOp1 for Mish {
 }
 
 pub(super) fn mish(x: &Tensor, cpu: bool) -> Result<Tensor> {
-    if cpu {
+    if cpu && !x.track_op() {
         return x.contiguous()?.apply_op1_no_bwd(&Mish);
     }
     let e = x.clamp(f64::NEG_INFINITY, 20.0)?.exp()?;
@@ -260,12 +267,13 @@ pub(super) fn mish(x: &Tensor, cpu: bool) -> Result<Tensor> {
     (x * &n)? / (&n + 2.0)?
 }
 
-/// `[C, B, T]` -> `[C*K + 1, B*T_out]`, row `c*K + k` holding the input shifted by `k - pad`
-/// (zeros outside), the last row ones for the folded bias.
+/// `[C, B, T]` -> `[C*K (+ 1), B*T_out]`, row `c*K + k` holding the input shifted by `k - pad`
+/// (zeros outside); with `ones_row`, a last row of ones for the folded bias.
 struct Im2Col {
     kernel: usize,
     stride: usize,
     pad: usize,
+    ones_row: bool,
 }
 
 impl Im2Col {
@@ -282,6 +290,7 @@ impl CustomOp1 for Im2Col {
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let (c, b, t) = l.shape().dims3()?;
         let t_out = self.t_out(t);
+        let extra = usize::from(self.ones_row);
         fn run<T: WithDType>(
             _: &[T],
             op: &Im2Col,
@@ -295,7 +304,7 @@ impl CustomOp1 for Im2Col {
             let x = contiguous_slice::<T>(s, l, "im2col")?;
             let k = op.kernel;
             let row = b * t_out;
-            let mut out = vec![T::zero(); (c * k + 1) * row];
+            let mut out = vec![T::zero(); (c * k + usize::from(op.ones_row)) * row];
             for ci in 0..c {
                 for bi in 0..b {
                     let src = &x[(ci * b + bi) * t..(ci * b + bi + 1) * t];
@@ -314,7 +323,24 @@ impl CustomOp1 for Im2Col {
             Ok(T::to_cpu_storage_owned(out))
         }
         let out = dispatch!(s, run(self, s, l, c, b, t, t_out))?;
-        Ok((out, Shape::from((c * self.kernel + 1, b * t_out))))
+        Ok((out, Shape::from((c * self.kernel + extra, b * t_out))))
+    }
+
+    /// The adjoint of the gather is the scatter-add of [`Col2Im`]; the ones row is a constant.
+    fn bwd(&self, arg: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        let (c, b, t) = arg.dims3()?;
+        let t_cols = self.t_out(t);
+        let grad = grad.narrow(0, 0, c * self.kernel)?.contiguous()?;
+        let zero_bias = Tensor::zeros(c, grad.dtype(), grad.device())?;
+        let op = Col2Im {
+            b,
+            t: t_cols,
+            t_out: t,
+            kernel: self.kernel,
+            stride: self.stride,
+            pad: self.pad,
+        };
+        Ok(Some(grad.apply_op2_no_bwd(&zero_bias, &op)?))
     }
 }
 
@@ -330,9 +356,14 @@ pub(super) fn im2col(
         kernel,
         stride,
         pad,
+        ones_row: true,
     };
     if fused && x.device().is_cpu() {
-        return x.apply_op1_no_bwd(&op);
+        return if x.track_op() {
+            x.contiguous()?.apply_op1(op)
+        } else {
+            x.apply_op1_no_bwd(&op)
+        };
     }
     let (c, b, t) = x.dims3()?;
     let t_out = op.t_out(t);
@@ -361,17 +392,20 @@ pub(super) fn im2col(
 
 /// Scatter of a transposed convolution: `y` `[C*K, B*T]` -> `[C, B, T_out]`,
 /// `out[c, b, s] = bias[c] + sum over t*stride + k - pad = s of y[c*K + k, b*T + t]`.
+/// With the same kernel, stride and padding it is the adjoint of [`Im2Col`] (without ones row).
 struct Col2Im {
     b: usize,
     t: usize,
+    t_out: usize,
     kernel: usize,
     stride: usize,
     pad: usize,
 }
 
 impl Col2Im {
-    fn t_out(&self) -> usize {
-        (self.t - 1) * self.stride + self.kernel - 2 * self.pad
+    /// The transposed convolution's output length (no output padding).
+    fn transposed_len(t: usize, kernel: usize, stride: usize, pad: usize) -> usize {
+        (t - 1) * stride + kernel - 2 * pad
     }
 }
 
@@ -400,8 +434,7 @@ impl CustomOp2 for Col2Im {
         ) -> Result<CpuStorage> {
             let y = contiguous_slice::<T>(s1, l1, "col2im")?;
             let bias = contiguous_slice::<T>(s2, l2, "col2im bias")?;
-            let (b, t, k) = (op.b, op.t, op.kernel);
-            let t_out = op.t_out();
+            let (b, t, k, t_out) = (op.b, op.t, op.kernel, op.t_out);
             let mut out = vec![T::zero(); c * b * t_out];
             let mut acc = vec![0f32; t_out];
             for ci in 0..c {
@@ -425,7 +458,35 @@ impl CustomOp2 for Col2Im {
             Ok(T::to_cpu_storage_owned(out))
         }
         let out = dispatch!(s1, run(self, s1, l1, s2, l2, c))?;
-        Ok((out, Shape::from((c, self.b, self.t_out()))))
+        Ok((out, Shape::from((c, self.b, self.t_out))))
+    }
+
+    /// `y`'s gradient is the gather of [`Im2Col`] (the scatter's adjoint), the bias's the sum
+    /// over batch and time.
+    fn bwd(
+        &self,
+        _y: &Tensor,
+        _bias: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let gather = Im2Col {
+            kernel: self.kernel,
+            stride: self.stride,
+            pad: self.pad,
+            ones_row: false,
+        };
+        if gather.t_out(self.t_out) != self.t {
+            candle_core::bail!(
+                "col2im backward: {} output steps do not gather back to {}",
+                self.t_out,
+                self.t
+            );
+        }
+        let grad = grad.contiguous()?;
+        let grad_y = grad.apply_op1_no_bwd(&gather)?;
+        let grad_bias = grad.sum((1, 2))?;
+        Ok((Some(grad_y), Some(grad_bias)))
     }
 }
 
@@ -439,18 +500,23 @@ pub(super) fn col2im(
     pad: usize,
     fused: bool,
 ) -> Result<Tensor> {
+    let t_out = Col2Im::transposed_len(t, kernel, stride, pad);
     let op = Col2Im {
         b,
         t,
+        t_out,
         kernel,
         stride,
         pad,
     };
     if fused && y.device().is_cpu() {
-        return y.apply_op2_no_bwd(bias, &op);
+        return if y.track_op() || bias.track_op() {
+            y.contiguous()?.apply_op2(&bias.contiguous()?, op)
+        } else {
+            y.apply_op2_no_bwd(bias, &op)
+        };
     }
     let c = y.dim(0)? / kernel;
-    let t_out = op.t_out();
     let full = (t - 1) * stride + kernel;
     let y = y.reshape((c, kernel, b, t))?;
     let mut out = Tensor::zeros((c, b, full), y.dtype(), y.device())?;
@@ -605,7 +671,15 @@ pub(super) fn norm_mish(
     cpu: bool,
 ) -> Result<Tensor> {
     let (c, b, t) = x.dims3()?;
-    if cpu {
+    let tracked = x.track_op()
+        || params.track_op()
+        || match &extra {
+            Extra::None => false,
+            Extra::Film(f) => f.track_op(),
+            Extra::Residual(r) => r.track_op(),
+        };
+    // The fused pass has no backward: training takes the stock ops below.
+    if cpu && !tracked {
         return match extra {
             Extra::None => x.apply_op2_no_bwd(params, &NormMish { groups, mode: 0 }),
             Extra::Film(f) => x.apply_op3_no_bwd(
@@ -704,6 +778,42 @@ mod tests {
         let b = col2im(&y, &bias, 2, 6, 4, 2, 1, false).unwrap();
         assert_eq!(a.dims(), &[4, 2, 12]);
         assert!(max_diff(&a, &b) < 1e-6);
+    }
+
+    /// Gradient of `sum(f(x) * w)` with respect to `x`: the backward of `f` applied to `w`.
+    fn input_grad(x: &Tensor, w: &Tensor, f: impl Fn(&Tensor) -> Tensor) -> Tensor {
+        let v = candle_core::Var::from_tensor(x).unwrap();
+        let loss = (f(v.as_tensor()) * w).unwrap().sum_all().unwrap();
+        loss.backward().unwrap().get(v.as_tensor()).unwrap().clone()
+    }
+
+    #[test]
+    fn im2col_backward_equals_stock() {
+        let x = rand(&[6, 2, 12], 11);
+        for (k, s, p) in [(5, 1, 2), (3, 2, 1), (1, 1, 0)] {
+            let t_out = (12 + 2 * p - k) / s + 1;
+            let w = rand(&[6 * k + 1, 2 * t_out], 12);
+            let a = input_grad(&x, &w, |x| im2col(x, k, s, p, true).unwrap());
+            let b = input_grad(&x, &w, |x| im2col(x, k, s, p, false).unwrap());
+            assert!(max_diff(&a, &b) < 1e-5, "k {k} s {s} p {p}");
+        }
+    }
+
+    #[test]
+    fn col2im_backward_equals_stock() {
+        let y = rand(&[4 * 4, 2 * 6], 13);
+        let w = rand(&[4, 2, 12], 14);
+        let bias = rand(&[4], 15);
+        let a = input_grad(&y, &w, |y| col2im(y, &bias, 2, 6, 4, 2, 1, true).unwrap());
+        let b = input_grad(&y, &w, |y| col2im(y, &bias, 2, 6, 4, 2, 1, false).unwrap());
+        assert!(max_diff(&a, &b) < 1e-5);
+        let a = input_grad(&bias, &w, |bias| {
+            col2im(&y, bias, 2, 6, 4, 2, 1, true).unwrap()
+        });
+        let b = input_grad(&bias, &w, |bias| {
+            col2im(&y, bias, 2, 6, 4, 2, 1, false).unwrap()
+        });
+        assert!(max_diff(&a, &b) < 1e-5);
     }
 
     #[test]
