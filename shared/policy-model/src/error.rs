@@ -118,6 +118,19 @@ impl PolicyError {
     }
 }
 
+impl PolicyError {
+    /// Names the checkpoint folder in an error of building the networks from it.
+    pub(crate) fn in_dir(self, dir: &std::path::Path) -> Self {
+        match self {
+            PolicyError::Candle { context, source } => PolicyError::Candle {
+                context: format!("{}: {context}", dir.display()),
+                source,
+            },
+            other => other,
+        }
+    }
+}
+
 /// Adds what was being done to a candle error.
 pub(crate) trait CandleContext<T> {
     fn ctx(self, context: impl FnOnce() -> String) -> Result<T, PolicyError>;

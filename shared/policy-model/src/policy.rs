@@ -6,15 +6,14 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use candle_core::{DType, Device, Tensor};
-use candle_nn::{Linear, Module, VarBuilder};
+use candle_nn::VarBuilder;
 
-use crate::checkpoint::{self, Checkpoint, STATE_PROJ_PREFIX, UNET_PREFIX};
+use crate::checkpoint::{self, Checkpoint};
 use crate::config::PolicyConfig;
 use crate::error::{CandleContext, PolicyError};
+use crate::networks::PolicyNetworks;
 use crate::normalize::Normalizer;
 use crate::schedule::DdimSampler;
-use crate::unet::ConditionalUnet1d;
-use crate::vision::VisionEncoder;
 
 /// Durations of one inference.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -46,9 +45,7 @@ pub struct DiffusionPolicy {
     device: Device,
     dtype: DType,
     parameters: usize,
-    vision: VisionEncoder,
-    unet: ConditionalUnet1d,
-    state_proj: Option<Linear>,
+    networks: PolicyNetworks,
     sampler: DdimSampler,
     normalizer: Normalizer,
     last_encode_ns: AtomicU64,
@@ -70,40 +67,17 @@ impl DiffusionPolicy {
         let cfg = ckpt.config.clone();
         let parameters = checkpoint::parameter_count(&cfg);
         let Checkpoint {
-            weights_path,
             weights,
             vision,
             normalizer,
             ..
         } = ckpt;
         let root = VarBuilder::from_backend(Box::new(weights), dtype, device.clone());
-        let (vision_vb, vision_path) = match vision {
-            Some((path, st)) => (
-                VarBuilder::from_backend(Box::new(st), dtype, device.clone()),
-                path,
-            ),
-            None => (root.clone(), weights_path.clone()),
+        let vision_vb = match vision {
+            Some((_, st)) => VarBuilder::from_backend(Box::new(st), dtype, device.clone()),
+            None => root.clone(),
         };
-        let vision = VisionEncoder::new(vision_vb, &cfg.vision)
-            .ctx(|| format!("{}: building the vision encoder", vision_path.display()))?;
-        let unet = ConditionalUnet1d::new(
-            root.pp(UNET_PREFIX.trim_end_matches('.')),
-            &cfg.unet,
-            cfg.action_dim,
-            cfg.global_cond_dim(),
-        )
-        .ctx(|| format!("{}: building the UNet", weights_path.display()))?;
-        let state_proj = match cfg.state_projection {
-            Some(n) => Some(
-                candle_nn::linear(
-                    cfg.state_dim,
-                    n,
-                    root.pp(STATE_PROJ_PREFIX.trim_end_matches('.')),
-                )
-                .ctx(|| format!("{}: building the state projection", weights_path.display()))?,
-            ),
-            None => None,
-        };
+        let networks = PolicyNetworks::new(&cfg, root, vision_vb).map_err(|e| e.in_dir(dir))?;
         let sampler = DdimSampler::new(&cfg.diffusion).map_err(|e| {
             PolicyError::config("diffusion", e.to_string())
                 .in_file(dir.join(checkpoint::CONFIG_FILE))
@@ -115,9 +89,7 @@ impl DiffusionPolicy {
             device: device.clone(),
             dtype,
             parameters,
-            vision,
-            unet,
-            state_proj,
+            networks,
             sampler,
             normalizer,
             last_encode_ns: AtomicU64::new(0),
@@ -179,7 +151,7 @@ impl DiffusionPolicy {
         let out = pixels
             .to_device(&self.device)
             .and_then(|p| p.to_dtype(self.dtype))
-            .and_then(|p| self.vision.forward(&p))
+            .and_then(|p| self.networks.vision().forward(&p))
             .ctx(|| "encoding images".to_string())?;
         self.last_encode_ns
             .store(elapsed_ns(start), Ordering::Relaxed);
@@ -218,17 +190,15 @@ impl DiffusionPolicy {
             .normalizer
             .normalize_state(&state.to_device(&self.device).ctx(|| "state".to_string())?)?;
         let (dev, dt) = (&self.device, self.dtype);
-        let feats = state.to_dtype(dt).ctx(|| "state".to_string())?;
-        let feats = match &self.state_proj {
-            Some(p) => p.forward(&feats).ctx(|| "state projection".to_string())?,
-            None => feats,
-        };
+        let state = state
+            .to_dtype(dt)
+            .and_then(|s| s.unsqueeze(0))
+            .ctx(|| "state".to_string())?;
         image_embeddings
             .to_device(dev)
             .and_then(|e| e.to_dtype(dt))
-            .and_then(|e| e.reshape((ho, ncam * d)))
-            .and_then(|e| Tensor::cat(&[&e, &feats], 1))
-            .and_then(|g| g.reshape((1, c.global_cond_dim())))
+            .and_then(|e| e.unsqueeze(0))
+            .and_then(|e| self.networks.global_cond(&e, &state))
             .ctx(|| "building the global conditioning".to_string())
     }
 
@@ -256,17 +226,15 @@ impl DiffusionPolicy {
         let start = Instant::now();
         let gc = self.global_cond(image_embeddings, state)?;
         // The global half of every FiLM projection, once for all denoising steps.
-        let cond = self
-            .unet
-            .prepare(&gc)
-            .ctx(|| "UNet conditioning".to_string())?;
+        let unet = self.networks.unet();
+        let cond = unet.prepare(&gc).ctx(|| "UNet conditioning".to_string())?;
         let x = noise
             .to_device(&self.device)
             .and_then(|n| n.to_dtype(self.dtype))
             .ctx(|| "noise".to_string())?;
         let x = self
             .sampler
-            .sample(x, |x, t| self.unet.forward(x, t, &cond))
+            .sample(x, |x, t| unet.forward(x, t, &cond))
             .ctx(|| "DDIM sampling".to_string())?;
         let x = x.squeeze(0).ctx(|| "DDIM sampling".to_string())?;
         let out = self.normalizer.denormalize_action(&x)?;
