@@ -1,19 +1,20 @@
-"""PyTorch reference of the policy's noise-prediction network and sampler, and the fixtures the Rust
-crate `policy-model` is tested against.
-
-The network is Diffusion Policy's `ConditionalUnet1D` (Chi et al., with FiLM scale and bias,
-`cond_predict_scale=True`), written here with plain torch ops so that the Rust port is checked
-against an independent implementation; the state_dict names are the names the Rust code reads.
-The schedule and sampler are diffusers' `DDPMScheduler` / `DDIMScheduler`, configured as the
-policy uses them (100 train steps, squared-cosine betas, clip to [-1, 1], epsilon prediction,
-16 DDIM steps with leading spacing and `set_alpha_to_one`).
-
-Other scripts import `ConditionalUnet1D`, `UnetConfig`, `make_ddim()` and `make_ddpm()` from here.
+"""The UNet fixtures the Rust crate `policy-model` is tested against, made with the peer code:
+lerobot's `DiffusionConditionalUnet1d` (Diffusion Policy's UNet with FiLM scale and bias) and
+diffusers' `DDPMScheduler` / `DDIMScheduler`, configured as the policy uses them (100 train steps,
+squared-cosine betas, clip to [-1, 1], epsilon prediction, 16 DDIM steps with leading spacing and
+`set_alpha_to_one`).
 
     python3 tools/reference/unet_reference.py tools/reference/fixtures/unet
 
-Needs torch, diffusers, safetensors and numpy (pip install torch diffusers safetensors numpy);
-the outputs are committed, CI does not run this.
+Needs what tools/reference/requirements-lerobot.txt pins; the outputs are committed, CI does not
+run this. The weights files hold lerobot's names (`conv1`/`conv2`, `down_modules.i.2.weight`);
+the Rust tests map them to ours (`blocks.0`/`blocks.1`, `down_modules.i.2.conv.weight`).
+
+`ConditionalUnet1D` below is our earlier plain-torch rewrite with our names. policy_reference.py
+and tools/policy-bench still run it (the station's untrained checkpoint and the policy fixtures
+were made with it); every fixture run here checks that it computes what lerobot's module computes
+on the same weights. Other scripts import `ConditionalUnet1D`, `UnetConfig`, `make_ddim()`,
+`make_ddpm()` and `lerobot_config()` from here; lerobot is imported only where it is used.
 """
 import json
 import math
@@ -179,6 +180,41 @@ def make_ddim():
     return s
 
 
+def lerobot_config(unet: dict, action_dim: int, state_dim: int, horizon: int, n_obs_steps: int,
+                   cameras=(), image_shape=(3, 16, 16)):
+    """lerobot's DiffusionConfig for a UNet of our shape (scale-and-bias FiLM, our schedule)."""
+    from lerobot.configs.types import FeatureType, PolicyFeature
+    from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
+    inputs = {"observation.state": PolicyFeature(type=FeatureType.STATE, shape=(state_dim,))}
+    for cam in cameras:
+        inputs[f"observation.images.{cam}"] = PolicyFeature(type=FeatureType.VISUAL, shape=image_shape)
+    if not cameras:
+        inputs["observation.environment_state"] = PolicyFeature(type=FeatureType.ENV, shape=(1,))
+    return DiffusionConfig(
+        n_obs_steps=n_obs_steps, horizon=horizon, n_action_steps=1,
+        input_features=inputs,
+        output_features={"action": PolicyFeature(type=FeatureType.ACTION, shape=(action_dim,))},
+        down_dims=tuple(unet["down_dims"]), kernel_size=unet["kernel_size"], n_groups=unet["n_groups"],
+        diffusion_step_embed_dim=unet["diffusion_step_embed_dim"], use_film_scale_modulation=True,
+        **DIFFUSION,
+    )
+
+
+def lerobot_unet(cfg: UnetConfig, action_dim: int, gdim: int) -> nn.Module:
+    from lerobot.policies.diffusion.modeling_diffusion import DiffusionConditionalUnet1d
+    # The config's horizon only has to pass lerobot's divisibility check; the module ignores it.
+    config = lerobot_config(cfg.__dict__, action_dim, 1, 2 ** len(cfg.down_dims), 1)
+    return DiffusionConditionalUnet1d(config, global_cond_dim=gdim)
+
+
+def ours_from_lerobot(name: str) -> str:
+    """Our name (ConditionalUnet1D's, the Rust crate's) of a lerobot UNet tensor."""
+    parts = name.split(".")
+    if len(parts) == 4 and parts[0] in ("down_modules", "up_modules") and parts[2] == "2":
+        return f"{parts[0]}.{parts[1]}.2.conv.{parts[3]}"
+    return ".".join({"conv1": "blocks.0", "conv2": "blocks.1"}.get(p, p) for p in parts)
+
+
 def randomise(model: nn.Module, seed: int) -> None:
     """Default init leaves GroupNorm at identity; perturb it so the affine part is tested too."""
     g = torch.Generator().manual_seed(seed)
@@ -193,25 +229,35 @@ def write_case(out: Path, name: str, cfg: UnetConfig, action_dim: int, gdim: int
                horizon: int, seed: int, timesteps, trajectory: bool) -> None:
     from safetensors.torch import save_file
     torch.manual_seed(seed)
-    model = ConditionalUnet1D(cfg, action_dim, gdim).eval()
+    model = lerobot_unet(cfg, action_dim, gdim).eval()
     randomise(model, seed + 1)
     weights = {k: v.contiguous() for k, v in model.state_dict().items()}
     save_file(weights, str(out / f"{name}_weights.safetensors"))
+    rewrite = ConditionalUnet1D(cfg, action_dim, gdim).eval()
+    rewrite.load_state_dict({ours_from_lerobot(k): v for k, v in weights.items()})
     g = torch.Generator().manual_seed(seed + 2)
     sample = torch.randn(batch, horizon, action_dim, generator=g)
     gcond = torch.randn(batch, gdim, generator=g)
     io = {"sample": sample, "global_cond": gcond}
+
+    def eps(x, t):
+        # lerobot's forward takes one timestep per sample.
+        out = model(x, torch.full((batch,), int(t)), gcond)
+        same = (rewrite(x, torch.tensor([int(t)]), gcond) - out).abs().max().item()
+        assert same < 1e-5, f"{name}: ConditionalUnet1D differs from lerobot's module by {same}"
+        return out
+
     with torch.no_grad():
         for t in timesteps:
-            io[f"out_t{t}"] = model(sample, torch.tensor([t]), gcond)
+            io[f"out_t{t}"] = eps(sample, t)
         if trajectory:
             ddim = make_ddim()
             x = torch.randn(batch, horizon, action_dim, generator=g)
             io["traj_x0"] = x
             for i, t in enumerate(ddim.timesteps):
-                eps = model(x, t.reshape(1), gcond)
-                io[f"traj_eps{i}"] = eps
-                x = ddim.step(eps, t, x).prev_sample
+                e = eps(x, t)
+                io[f"traj_eps{i}"] = e
+                x = ddim.step(e, t, x).prev_sample
                 io[f"traj_x{i + 1}"] = x
     save_file({k: v.contiguous() for k, v in io.items()}, str(out / f"{name}_io.safetensors"))
     meta = dict(

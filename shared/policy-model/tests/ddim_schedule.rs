@@ -96,7 +96,10 @@ fn ddim_step_matches_diffusers_given_its_noise_predictions() {
 
 #[test]
 fn full_trajectory_with_the_candle_unet_matches_pytorch() {
-    let weights = load_fixture("unet", "tiny_weights.safetensors");
+    let weights = load_fixture("unet", "tiny_weights.safetensors")
+        .into_iter()
+        .map(|(k, v)| (common::lerobot::unet_name(&k), v))
+        .collect();
     let io = load_fixture("unet", "tiny_io.safetensors");
     let vb = VarBuilder::from_tensors(weights, DType::F32, &Device::Cpu);
     let unet = ConditionalUnet1d::new(vb, &UnetConfig::tiny(), 5, 12).unwrap();

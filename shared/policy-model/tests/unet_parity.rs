@@ -1,4 +1,5 @@
-//! The candle UNet against the PyTorch reference (tools/reference/unet_reference.py fixtures).
+//! The candle UNet against lerobot's `DiffusionConditionalUnet1d` (tools/reference/unet_reference.py
+//! fixtures, whose weights carry lerobot's names).
 
 use std::collections::HashMap;
 
@@ -7,6 +8,7 @@ use candle_nn::VarBuilder;
 use policy_model::unet::{ConditionalUnet1d, UnetConfig, expected_tensors};
 
 mod common;
+use common::lerobot::unet_name;
 use common::*;
 
 struct Case {
@@ -42,7 +44,7 @@ fn case(name: &str) -> Case {
         .as_object()
         .expect("tensors")
         .iter()
-        .map(|(k, v)| (k.clone(), usizes(v)))
+        .map(|(k, v)| (unet_name(k), usizes(v)))
         .collect();
     let load = |f: String| {
         candle_core::safetensors::load(dir.join(f), &Device::Cpu).expect("fixture safetensors")
@@ -53,7 +55,10 @@ fn case(name: &str) -> Case {
         global_cond_dim: meta["global_cond_dim"].as_u64().expect("gdim") as usize,
         timesteps: usizes(&meta["timesteps"]),
         tensors,
-        weights: load(format!("{name}_weights.safetensors")),
+        weights: load(format!("{name}_weights.safetensors"))
+            .into_iter()
+            .map(|(k, v)| (unet_name(&k), v))
+            .collect(),
         io: load(format!("{name}_io.safetensors")),
     }
 }

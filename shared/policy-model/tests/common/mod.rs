@@ -41,3 +41,24 @@ pub fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
     let d = (a.to_dtype(DType::F32).unwrap() - b.to_dtype(DType::F32).unwrap()).unwrap();
     max_abs(&d)
 }
+
+pub mod lerobot;
+
+/// `||a - b|| / ||b||` (Frobenius norms, accumulated in f64): the per-tensor relative error of
+/// the gradient and optimizer tests.
+pub fn relative_error(got: &Tensor, want: &Tensor) -> f64 {
+    assert_eq!(got.dims(), want.dims());
+    let flat = |t: &Tensor| -> Vec<f64> {
+        t.to_dtype(DType::F64)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f64>()
+            .unwrap()
+    };
+    let (g, w) = (flat(got), flat(want));
+    let diff: f64 = g.iter().zip(&w).map(|(a, b)| (a - b) * (a - b)).sum();
+    let norm: f64 = w.iter().map(|b| b * b).sum();
+    assert!(norm > 0.0, "relative error against an all-zero reference");
+    (diff / norm).sqrt()
+}
