@@ -11,6 +11,7 @@ pub mod networks;
 pub mod normalize;
 pub mod policy;
 pub mod schedule;
+pub mod training;
 pub mod unet;
 pub use checkpoint::{Checkpoint, write_random};
 pub use config::PolicyConfig;
