@@ -4,7 +4,8 @@
 //! mean squared error of that prediction.
 //!
 //! The noise and timesteps are the caller's draws, so a step is reproducible. Gradients come
-//! from `loss.backward()` when the networks were built from variables; one AdamW step is
+//! from `loss.backward()` when the networks were built from variables (built again for every step:
+//! see [`PolicyNetworks`]); one AdamW step is
 //! candle-nn's `AdamW`, which is torch's update with decoupled weight decay (checked against
 //! `torch.optim.AdamW` in the tests).
 
