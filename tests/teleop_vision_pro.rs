@@ -58,9 +58,21 @@ fn wrist_yup(offset_zup: Vector3<f64>) -> Isometry3<f64> {
 }
 
 fn station(port: u16) -> TestStation {
+    station_with(port, true)
+}
+
+/// `lockstep = false`: the sim paced at 1 kHz by the wall clock, as the real robot runs, so the
+/// executor's 15 Hz grid and the operator's 90 Hz are the sim's too (a lock-step sim on an idle
+/// machine runs several times faster, and each 15 Hz target then spans that much more motion).
+fn station_with(port: u16, lockstep: bool) -> TestStation {
     let station = TestStation::with_station_fields(&[], "scene = \"bread\"\n");
     let mut text = std::fs::read_to_string(&station.file).unwrap();
-    text += &lockstep_robot(3);
+    let robot = lockstep_robot(3);
+    text += &if lockstep {
+        robot
+    } else {
+        robot.replace("lockstep = true\n", "lockstep = false\n")
+    };
     text += "\n[[service]]\nname = \"executor\"\nbinary = \"executor\"\ndepends_on = [\"arm\", \"hand\"]\n\
              [service.executor]\nstart_mode = \"teleop\"\n";
     text += &format!(
@@ -397,7 +409,7 @@ fn a_vision_pro_operator_picks_up_the_bread() {
         update(Some(hook(w, curl)), None, None)
     }));
     let (_fake, addr) = FakeVisionPro::start("127.0.0.1:0", script, RATE_HZ).unwrap();
-    let station = station(addr.port());
+    let station = station_with(addr.port(), false);
     let orch = station.up();
     let ipc = station.node("teleop_pick_test");
     wait_status(&ipc, START, all_ready).unwrap_or_else(|| panic!("{}", orch.log()));
