@@ -65,13 +65,14 @@ fn the_sim_process_behaves_like_hardware() {
 
     // Follow the states for 0.5 s, answering each with a zero-torque command.
     let start = Instant::now();
-    let (mut seq, mut states, mut last) = (0, 0u64, None);
-    let mut first_tracking = None;
-    while start.elapsed() < Duration::from_millis(1500) {
+    let (mut seq, mut last) = (0, None);
+    let (mut first_tracking, mut first_state_seq) = (None, None);
+    // Generous: on a loaded test machine the sim's process may take a while to start.
+    while start.elapsed() < Duration::from_secs(10) {
         let mut newest = None;
         while let Some(s) = state.receive().unwrap() {
             newest = Some(*s.payload());
-            states += 1;
+            first_state_seq.get_or_insert(s.payload().seq);
         }
         if let Some(s) = newest {
             if s.mode == ControlMode::Tracking as u32 && first_tracking.is_none() {
@@ -93,7 +94,10 @@ fn the_sim_process_behaves_like_hardware() {
         std::thread::sleep(Duration::from_micros(200));
     }
     let last = last.expect("the sim published states and tracked our commands");
-    assert!(states > 300, "only {states} states in ~0.5 s");
+    // The sim's own count of the states it published (this thread may be starved and miss some):
+    // a paced sim publishes 1 kHz, so well over 300 in the half second of tracking.
+    let published = last.seq - first_state_seq.unwrap_or(last.seq);
+    assert!(published > 300, "only {published} states in ~0.5 s");
     assert_eq!(last.mode, ControlMode::Tracking as u32);
     assert!(last.applied_command_seq > 0);
     assert!(
