@@ -373,34 +373,106 @@ fn write_file(path: &Path, text: &str) -> Result<(), PolicyError> {
     std::fs::write(path, text).map_err(|e| PolicyError::io(path, e))
 }
 
-/// Writes an untrained checkpoint (f32, reproducible from `seed`) with the station's default
-/// normalisation ranges. With `cfg.vision_weights` set, the vision tower goes to that file.
-pub fn write_random(dir: &Path, cfg: &PolicyConfig, seed: u64) -> Result<(), PolicyError> {
+/// The tensors an untrained checkpoint of `cfg` holds (vision tower included), f32 on the CPU,
+/// drawn as [`write_random`] draws them.
+pub fn random_weights(cfg: &PolicyConfig, seed: u64) -> Result<HashMap<String, Tensor>, PolicyError> {
     cfg.validate()?;
-    std::fs::create_dir_all(dir).map_err(|e| PolicyError::io(dir, e))?;
     let all: Vec<_> = vision_tensors(cfg)
         .into_iter()
         .chain(head_tensors(cfg))
         .collect();
-    let mut tensors = random_tensors(&all, seed)?;
-    if let Some(file) = &cfg.vision_weights {
-        let vision: HashMap<String, Tensor> = vision_tensors(cfg)
-            .into_iter()
-            .filter_map(|(n, _)| tensors.remove_entry(&n))
-            .collect();
-        let path = dir.join(file);
-        candle_core::safetensors::save(&vision, &path).map_err(|e| PolicyError::Weights {
+    random_tensors(&all, seed)
+}
+
+impl Checkpoint {
+    /// Every tensor the config builds (the vision tower from `config.vision_weights` when it has
+    /// one), in f32 on `device`: the starting point of a fine-tuning run.
+    pub fn load_all(&self, device: &Device) -> Result<HashMap<String, Tensor>, PolicyError> {
+        let mut out = HashMap::new();
+        let mut from = |path: &Path, st: &MmapedSafetensors, list: Vec<(String, Vec<usize>)>| {
+            for (name, _) in list {
+                let t = st
+                    .load(&name, device)
+                    .and_then(|t| t.to_dtype(DType::F32))
+                    .ctx(|| format!("{}: reading {name}", path.display()))?;
+                out.insert(name, t);
+            }
+            Ok::<(), PolicyError>(())
+        };
+        match &self.vision {
+            Some((path, st)) => {
+                from(path, st, vision_tensors(&self.config))?;
+                from(&self.weights_path, &self.weights, head_tensors(&self.config))?;
+            }
+            None => from(&self.weights_path, &self.weights, expected_tensors(&self.config))?,
+        }
+        Ok(out)
+    }
+}
+
+/// Writes a checkpoint folder: `config.json`, `normalization.json` and the weights (every tensor
+/// of `cfg`, as f32). With `cfg.vision_weights` set, the vision tower goes to that file.
+/// A tensor missing from `tensors`, or one of the wrong shape, fails before anything is written.
+pub fn write(
+    dir: &Path,
+    cfg: &PolicyConfig,
+    tensors: &HashMap<String, Tensor>,
+    stats: &NormalizationStats,
+) -> Result<(), PolicyError> {
+    cfg.validate()?;
+    Normalizer::new(stats.clone(), cfg.state_dim, cfg.action_dim).map_err(|message| {
+        PolicyError::Normalization {
+            path: dir.join(NORMALIZATION_FILE),
+            field: "statistics".into(),
+            message,
+        }
+    })?;
+    let pick = |list: Vec<(String, Vec<usize>)>| -> Result<HashMap<String, Tensor>, PolicyError> {
+        let mut out = HashMap::new();
+        for (name, shape) in list {
+            let t = tensors.get(&name).ok_or_else(|| PolicyError::MissingTensor {
+                path: dir.join(WEIGHTS_FILE),
+                tensor: name.clone(),
+                expected: shape.clone(),
+            })?;
+            if t.dims() != shape.as_slice() {
+                return Err(PolicyError::ShapeMismatch {
+                    path: dir.join(WEIGHTS_FILE),
+                    tensor: name,
+                    expected: shape,
+                    found: t.dims().to_vec(),
+                });
+            }
+            let t = t
+                .to_dtype(DType::F32)
+                .and_then(|t| t.to_device(&Device::Cpu))
+                .ctx(|| format!("writing {name}"))?;
+            out.insert(name, t);
+        }
+        Ok(out)
+    };
+    let save = |path: PathBuf, t: &HashMap<String, Tensor>| {
+        candle_core::safetensors::save(t, &path).map_err(|e| PolicyError::Weights {
             path: path.clone(),
             message: e.to_string(),
-        })?;
+        })
+    };
+    std::fs::create_dir_all(dir).map_err(|e| PolicyError::io(dir, e))?;
+    match &cfg.vision_weights {
+        Some(file) => {
+            save(dir.join(file), &pick(vision_tensors(cfg))?)?;
+            save(dir.join(WEIGHTS_FILE), &pick(head_tensors(cfg))?)?;
+        }
+        None => save(dir.join(WEIGHTS_FILE), &pick(expected_tensors(cfg))?)?,
     }
-    let path = dir.join(WEIGHTS_FILE);
-    candle_core::safetensors::save(&tensors, &path).map_err(|e| PolicyError::Weights {
-        path: path.clone(),
-        message: e.to_string(),
-    })?;
     write_file(&dir.join(CONFIG_FILE), &(cfg.to_json() + "\n"))?;
-    let stats = NormalizationStats::station_default();
     write_file(&dir.join(NORMALIZATION_FILE), &(stats.to_json() + "\n"))?;
     Ok(())
+}
+
+/// Writes an untrained checkpoint (f32, reproducible from `seed`) with the station's default
+/// normalisation ranges. With `cfg.vision_weights` set, the vision tower goes to that file.
+pub fn write_random(dir: &Path, cfg: &PolicyConfig, seed: u64) -> Result<(), PolicyError> {
+    let tensors = random_weights(cfg, seed)?;
+    write(dir, cfg, &tensors, &NormalizationStats::station_default())
 }

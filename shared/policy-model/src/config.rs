@@ -208,6 +208,15 @@ impl PolicyConfig {
                 ),
             ));
         }
+        if !(self.image.crop > 0.0 && self.image.crop <= 1.0) {
+            return Err(err(
+                "image.crop",
+                format!(
+                    "is {}, must be in (0, 1] (the fraction of each side kept)",
+                    self.image.crop
+                ),
+            ));
+        }
         for c in 0..3 {
             if !self.image.mean[c].is_finite() {
                 return Err(err(format!("image.mean[{c}]"), "must be finite"));

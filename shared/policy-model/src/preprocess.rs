@@ -2,6 +2,8 @@
 //! buffer: this is the one copy of a frame on its way into the model tensor.
 //!
 //! The definition (tools/reference/clip_reference.py is the reference):
+//! 0. optionally, a centre crop of `crop` of each side of the frame (the inference side of the
+//!    training-time random crop; `FramePreprocessor::run_at` places the same crop elsewhere);
 //! 1. pixel values / 255 (f32);
 //! 2. resize so the shorter side is `out_size`, the longer side `int(out_size * long / short)`
 //!    (truncated, as torchvision's `Resize(int)`): bilinear with half-pixel centres and
@@ -31,6 +33,17 @@ pub const CLIP_STD: [f32; 3] = [0.268_629_54, 0.261_302_58, 0.275_777_11];
 pub enum PreprocessError {
     #[error("image preprocessing: {what} must be positive")]
     ZeroSize { what: &'static str },
+    #[error(
+        "image preprocessing: a {crop_width}x{crop_height} crop at ({x}, {y}) does not fit a {width}x{height} frame"
+    )]
+    CropOutside {
+        x: usize,
+        y: usize,
+        crop_width: usize,
+        crop_height: usize,
+        width: usize,
+        height: usize,
+    },
     #[error(
         "image preprocessing: frame is {width}x{height}, this preprocessor was made for {expected_width}x{expected_height}"
     )]
@@ -76,6 +89,16 @@ pub struct ImagePreprocess {
     pub mean: [f32; 3],
     /// Per-channel standard deviation, RGB order.
     pub std: [f32; 3],
+    /// The centre crop (fraction of each side, torchvision's `CenterCrop` of `int(side * crop)`)
+    /// taken before the resize. A policy trained on random crops of 95 % of each side is served the
+    /// centre crop of the same size (UMI's evaluation), so that it sees the scale it learnt; 1 (the
+    /// default, older checkpoints) is the whole frame.
+    #[serde(default = "whole_frame")]
+    pub crop: f64,
+}
+
+fn whole_frame() -> f64 {
+    1.0
 }
 
 impl Default for ImagePreprocess {
@@ -91,7 +114,23 @@ impl ImagePreprocess {
             out_size,
             mean: CLIP_MEAN,
             std: CLIP_STD,
+            crop: 1.0,
         }
+    }
+
+    /// The same with a centre crop of `crop` of each side.
+    pub fn with_crop(mut self, crop: f64) -> Self {
+        self.crop = crop;
+        self
+    }
+
+    /// The crop's size in a `width` x `height` frame: `int(side * crop)`, at least 1.
+    pub fn crop_size(&self, width: usize, height: usize) -> (usize, usize) {
+        let r = self.crop.clamp(0.0, 1.0);
+        (
+            ((width as f64 * r) as usize).clamp(1, width.max(1)),
+            ((height as f64 * r) as usize).clamp(1, height.max(1)),
+        )
     }
 
     /// Floats one preprocessed image takes: `3 * out_size * out_size`.
@@ -205,6 +244,11 @@ fn half_round_even(x: usize) -> usize {
 pub struct FramePreprocessor {
     width: usize,
     height: usize,
+    /// The crop the taps resize (`ImagePreprocess::crop` of each side) and its centred place.
+    crop_width: usize,
+    crop_height: usize,
+    crop_x: usize,
+    crop_y: usize,
     out_size: usize,
     mean: [f32; 3],
     std: [f32; 3],
@@ -230,11 +274,12 @@ impl FramePreprocessor {
             }
         }
         let out = cfg.out_size;
+        let (cw, ch) = cfg.crop_size(width, height);
         // Float division then truncation, as the reference's int(size * long / short).
-        let (resized_w, resized_h) = if width <= height {
-            (out, (out as f64 * height as f64 / width as f64) as usize)
+        let (resized_w, resized_h) = if cw <= ch {
+            (out, (out as f64 * ch as f64 / cw as f64) as usize)
         } else {
-            ((out as f64 * width as f64 / height as f64) as usize, out)
+            ((out as f64 * cw as f64 / ch as f64) as usize, out)
         };
         let left = half_round_even(resized_w - out);
         let top = half_round_even(resized_h - out);
@@ -245,13 +290,23 @@ impl FramePreprocessor {
         Ok(Self {
             width,
             height,
+            crop_width: cw,
+            crop_height: ch,
+            // torchvision's CenterCrop: int(round((side - crop) / 2)), ties to even.
+            crop_x: half_round_even(width - cw),
+            crop_y: half_round_even(height - ch),
             out_size: out,
             mean: cfg.mean,
             std: cfg.std,
-            cols: Taps::new(width, resized_w, left, out),
-            rows: Taps::new(height, resized_h, top, out),
+            cols: Taps::new(cw, resized_w, left, out),
+            rows: Taps::new(ch, resized_h, top, out),
             unit,
         })
+    }
+
+    /// The crop's size (the whole frame unless the config crops).
+    pub fn crop_size(&self) -> (usize, usize) {
+        (self.crop_width, self.crop_height)
     }
 
     pub fn width(&self) -> usize {
@@ -283,6 +338,41 @@ impl FramePreprocessor {
         format: PixelFormat,
         out: &mut [f32],
     ) -> Result<(), PreprocessError> {
+        self.run_at(
+            frame,
+            width,
+            height,
+            stride,
+            format,
+            (self.crop_x, self.crop_y),
+            out,
+        )
+    }
+
+    /// [`run`](Self::run) with the crop's top-left corner at `at` instead of the centre (a
+    /// training-time random crop of the same size).
+    #[allow(clippy::too_many_arguments)]
+    pub fn run_at(
+        &self,
+        frame: &[u8],
+        width: usize,
+        height: usize,
+        stride: usize,
+        format: PixelFormat,
+        at: (usize, usize),
+        out: &mut [f32],
+    ) -> Result<(), PreprocessError> {
+        let (x0, y0) = at;
+        if x0 + self.crop_width > self.width || y0 + self.crop_height > self.height {
+            return Err(PreprocessError::CropOutside {
+                x: x0,
+                y: y0,
+                crop_width: self.crop_width,
+                crop_height: self.crop_height,
+                width: self.width,
+                height: self.height,
+            });
+        }
         if (width, height) != (self.width, self.height) {
             return Err(PreprocessError::FrameSize {
                 width,
@@ -330,7 +420,7 @@ impl FramePreprocessor {
                 let (col0, wx) = self.cols.get(ox);
                 let mut acc = [0f32; 3];
                 for (i, &wyi) in wy.iter().enumerate() {
-                    let row = &frame[(row0 + i) * stride..];
+                    let row = &frame[(y0 + row0 + i) * stride + x0 * bpp..];
                     // Horizontal pass first, then vertical, as the reference's separable kernel.
                     let mut h = [0f32; 3];
                     for (j, &wxj) in wx.iter().enumerate() {
@@ -350,5 +440,56 @@ impl FramePreprocessor {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A frame with a distinct value in every byte.
+    fn frame(w: usize, h: usize) -> Vec<u8> {
+        (0..w * h * 3).map(|i| (i * 7 % 251) as u8).collect()
+    }
+
+    #[test]
+    fn a_crop_resizes_the_cut_out_rectangle_as_a_whole_frame_of_its_size() {
+        let (w, h) = (40, 30);
+        let f = frame(w, h);
+        let cropped = ImagePreprocess::clip(16).with_crop(0.8);
+        let p = cropped.for_frame(w, h).unwrap();
+        assert_eq!(p.crop_size(), (32, 24));
+        let cut = |x0: usize, y0: usize| -> Vec<u8> {
+            (y0..y0 + 24)
+                .flat_map(|y| f[(y * w + x0) * 3..(y * w + x0 + 32) * 3].to_vec())
+                .collect()
+        };
+        let whole = ImagePreprocess::clip(16).for_frame(32, 24).unwrap();
+        let mut a = vec![0f32; p.output_len()];
+        let mut b = vec![0f32; p.output_len()];
+        // The centre: (40 - 32) / 2 = 4 and (30 - 24) / 2 = 3.
+        p.run(&f, w, h, w * 3, PixelFormat::Rgb8, &mut a).unwrap();
+        whole
+            .run(&cut(4, 3), 32, 24, 32 * 3, PixelFormat::Rgb8, &mut b)
+            .unwrap();
+        assert_eq!(a, b);
+        p.run_at(&f, w, h, w * 3, PixelFormat::Rgb8, (8, 0), &mut a)
+            .unwrap();
+        whole
+            .run(&cut(8, 0), 32, 24, 32 * 3, PixelFormat::Rgb8, &mut b)
+            .unwrap();
+        assert_eq!(a, b);
+        assert!(matches!(
+            p.run_at(&f, w, h, w * 3, PixelFormat::Rgb8, (9, 0), &mut a),
+            Err(PreprocessError::CropOutside { x: 9, .. })
+        ));
+    }
+
+    #[test]
+    fn the_centre_crop_rounds_ties_to_even_as_torchvision() {
+        // (41 - 32) / 2 = 4.5 -> 4; (31 - 24) / 2 = 3.5 -> 4.
+        let p = ImagePreprocess::clip(8).with_crop(0.79).for_frame(41, 31).unwrap();
+        assert_eq!(p.crop_size(), (32, 24));
+        assert_eq!((p.crop_x, p.crop_y), (4, 4));
     }
 }

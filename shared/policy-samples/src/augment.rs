@@ -48,12 +48,17 @@ pub fn random_crop(width: usize, height: usize, ratio: f64, rng: &mut impl RngCo
     }
 }
 
-/// The box of the same size in the frame's centre (torchvision's `CenterCrop` rounding).
+/// The box of the same size in the frame's centre (torchvision's `CenterCrop`:
+/// `int(round((side - crop) / 2))`, Python's round, ties to even).
 pub fn center_crop(width: usize, height: usize, ratio: f64) -> CropBox {
     let (w, h) = crop_size(width, height, ratio);
+    let half_even = |x: usize| {
+        let q = x / 2;
+        if x % 2 == 1 && q % 2 == 1 { q + 1 } else { q }
+    };
     CropBox {
-        x: ((width - w) as f64 / 2.0).round() as usize,
-        y: ((height - h) as f64 / 2.0).round() as usize,
+        x: half_even(width - w),
+        y: half_even(height - h),
         width: w,
         height: h,
     }
@@ -69,7 +74,8 @@ fn crop_size(width: usize, height: usize, ratio: f64) -> (usize, usize) {
 
 /// torchvision's `ColorJitter` strengths: each factor is drawn from `[1 - s, 1 + s]` (hue: a
 /// shift drawn from `[-s, s]`, at most 0.5).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ColorJitter {
     pub brightness: f64,
     pub contrast: f64,
