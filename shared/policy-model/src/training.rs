@@ -77,10 +77,16 @@ pub fn epsilon_loss(
     timesteps: &[usize],
     global_cond: &Tensor,
 ) -> Result<Tensor> {
-    let noisy = schedule.add_noise(actions, noise, timesteps)?;
-    let cond = unet.prepare(global_cond)?;
+    // The noising and the loss in f32 whatever the networks compute in (mixed precision: a bf16
+    // square of the error would lose the small losses of a trained model).
+    let f32 = candle_core::DType::F32;
+    let noise = noise.to_dtype(f32)?;
+    let noisy = schedule
+        .add_noise(&actions.to_dtype(f32)?, &noise, timesteps)?
+        .to_dtype(unet.dtype())?;
+    let cond = unet.prepare(&global_cond.to_dtype(unet.dtype())?)?;
     let pred = unet.forward_timesteps(&noisy, timesteps, &cond)?;
-    (pred - noise.to_dtype(unet.dtype())?)?.sqr()?.mean_all()
+    (pred.to_dtype(f32)? - noise)?.sqr()?.mean_all()
 }
 
 /// The whole policy's loss on one batch: every image through the vision tower, the global
@@ -105,7 +111,7 @@ pub fn policy_loss(
         epsilon_loss(
             networks.unet(),
             schedule,
-            &batch.actions.to_dtype(dtype)?,
+            &batch.actions,
             &batch.noise,
             &batch.timesteps,
             &gc,

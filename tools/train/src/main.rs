@@ -156,6 +156,9 @@ fn dataset_root(args: &Args) -> anyhow::Result<PathBuf> {
         eprintln!("using the export in {}", root.display());
         return Ok(root);
     }
+    if !store_dir.is_dir() {
+        bail!("--episodes {}: no such folder", store_dir.display());
+    }
     let store = episode_store::Store::open(store_dir)
         .with_context(|| format!("--episodes {}", store_dir.display()))?;
     let chosen: Vec<_> = store
@@ -185,6 +188,12 @@ fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     let device = device(args.device)?;
     let root = dataset_root(&args)?;
+    if !root.join("meta/info.json").is_file() {
+        bail!(
+            "--dataset {}: not a LeRobot dataset (no meta/info.json)",
+            root.display()
+        );
+    }
     let source = root.display().to_string();
 
     // The policy (and so the cameras to load) comes from the resumed run, the init checkpoint

@@ -252,3 +252,30 @@ fn bad_training_options_name_the_field() {
         assert!(e.contains(field), "{e}");
     }
 }
+
+#[test]
+fn a_bf16_run_computes_in_bf16_and_keeps_f32_weights_that_move() {
+    let cfg = TrainConfig {
+        steps: Some(2),
+        bf16: true,
+        ..small_config()
+    };
+    let data = training_set(&cfg);
+    let mut t = trainer(&cfg, &data);
+    let s = t.train_step(&data).unwrap();
+    assert!(s.loss.is_finite() && s.grad_norm > 0.0, "{s:?}");
+    t.train_step(&data).unwrap();
+    let dir = temp("bf16");
+    t.save(&dir, &data).unwrap();
+    let moved = params(&dir);
+    let start = policy_model::checkpoint::random_weights(&small_policy(), 11).unwrap();
+    let name = "unet.final_conv.1.weight";
+    let after = moved
+        .iter()
+        .find(|(n, _)| n == &format!("param.{name}"))
+        .map(|(_, v)| v.clone())
+        .unwrap_or_else(|| panic!("no {name}"));
+    let init = start[name].flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    assert_ne!(after, init, "the f32 weights moved");
+    let _ = std::fs::remove_dir_all(dir);
+}
