@@ -5,6 +5,12 @@
 //! mapped to 0, i.e. `y = x - min`. LeRobot divides by `max - min + 1e-8` instead, which maps the
 //! constant to -1 but multiplies any deviation at inference by 1e8; Diffusion Policy's rule keeps
 //! the dimension finite and de-normalises exactly.
+//!
+//! A checkpoint imported from lerobot was trained with lerobot's rule, and its network expects
+//! the values that rule gives (the constant at -1): its `normalization.json` says so with
+//! `zero_range_eps` (lerobot's `eps`), and then every dimension is normalised exactly as lerobot
+//! 0.4.4's MIN_MAX does, `2 (x - min) / d - 1` with `d = max - min`, or `eps` where that is zero
+//! (also for ranges below [`RANGE_EPS`], which lerobot divides by as they are).
 
 use std::path::Path;
 
@@ -29,6 +35,9 @@ pub struct MinMax {
 pub struct NormalizationStats {
     pub state: MinMax,
     pub action: MinMax,
+    /// `Some(eps)`: lerobot's MIN_MAX rule (module docs); absent: Diffusion Policy's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub zero_range_eps: Option<f32>,
 }
 
 impl NormalizationStats {
@@ -46,6 +55,7 @@ impl NormalizationStats {
         Self {
             state: mm.clone(),
             action: mm,
+            zero_range_eps: None,
         }
     }
 
@@ -55,28 +65,42 @@ impl NormalizationStats {
     }
 }
 
-/// `y = x * scale + offset` per dimension, and back.
+/// `y = (x - min) * scale + shift` per dimension, and back. Subtracting the minimum first keeps
+/// lerobot's constant dimensions exact (a scale of 2e8 applied before the subtraction would
+/// lose the value to rounding).
 #[derive(Clone, Debug)]
 struct Affine {
+    min: Vec<f32>,
     scale: Vec<f32>,
-    offset: Vec<f32>,
+    shift: Vec<f32>,
 }
 
 impl Affine {
-    fn from_min_max(mm: &MinMax) -> Self {
-        let (mut scale, mut offset) = (Vec::new(), Vec::new());
+    fn from_min_max(mm: &MinMax, zero_range_eps: Option<f32>) -> Self {
+        let (mut scale, mut shift) = (Vec::new(), Vec::new());
         for (&lo, &hi) in mm.min.iter().zip(&mm.max) {
             let range = hi - lo;
-            if range < RANGE_EPS {
-                scale.push(1.0);
-                offset.push(-lo);
-            } else {
-                let s = 2.0 / range;
-                scale.push(s);
-                offset.push(-1.0 - s * lo);
+            match zero_range_eps {
+                Some(eps) => {
+                    let d = if range == 0.0 { eps } else { range };
+                    scale.push(2.0 / d);
+                    shift.push(-1.0);
+                }
+                None if range < RANGE_EPS => {
+                    scale.push(1.0);
+                    shift.push(0.0);
+                }
+                None => {
+                    scale.push(2.0 / range);
+                    shift.push(-1.0);
+                }
             }
         }
-        Self { scale, offset }
+        Self {
+            min: mm.min.clone(),
+            scale,
+            shift,
+        }
     }
 }
 
@@ -98,13 +122,14 @@ impl Normalizer {
         let named = |(field, message): (String, String)| format!("`{field}`: {message}");
         check(&stats.state, "state", state_dim).map_err(named)?;
         check(&stats.action, "action", action_dim).map_err(named)?;
+        check_eps(stats.zero_range_eps).map_err(named)?;
         Ok(Self::unchecked(stats))
     }
 
     fn unchecked(stats: NormalizationStats) -> Self {
         Self {
-            state: Affine::from_min_max(&stats.state),
-            action: Affine::from_min_max(&stats.action),
+            state: Affine::from_min_max(&stats.state, stats.zero_range_eps),
+            action: Affine::from_min_max(&stats.action, stats.zero_range_eps),
             stats,
         }
     }
@@ -128,6 +153,11 @@ impl Normalizer {
                 message,
             })?;
         }
+        check_eps(stats.zero_range_eps).map_err(|(field, message)| PolicyError::Normalization {
+            path: path.to_path_buf(),
+            field,
+            message,
+        })?;
         Ok(Self::unchecked(stats))
     }
 
@@ -180,7 +210,17 @@ fn check(mm: &MinMax, name: &str, dim: usize) -> Result<(), (String, String)> {
     Ok(())
 }
 
-fn params(a: &Affine, x: &Tensor, what: &str) -> Result<(Tensor, Tensor), PolicyError> {
+fn check_eps(eps: Option<f32>) -> Result<(), (String, String)> {
+    match eps {
+        Some(e) if !(e.is_finite() && e > 0.0) => Err((
+            "zero_range_eps".into(),
+            format!("{e} must be finite and > 0"),
+        )),
+        _ => Ok(()),
+    }
+}
+
+fn params(a: &Affine, x: &Tensor, what: &str) -> Result<[Tensor; 3], PolicyError> {
     let n = a.scale.len();
     if x.dims().last() != Some(&n) {
         return Err(PolicyError::Input {
@@ -189,23 +229,24 @@ fn params(a: &Affine, x: &Tensor, what: &str) -> Result<(Tensor, Tensor), Policy
         });
     }
     let dev: &Device = x.device();
-    let scale = Tensor::from_slice(&a.scale, n, dev).ctx(|| format!("{what} normaliser"))?;
-    let offset = Tensor::from_slice(&a.offset, n, dev).ctx(|| format!("{what} normaliser"))?;
-    Ok((scale, offset))
+    let t = |v: &[f32]| Tensor::from_slice(v, n, dev).ctx(|| format!("{what} normaliser"));
+    Ok([t(&a.min)?, t(&a.scale)?, t(&a.shift)?])
 }
 
 fn forward(a: &Affine, x: &Tensor, what: &str) -> Result<Tensor, PolicyError> {
-    let (scale, offset) = params(a, x, what)?;
+    let [min, scale, shift] = params(a, x, what)?;
     x.to_dtype(DType::F32)
+        .and_then(|x| x.broadcast_sub(&min))
         .and_then(|x| x.broadcast_mul(&scale))
-        .and_then(|x| x.broadcast_add(&offset))
+        .and_then(|x| x.broadcast_add(&shift))
         .ctx(|| format!("normalising {what}"))
 }
 
 fn inverse(a: &Affine, y: &Tensor, what: &str) -> Result<Tensor, PolicyError> {
-    let (scale, offset) = params(a, y, what)?;
+    let [min, scale, shift] = params(a, y, what)?;
     y.to_dtype(DType::F32)
-        .and_then(|y| y.broadcast_sub(&offset))
+        .and_then(|y| y.broadcast_sub(&shift))
         .and_then(|y| y.broadcast_div(&scale))
+        .and_then(|y| y.broadcast_add(&min))
         .ctx(|| format!("de-normalising {what}"))
 }

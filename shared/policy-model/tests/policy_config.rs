@@ -60,6 +60,7 @@ fn stats(min: Vec<f32>, max: Vec<f32>) -> NormalizationStats {
     NormalizationStats {
         state: mm.clone(),
         action: mm,
+        zero_range_eps: None,
     }
 }
 
