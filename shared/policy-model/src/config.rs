@@ -47,6 +47,17 @@ pub struct PolicyConfig {
     /// `vision_model.*` tensors instead of `model.safetensors`.
     #[serde(default)]
     pub vision_weights: Option<String>,
+    /// The row of the sampled chunk that is the action of the newest observed frame: the server
+    /// plays the chunk from this row on. 0 for the policies trained here (their chunk starts at
+    /// the current frame); `obs_horizon - 1` for a lerobot policy, whose chunk starts at the
+    /// oldest observation step (delta indices `1 - n_obs_steps ..`) and which plays rows
+    /// `n_obs_steps - 1 ..`.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub first_action_row: usize,
+}
+
+fn is_zero(v: &usize) -> bool {
+    *v == 0
 }
 
 fn err(field: impl Into<String>, message: impl Into<String>) -> PolicyError {
@@ -89,6 +100,7 @@ impl PolicyConfig {
             state_projection: None,
             image,
             vision_weights: None,
+            first_action_row: 0,
         }
     }
 
@@ -104,6 +116,12 @@ impl PolicyConfig {
     /// Same structure with small encoder and UNet, for tests and the default station.
     pub fn tiny() -> Self {
         Self::with("tiny", VisionConfig::tiny(), UnetConfig::tiny())
+    }
+
+    /// Rows of a sampled chunk from the current frame's action on: `action_horizon -
+    /// first_action_row`.
+    pub fn playable_rows(&self) -> usize {
+        self.action_horizon.saturating_sub(self.first_action_row)
     }
 
     /// Width of one observation step's state features in the global conditioning.
@@ -174,6 +192,15 @@ impl PolicyConfig {
         }
         if self.action_horizon == 0 {
             return Err(err("action_horizon", "must be at least 1"));
+        }
+        if self.first_action_row >= self.action_horizon {
+            return Err(err(
+                "first_action_row",
+                format!(
+                    "is {}, must be below action_horizon {}",
+                    self.first_action_row, self.action_horizon
+                ),
+            ));
         }
         if self.state_projection == Some(0) {
             return Err(err(
