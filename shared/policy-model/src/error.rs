@@ -59,6 +59,14 @@ pub enum PolicyError {
         tensor: String,
         dtype: String,
     },
+    /// A field of a lerobot checkpoint (or of ours, on export) that the other side cannot run or
+    /// represent; `field` is the field's (or tensor's) name in that file.
+    #[error("{}: `{field}`: {message}", path.display())]
+    Interop {
+        path: PathBuf,
+        field: String,
+        message: String,
+    },
     /// NaN or infinity in weights or in a warm-up output.
     #[error("non-finite values in {what}")]
     NonFinite { what: String },

@@ -7,6 +7,7 @@ pub use vision::{VisionActivation, VisionConfig, VisionEncoder};
 pub mod checkpoint;
 pub mod config;
 pub mod error;
+pub mod lerobot;
 pub mod networks;
 pub mod normalize;
 pub mod policy;

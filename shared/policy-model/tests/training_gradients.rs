@@ -265,7 +265,7 @@ impl PolicyCase {
                     .unwrap_or_else(|| panic!("{k}: neither vision_model.* nor diffusion.unet.*"));
                 let name = format!("unet.{}", unet_name(inner));
                 let v = if name.ends_with(".cond_encoder.1.weight") {
-                    self.layout.film_weight(&v, step_dim)
+                    self.layout.film_weight(&v, step_dim).unwrap()
                 } else {
                     v
                 };
@@ -307,7 +307,7 @@ fn policy_loss_and_every_gradient_match_lerobot() {
         .reshape((b, c.obs_horizon, c.cameras.len(), c.vision.hidden_size))
         .unwrap();
     let gc = nets.global_cond(&emb, &batch.state).unwrap();
-    let want = case.layout.global_cond(case.fx.get("global_cond"));
+    let want = case.layout.global_cond(case.fx.get("global_cond")).unwrap();
     let e = relative_error(&gc, &want);
     eprintln!("policy: global conditioning relative error {e:.3e}");
     assert!(e < 1e-5, "global conditioning differs by {e:e}");
