@@ -3,7 +3,12 @@
 //! ```text
 //! policy-checkpoint init --config tiny --seed 1 --out /tmp/ckpt   # random, untrained
 //! policy-checkpoint check configs/policies/tiny-untrained          # load, validate, warm up
+//! policy-checkpoint import-lerobot LEROBOT_DIR --out CKPT           # lerobot DiffusionPolicy -> ours
+//! policy-checkpoint export-lerobot CKPT --out LEROBOT_DIR           # ours -> lerobot
 //! ```
+//!
+//! The lerobot side is a lerobot 0.4.4 `DiffusionPolicy` folder with the CLIP encoder replacement
+//! (`policy_model::lerobot`'s docs).
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -11,6 +16,7 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use candle_core::{DType, Device};
 use clap::{Parser, Subcommand, ValueEnum};
+use policy_model::lerobot::{self, ExportOptions, ImportOptions};
 use policy_model::{Checkpoint, DiffusionPolicy, PolicyConfig, write_random};
 
 #[derive(Parser)]
@@ -55,6 +61,47 @@ enum Command {
         #[arg(long, value_enum, default_value = "f32")]
         dtype: Precision,
     },
+    /// Convert a lerobot DiffusionPolicy folder (save_pretrained + its processors) to ours.
+    ImportLerobot {
+        dir: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// A Hugging Face CLIP safetensors file supplying the vision tower, for a checkpoint
+        /// without one.
+        #[arg(long)]
+        vision: Option<PathBuf>,
+        /// The tower's Hugging Face config JSON (default: DIR/clip_vision_config.json).
+        #[arg(long)]
+        vision_config: Option<PathBuf>,
+        /// The config's name (default: lerobot-<folder name>).
+        #[arg(long)]
+        name: Option<String>,
+        /// Replace files in an existing folder.
+        #[arg(long)]
+        force: bool,
+    },
+    /// Convert one of our checkpoints to a lerobot DiffusionPolicy folder.
+    ExportLerobot {
+        ckpt: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// lerobot's n_action_steps (default: min(8, horizon - n_obs_steps + 1)).
+        #[arg(long)]
+        n_action_steps: Option<usize>,
+        /// Replace files in an existing folder.
+        #[arg(long)]
+        force: bool,
+    },
+}
+
+fn refuse_existing(out: &std::path::Path, file: &str, force: bool) -> anyhow::Result<()> {
+    if out.join(file).exists() && !force {
+        bail!(
+            "{} already holds a checkpoint (use --force to replace it)",
+            out.display()
+        );
+    }
+    Ok(())
 }
 
 fn main() -> anyhow::Result<()> {
@@ -65,12 +112,7 @@ fn main() -> anyhow::Result<()> {
             out,
             force,
         } => {
-            if out.join(policy_model::checkpoint::CONFIG_FILE).exists() && !force {
-                bail!(
-                    "{} already holds a checkpoint (use --force to replace it)",
-                    out.display()
-                );
-            }
+            refuse_existing(&out, policy_model::checkpoint::CONFIG_FILE, force)?;
             let mut cfg = match config {
                 Preset::Tiny => PolicyConfig::tiny(),
                 Preset::MimicOne => PolicyConfig::mimic_one(),
@@ -113,6 +155,11 @@ fn main() -> anyhow::Result<()> {
                 cfg.action_dim,
                 cfg.global_cond_dim()
             );
+            println!(
+                "played      rows {}.. of the chunk ({} rows)",
+                cfg.first_action_row,
+                cfg.playable_rows()
+            );
             println!("load        {:.1} ms", load.as_secs_f64() * 1e3);
             for (i, t) in warm.timings.iter().enumerate() {
                 println!(
@@ -124,6 +171,44 @@ fn main() -> anyhow::Result<()> {
                     t.total().as_secs_f64() * 1e3
                 );
             }
+        }
+        Command::ImportLerobot {
+            dir,
+            out,
+            vision,
+            vision_config,
+            name,
+            force,
+        } => {
+            refuse_existing(&out, policy_model::checkpoint::CONFIG_FILE, force)?;
+            let opts = ImportOptions {
+                vision,
+                vision_config,
+                name,
+            };
+            let cfg = lerobot::import_lerobot(&dir, &out, &opts)
+                .with_context(|| format!("importing {}", dir.display()))?;
+            println!(
+                "wrote {} ({}, {} parameters; cameras {:?}, Ho {}, Ha {}, plays rows {}..)",
+                out.display(),
+                cfg.name,
+                policy_model::checkpoint::parameter_count(&cfg),
+                cfg.cameras,
+                cfg.obs_horizon,
+                cfg.action_horizon,
+                cfg.first_action_row
+            );
+        }
+        Command::ExportLerobot {
+            ckpt,
+            out,
+            n_action_steps,
+            force,
+        } => {
+            refuse_existing(&out, lerobot::CONFIG_FILE, force)?;
+            lerobot::export_lerobot(&ckpt, &out, &ExportOptions { n_action_steps })
+                .with_context(|| format!("exporting {}", ckpt.display()))?;
+            println!("wrote {} (lerobot DiffusionPolicy)", out.display());
         }
     }
     Ok(())
