@@ -20,6 +20,7 @@ impl FakeModel {
                 obs_horizon: OBS_HORIZON,
                 action_horizon: CHUNK_ACTIONS,
                 action_dim: ACTION_DIM,
+                first_action_row: 0,
             },
             encoded: Cell::new(0),
         }
@@ -47,11 +48,11 @@ impl ChunkModel for FakeModel {
     }
     /// Row i = the newest state row + i, plus the embeddings' sum in the last column.
     fn sample(&self, emb: &Tensor, state: &Tensor, noise: &Tensor) -> anyhow::Result<Tensor> {
+        let n = self.spec.action_horizon;
         assert_eq!(emb.dims(), &[OBS_HORIZON, 3, 4]);
-        assert_eq!(noise.dims(), &[1, CHUNK_ACTIONS, ACTION_DIM]);
+        assert_eq!(noise.dims(), &[1, n, ACTION_DIM]);
         let newest = state.get(OBS_HORIZON - 1)?;
-        let steps = Tensor::arange(0f32, CHUNK_ACTIONS as f32, &Device::Cpu)?
-            .reshape((CHUNK_ACTIONS, 1))?;
+        let steps = Tensor::arange(0f32, n as f32, &Device::Cpu)?.reshape((n, 1))?;
         let rows = newest.unsqueeze(0)?.broadcast_add(&steps)?;
         let marker = emb.sum_all()?.to_scalar::<f32>()?;
         let mut v: Vec<Vec<f32>> = rows.to_vec2()?;
@@ -59,10 +60,7 @@ impl ChunkModel for FakeModel {
             row[ACTION_DIM - 1] = marker;
         }
         let flat: Vec<f32> = v.into_iter().flatten().collect();
-        Ok(
-            Tensor::from_vec(flat, (CHUNK_ACTIONS, ACTION_DIM), &Device::Cpu)?
-                .to_dtype(DType::F32)?,
-        )
+        Ok(Tensor::from_vec(flat, (n, ACTION_DIM), &Device::Cpu)?.to_dtype(DType::F32)?)
     }
     fn device(&self) -> &Device {
         &Device::Cpu

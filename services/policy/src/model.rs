@@ -15,6 +15,9 @@ pub struct ModelSpec {
     pub obs_horizon: usize,
     pub action_horizon: usize,
     pub action_dim: usize,
+    /// The sampled chunk's row of the newest frame's action (`PolicyConfig::first_action_row`):
+    /// the published chunk starts there.
+    pub first_action_row: usize,
 }
 
 pub trait ChunkModel {
@@ -25,7 +28,8 @@ pub trait ChunkModel {
     /// Image embeddings `[N, D]` of inputs `[N, 3, S, S]`.
     fn encode(&self, pixels: &Tensor) -> anyhow::Result<Tensor>;
     /// A de-normalised chunk `[Ha, action_dim]` from embeddings `[Ho, cameras, D]`, raw state
-    /// rows `[Ho, state_dim]` and the initial noise `[1, Ha, action_dim]`.
+    /// rows `[Ho, state_dim]` and the initial noise `[1, Ha, action_dim]` (`Ha` the spec's
+    /// `action_horizon`).
     fn sample(&self, embeddings: &Tensor, state: &Tensor, noise: &Tensor)
     -> anyhow::Result<Tensor>;
     fn device(&self) -> &Device;
@@ -50,6 +54,7 @@ impl CandlePolicy {
             obs_horizon: config.obs_horizon,
             action_horizon: config.action_horizon,
             action_dim: config.action_dim,
+            first_action_row: config.first_action_row,
         };
         Ok(Self {
             policy,

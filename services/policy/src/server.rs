@@ -115,7 +115,6 @@ impl<M: ChunkModel> PolicyServer<M> {
         let spec = model.spec();
         for (what, got, expected) in [
             ("observation horizon", spec.obs_horizon, OBS_HORIZON),
-            ("action horizon", spec.action_horizon, CHUNK_ACTIONS),
             ("action dimension", spec.action_dim, ACTION_DIM),
         ] {
             if got != expected {
@@ -125,6 +124,27 @@ impl<M: ChunkModel> PolicyServer<M> {
                     expected,
                 });
             }
+        }
+        // The published chunk is the model's from `first_action_row` on (a lerobot policy's
+        // chunk starts at its oldest observation step); rows past the message's are not played,
+        // as lerobot plays only its first `n_action_steps`. A chunk starting at row 0 must be
+        // exactly the message's.
+        let playable = spec.action_horizon.saturating_sub(spec.first_action_row);
+        let fits = if spec.first_action_row == 0 {
+            playable == CHUNK_ACTIONS
+        } else {
+            playable >= CHUNK_ACTIONS
+        };
+        if !fits {
+            return Err(ServeError::Shape {
+                what: if spec.first_action_row == 0 {
+                    "action horizon"
+                } else {
+                    "action horizon past first_action_row"
+                },
+                got: playable,
+                expected: CHUNK_ACTIONS,
+            });
         }
         let cameras = model
             .spec()
@@ -354,7 +374,8 @@ impl<M: ChunkModel> PolicyServer<M> {
             total_ns: t_done - t0,
             ..Default::default()
         };
-        for (dst, src) in chunk.actions.iter_mut().zip(&actions) {
+        let first = self.model.spec().first_action_row;
+        for (dst, src) in chunk.actions.iter_mut().zip(actions.iter().skip(first)) {
             dst.copy_from_slice(&src[..ACTION_DIM]);
         }
         chunk.model_id.set(self.model.model_id());
@@ -366,15 +387,14 @@ impl<M: ChunkModel> PolicyServer<M> {
     /// stream is fixed on every platform and version, so two instances of one checkpoint answer
     /// one request identically (shadow divergence 0).
     fn noise(&self, request_seq: u64, device: &candle_core::Device) -> Result<Tensor, ServeError> {
+        // The model's whole chunk (`action_horizon` rows; CHUNK_ACTIONS unless it starts before
+        // the current frame). A longer draw starts with the same values.
+        let rows = self.model.spec().action_horizon;
         let values = policy_model::checkpoint::seeded_normal(
             self.settings.noise_seed ^ request_seq.wrapping_mul(0x9E37_79B9_7F4A_7C15),
-            CHUNK_ACTIONS * ACTION_DIM,
+            rows * ACTION_DIM,
         );
-        Ok(Tensor::from_vec(
-            values,
-            (1, CHUNK_ACTIONS, ACTION_DIM),
-            device,
-        )?)
+        Ok(Tensor::from_vec(values, (1, rows, ACTION_DIM), device)?)
     }
 }
 
@@ -546,6 +566,32 @@ mod tests {
             .to_string();
         assert!(
             e.contains("action horizon is 32") && e.contains("48"),
+            "{e}"
+        );
+    }
+
+    /// A lerobot policy's chunk starts at its oldest observation step: the published chunk is the
+    /// model's from `first_action_row` on, row 0 the newest frame's action.
+    #[test]
+    fn the_chunk_is_played_from_first_action_row() {
+        let (mut server, _) = fed_server(4);
+        server.model.spec.action_horizon = 64;
+        server.model.spec.first_action_row = 1;
+        let chunk = server.answer(&request(1)).unwrap();
+        // The fake's row i is the newest state row + i; that row's x is 0 (relative to itself).
+        assert_eq!(chunk.actions[0][0], 1.0);
+        assert_eq!(chunk.actions[5][0], 6.0);
+        assert_eq!(chunk.actions[CHUNK_ACTIONS - 1][0], CHUNK_ACTIONS as f32);
+
+        let mut model = FakeModel::new();
+        model.spec.action_horizon = 48;
+        model.spec.first_action_row = 1;
+        let e = PolicyServer::new(model, ServerSettings::default())
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            e.contains("past first_action_row is 47") && e.contains("48"),
             "{e}"
         );
     }
