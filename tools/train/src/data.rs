@@ -89,6 +89,8 @@ pub fn normalization(stats: &Stats) -> NormalizationStats {
     NormalizationStats {
         state: mm(&stats.state),
         action: mm(&stats.action),
+        // Diffusion Policy's rule for ranges that never moved: the recipe's trainer.
+        zero_range_eps: None,
     }
 }
 
