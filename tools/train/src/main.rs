@@ -48,6 +48,10 @@ struct Args {
     /// Start from this checkpoint's weights and config (e.g. one with a pretrained CLIP tower).
     #[arg(long, conflicts_with = "resume")]
     init: Option<PathBuf>,
+    /// Initialise the vision tower from a Hugging Face CLIP safetensors file (`vision_model.*`;
+    /// the text tower and projections in it are ignored), e.g. the pretrained ViT-B/16.
+    #[arg(long, conflicts_with = "resume")]
+    vision_weights: Option<PathBuf>,
     /// The trained policy's name (its config's `name`; the station shows it in the model id).
     #[arg(long)]
     name: Option<String>,
@@ -241,10 +245,27 @@ fn main() -> anyhow::Result<()> {
             let cfg = args.train_config();
             cfg.validate().map_err(|e| anyhow::anyhow!("options: {e}"))?;
             let data = TrainingSet::new(episodes, &policy, cfg.crop, cfg.val_fraction, cfg.seed)?;
-            let weights = match &init {
+            let mut weights = match &init {
                 Some(c) => c.load_all(&device)?,
                 None => policy_model::checkpoint::random_weights(&policy, cfg.seed)?,
             };
+            if let Some(file) = &args.vision_weights {
+                let clip = candle_core::safetensors::load(file, &Device::Cpu)
+                    .with_context(|| format!("--vision-weights {}", file.display()))?;
+                for (name, shape) in policy_model::checkpoint::vision_tensors(&policy) {
+                    let t = clip.get(&name).with_context(|| {
+                        format!("--vision-weights {}: no tensor `{name}` (a CLIP vision tower of the policy's vision config)", file.display())
+                    })?;
+                    if t.dims() != shape.as_slice() {
+                        bail!(
+                            "--vision-weights {}: `{name}` has shape {:?}, the policy's vision config builds {shape:?}",
+                            file.display(),
+                            t.dims()
+                        );
+                    }
+                    weights.insert(name, t.to_dtype(candle_core::DType::F32)?);
+                }
+            }
             let info = DatasetInfo::of(&source, &data);
             let t = Trainer::new(cfg, policy, weights, &data, info, &device)?;
             (t, data)

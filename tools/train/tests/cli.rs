@@ -113,6 +113,29 @@ fn missing_data_and_a_missing_cuda_build_are_clear_errors() {
     std::fs::create_dir_all(dir.join("empty")).unwrap();
     let out = train(&[], &[("--episodes", &dir.join("empty")), ("--out", &dir.join("run"))]);
     assert!(text(&out).contains("no training data"), "{}", text(&out));
+    // A CLIP file without the tower the config builds is refused naming the file and tensor.
+    let clip = dir.join("clip.safetensors");
+    let t = candle_core::Tensor::zeros(3, candle_core::DType::F32, &candle_core::Device::Cpu).unwrap();
+    candle_core::safetensors::save(&std::collections::HashMap::from([("text_model.x".to_string(), t)]), &clip)
+        .unwrap();
+    let lerobot = dir.join("generated");
+    write_dataset(
+        &lerobot,
+        &SyntheticSpec {
+            episodes: 2,
+            frames: 4,
+            side: 16,
+            cameras: vec!["wrist_top".into(), "wrist_bottom".into(), "overhead".into()],
+            seed: 1,
+        },
+    )
+    .unwrap();
+    let out = train(
+        &["--policy", "tiny"],
+        &[("--dataset", &lerobot), ("--out", &dir.join("run")), ("--vision-weights", &clip)],
+    );
+    let said = text(&out);
+    assert!(said.contains("clip.safetensors: no tensor `vision_model."), "{said}");
     if !candle_core::utils::cuda_is_available() {
         let out = train(&["--device", "cuda"], &[("--dataset", &dir), ("--out", &dir.join("run"))]);
         assert!(text(&out).contains("--features cuda"), "{}", text(&out));
