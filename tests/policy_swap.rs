@@ -28,15 +28,7 @@ fn station() -> (TestStation, PathBuf) {
         .collect();
     let station = TestStation::with_station_fields(&cameras, "ready_timeout_ms = 60000\n");
     let live = init_checkpoint(&station.dir.join("live"), 1);
-    let mut text = std::fs::read_to_string(&station.file).unwrap();
-    // The real policy without a robot (no arm or hand state to answer requests with): only its
-    // loading, warm-up and swap are under test, so its ports are not checked ("external").
-    text += "\n[[service]]\nname = \"policy\"\nbinary = \"policy\"\nrole = \"external\"\nenv = { RAYON_NUM_THREADS = \"1\" }\n\
-             depends_on = [\"camera_wrist_top\", \"camera_wrist_bottom\", \"camera_overhead\"]\n\
-             restart = { policy = \"always\", backoff_initial_ms = 100, backoff_max_ms = 1000, max_restarts = 5 }\n\
-             [service.policy]\ncheckpoint = \"live\"\n\
-             \n[[service]]\nname = \"executor\"\nbinary = \"test-executor\"\nargs = [\"--mode\", \"hold\"]\n";
-    std::fs::write(&station.file, text).unwrap();
+    add_policy_and_holding_executor(&station, "live");
     (station, live)
 }
 

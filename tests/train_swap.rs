@@ -95,13 +95,7 @@ fn a_policy_trained_for_200_steps_passes_the_check_and_swaps_in() {
     // A station serving the untrained tiny policy swaps to the trained one.
     let live = station.dir.join("live");
     init_tiny_checkpoint(&bin("policy-checkpoint"), &live, 1).unwrap();
-    let mut text = std::fs::read_to_string(&station.file).unwrap();
-    text += "\n[[service]]\nname = \"policy\"\nbinary = \"policy\"\nrole = \"external\"\nenv = { RAYON_NUM_THREADS = \"1\" }\n\
-             depends_on = [\"camera_wrist_top\", \"camera_wrist_bottom\", \"camera_overhead\"]\n\
-             restart = { policy = \"always\", backoff_initial_ms = 100, backoff_max_ms = 1000, max_restarts = 5 }\n\
-             [service.policy]\ncheckpoint = \"live\"\n\
-             \n[[service]]\nname = \"executor\"\nbinary = \"test-executor\"\nargs = [\"--mode\", \"hold\"]\n";
-    std::fs::write(&station.file, text).unwrap();
+    add_policy_and_holding_executor(&station, "live");
     let orch = station.up();
     let ipc = station.node("train_swap_test");
     wait_status(&ipc, START, all_ready).unwrap_or_else(|| panic!("{}", orch.log()));

@@ -337,6 +337,23 @@ pub fn station_cmd(station: &TestStation, args: &[&str]) -> std::process::Output
     out
 }
 
+/// Appends the real policy on checkpoint `checkpoint` (relative to the station file) and the
+/// stand-in executor in hold mode to a station of the three tiny-config cameras. The policy has
+/// no robot to answer requests with: only its loading, warm-up and swap are under test, so its
+/// ports are not checked ("external"); the executor plays nothing, so it takes a new instance on
+/// receipt.
+pub fn add_policy_and_holding_executor(station: &TestStation, checkpoint: &str) {
+    let mut text = std::fs::read_to_string(&station.file).unwrap();
+    text += &format!(
+        "\n[[service]]\nname = \"policy\"\nbinary = \"policy\"\nrole = \"external\"\nenv = {{ RAYON_NUM_THREADS = \"1\" }}\n\
+         depends_on = [\"camera_wrist_top\", \"camera_wrist_bottom\", \"camera_overhead\"]\n\
+         restart = {{ policy = \"always\", backoff_initial_ms = 100, backoff_max_ms = 1000, max_restarts = 5 }}\n\
+         [service.policy]\ncheckpoint = \"{checkpoint}\"\n\
+         \n[[service]]\nname = \"executor\"\nbinary = \"test-executor\"\nargs = [\"--mode\", \"hold\"]\n"
+    );
+    std::fs::write(&station.file, text).unwrap();
+}
+
 /// Writes an untrained tiny policy checkpoint into `dir` with `policy-checkpoint init` (the
 /// binary at `program`); the error is the tool's output.
 pub fn init_tiny_checkpoint(program: &Path, dir: &Path, seed: u64) -> Result<(), String> {

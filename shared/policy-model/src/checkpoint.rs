@@ -311,7 +311,11 @@ fn symmetric(rng: &mut SplitMix64) -> f32 {
 
 /// Deterministic standard-normal samples (Box-Muller over SplitMix64), e.g. for warm-up noise.
 pub fn seeded_normal(seed: u64, n: usize) -> Vec<f32> {
-    let mut rng = SplitMix64::seed_from_u64(seed);
+    normal_from(&mut SplitMix64::seed_from_u64(seed), n)
+}
+
+/// `n` standard-normal samples from `rng` (Box-Muller), continuing its stream.
+pub fn normal_from(rng: &mut SplitMix64, n: usize) -> Vec<f32> {
     let mut out = Vec::with_capacity(n + 1);
     while out.len() < n {
         let u1 = ((rng.next_u64() >> 11) as f64 + 1.0) / (1u64 << 53) as f64;

@@ -48,19 +48,9 @@ pub fn permutation(n: usize, rng: &mut impl RngCore) -> Vec<usize> {
     p
 }
 
-/// Standard-normal draws (Box-Muller).
-pub fn normal(n: usize, rng: &mut impl RngCore) -> Vec<f32> {
-    let mut out = Vec::with_capacity(n + 1);
-    while out.len() < n {
-        let u1 = 1.0 - uniform(rng); // (0, 1]: ln stays finite
-        let u2 = uniform(rng);
-        let r = (-2.0 * u1.ln()).sqrt();
-        let a = 2.0 * std::f64::consts::PI * u2;
-        out.push((r * a.cos()) as f32);
-        out.push((r * a.sin()) as f32);
-    }
-    out.truncate(n);
-    out
+/// Standard-normal draws (Box-Muller, the policy's own warm-up noise generator).
+pub fn normal(n: usize, rng: &mut SplitMix64) -> Vec<f32> {
+    policy_model::checkpoint::normal_from(rng, n)
 }
 
 /// Which episodes (positions in the list) train and which are held out: a seeded shuffle,
