@@ -88,15 +88,17 @@ done
 # and unversioned names of the toolkit libraries. The stub libcuda has the driver's soname, so the
 # binaries NEED libcuda.so.1 and get the real driver's at run time; it defines one empty function
 # per `fn cu*` that this cudarc declares (its driver bindings, read from the locked version's
-# source, so the list follows any cudarc update).
+# source, so the list follows any cudarc update). Each returns CUDA_ERROR_NO_DEVICE (100): where
+# the stub itself is loaded (the no-GPU check of run-on-gpu.sh --check-here), the binaries then
+# see what a driver on a machine without a GPU reports.
 link_dir="$cache/link"
 mkdir -p "$link_dir"
 step "reading the locked cudarc's driver bindings"
-cudarc_sys="$(cd "$repo_root" && nice -n 19 cargo metadata --locked --format-version 1 | python3 -c '
+cudarc_sys="$(cd "$repo_root" && nice -n 19 cargo metadata --locked --format-version 1 --features policy-model/cuda | python3 -c '
 import json, os, sys
 pkgs = [p for p in json.load(sys.stdin)["packages"] if p["name"] == "cudarc"]
 if len(pkgs) != 1:
-    sys.exit(f"expected one cudarc in Cargo.lock, found {len(pkgs)}")
+    sys.exit(f"build.sh: expected one cudarc in the cuda build of Cargo.lock, found {len(pkgs)}")
 print(os.path.join(os.path.dirname(pkgs[0]["manifest_path"]), "src/driver/sys/mod.rs"))
 ')"
 [ -f "$cudarc_sys" ] || die "cudarc driver bindings not found at $cudarc_sys"
@@ -105,7 +107,7 @@ grep -oE '^[[:space:]]+fn cu[A-Za-z0-9_]+\(' "$cudarc_sys" | sed -E 's/^[[:space
 n_syms="$(wc -l <"$link_dir/cuda-symbols.txt")"
 # cudarc 0.19 declares about 500; far fewer means the bindings' layout changed.
 [ "$n_syms" -ge 100 ] || die "only $n_syms cu* functions found in $cudarc_sys"
-sed -E 's/.*/void &(void) {}/' "$link_dir/cuda-symbols.txt" >"$link_dir/libcuda-stub.c"
+sed -E 's/.*/int &(void) { return 100; }/' "$link_dir/cuda-symbols.txt" >"$link_dir/libcuda-stub.c"
 cc -shared -fPIC -Wl,-soname,libcuda.so.1 -o "$link_dir/libcuda.so" "$link_dir/libcuda-stub.c"
 step "stub libcuda.so: $n_syms functions from $(basename "$(dirname "$(dirname "$(dirname "$(dirname "$cudarc_sys")")")")")"
 ln -sfn "$cu13/lib/libcublas.so.13" "$link_dir/libcublas.so"
@@ -131,11 +133,11 @@ for name in required + optional:
     p = where.get(name)
     if p is None:
         if name in required:
-            sys.exit("no package has a binary %s" % name)
+            sys.exit("build.sh: no package has a binary %s" % name)
         print("skip %s" % name)
         continue
     if "cuda" not in p["features"]:
-        sys.exit("package %s (binary %s) has no cuda feature" % (p["name"], name))
+        sys.exit("build.sh: package %s (binary %s) has no cuda feature" % (p["name"], name))
     print("build %s %s" % (name, p["name"]))
 ')" || die "could not work out which binaries to build"
 mapfile -t plan <<<"$plan_txt"
@@ -220,4 +222,38 @@ tracked_b="$(git -C "$repo_root" ls-files -z | (cd "$repo_root" && xargs -0 du -
 size_mib="$(python3 -c "print(f'{$size_b / 2**20:.1f}')")"
 step "carried folder $out_dir: $size_mib MiB (the repository's tracked files: $(python3 -c "print(f'{$tracked_b / 2**20:.1f}')") MiB)"
 [ "$size_b" -le $((max_mib * 1024 * 1024)) ] || die "$out_dir is $size_mib MiB, over the $max_mib MiB that can be carried"
+
+# --- 7. the no-GPU check ----------------------------------------------------------------------
+# With the stub standing in for the driver (every call reports CUDA_ERROR_NO_DEVICE) and the
+# wheels' libraries, the stripped binaries must start, policy-bench --device cuda must stop with
+# a clear error instead of crashing, and run-on-gpu.sh --dry-run must accept the folder.
+step "no-GPU check (the stub as the driver)"
+ln -sfn libcuda.so "$link_dir/libcuda.so.1"
+run_libs="$link_dir:$cu13/lib"
+check_dir="$(mktemp -d)"
+trap 'rm -rf "$check_dir"' EXIT
+for b in "${bins[@]}"; do
+    if LD_LIBRARY_PATH="$run_libs" "$out_dir/bin/$b" --help >"$check_dir/help.txt" 2>&1; then
+        echo "build.sh:   $b --help: starts"
+    else
+        case "$b" in
+            # Written separately: their command line may not know --help.
+            train|train-bench) echo "build.sh:   warning: $b --help failed: $(tail -1 "$check_dir/help.txt")" ;;
+            *) die "$b --help failed: $(cat "$check_dir/help.txt")" ;;
+        esac
+    fi
+done
+set +e
+msg="$(LD_LIBRARY_PATH="$run_libs" TMPDIR="$check_dir" "$out_dir/bin/policy-bench" --device cuda --no-torch \
+    --models tiny --reps 1 --warmup 0 --out "$check_dir/bench" 2>&1)"
+rc=$?
+set -e
+if [ "$rc" -ne 1 ] || ! grep -q 'cannot open CUDA device 0' <<<"$msg"; then
+    die "policy-bench --device cuda without a GPU: expected exit status 1 and 'cannot open CUDA device 0', got $rc: $msg"
+fi
+echo "build.sh:   policy-bench --device cuda without a GPU (exit 1): $msg"
+STATION_CUDA_LIB_DIRS="$run_libs" OUT="$check_dir/gpu-results" "$repo_root/tools/cuda/run-on-gpu.sh" \
+    --dry-run --carry "$out_dir" >"$check_dir/dry-run.txt" 2>&1 \
+    || die "run-on-gpu.sh --dry-run failed on $out_dir: $(cat "$check_dir/dry-run.txt")"
+echo "build.sh:   run-on-gpu.sh --dry-run: $(tail -1 "$check_dir/dry-run.txt")"
 step "done: run tools/cuda/run-on-gpu.sh on the GPU machine with ${out_dir#"$repo_root"/} carried"
