@@ -6,12 +6,14 @@ given inputs so that both sides can be compared number by number.
 The benchmark binary runs it; by hand:
 
     python3 tools/policy-bench/torch_side.py --checkpoint DIR --inputs DIR/inputs.safetensors \
-        --threads 2 --reps 10 --warmup 2 --json out.json --tensors out.safetensors
+        --threads 2 --reps 10 --warmup 2 --json out.json --tensors out.safetensors [--device cuda]
 
 Needs torch, transformers, diffusers, safetensors and numpy
 (pip install torch transformers diffusers safetensors numpy).
 
-Timed (batch 1, f32, `--threads` intra-op threads, one inter-op thread):
+Timed (batch 1, f32, `--threads` intra-op threads, one inter-op thread; `--device cuda`: on GPU 0,
+each timed span ending with torch.cuda.synchronize(), TF32 off in matmuls and cuDNN convolutions so
+that both sides compute in full f32):
 - encode3: the vision tower on the newest frame of every camera ([n_cameras, 3, S, S]);
 - encode1: the vision tower on one frame;
 - step: one UNet forward at the first DDIM timestep (the reference UNet computes its FiLM
@@ -42,6 +44,7 @@ def parse_args():
     p.add_argument("--checkpoint", required=True, type=Path)
     p.add_argument("--inputs", required=True, type=Path, help="pixels, state, noise (safetensors)")
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--device", choices=["cpu", "cuda"], default="cpu")
     p.add_argument("--reps", type=int, default=10)
     p.add_argument("--warmup", type=int, default=2)
     p.add_argument("--json", required=True, type=Path)
@@ -96,6 +99,19 @@ def main() -> int:
         print(f"torch_side: cannot import the reference ({type(e).__name__}: {e})", file=sys.stderr)
         return 3
 
+    dev = torch.device(args.device)
+    if args.device == "cuda":
+        if not torch.cuda.is_available():
+            raise SystemExit("torch_side: --device cuda, but torch sees no CUDA device")
+        # PyTorch's defaults let cuDNN convolutions use TF32 (10-bit mantissa); candle's f32 does not.
+        torch.backends.cuda.matmul.allow_tf32 = False
+        torch.backends.cudnn.allow_tf32 = False
+        sync = torch.cuda.synchronize
+        device_name = f"cuda ({torch.cuda.get_device_name(0)})"
+    else:
+        sync = lambda: None  # noqa: E731
+        device_name = "cpu"
+
     torch.set_num_threads(args.threads)
     try:
         torch.set_num_interop_threads(1)
@@ -123,15 +139,17 @@ def main() -> int:
         load_module(policy.state_proj, to32(proj), "state projection", weights_path)
     elif proj:
         raise SystemExit(f"{weights_path}: state_proj.* present but config has no state_projection")
+    policy.to(dev)
+    sync()
     load_s = time.perf_counter() - t_load
 
     inputs = load_file(str(args.inputs))
-    pixels = inputs["pixels"].to(torch.float32)
-    state = inputs["state"].to(torch.float32)
-    noise = inputs["noise"].to(torch.float32)
+    pixels = inputs["pixels"].to(dev, torch.float32)
+    state = inputs["state"].to(dev, torch.float32)
+    noise = inputs["noise"].to(dev, torch.float32)
     ho, ncam, d = cfg["obs_horizon"], len(cfg["cameras"]), cfg["vision"]["hidden_size"]
-    s_scale, s_off = affine(norm["state"])
-    a_scale, a_off = affine(norm["action"])
+    s_scale, s_off = (v.to(dev) for v in affine(norm["state"]))
+    a_scale, a_off = (v.to(dev) for v in affine(norm["action"]))
     ddim = make_ddim()
 
     def encode(px):
@@ -146,13 +164,13 @@ def main() -> int:
     def sample(emb, st, x):
         gc = global_cond(emb, st)
         for t in ddim.timesteps:
-            eps = policy.unet(x, t.reshape(1), gc)
+            eps = policy.unet(x, t.reshape(1).to(dev), gc)
             x = ddim.step(eps, t, x).prev_sample
         return (x[0] - a_off) / a_scale
 
     newest = pixels[-ncam:].contiguous()
     one = pixels[-1:].contiguous()
-    t0 = ddim.timesteps[0].reshape(1)
+    t0 = ddim.timesteps[0].reshape(1).to(dev)
 
     with torch.inference_mode():
         emb_all = encode(pixels)
@@ -177,21 +195,25 @@ def main() -> int:
         for name, fn in cases.items():
             for _ in range(args.warmup):
                 fn()
+                sync()
             ns = []
             for _ in range(args.reps):
                 start = time.perf_counter_ns()
                 fn()
+                sync()
                 ns.append(time.perf_counter_ns() - start)
             timings[name] = ns
 
     save_file({
-        "embeddings": emb_all.contiguous(), "eps": eps0.contiguous(), "actions": actions.contiguous(),
+        "embeddings": emb_all.contiguous().cpu(), "eps": eps0.contiguous().cpu(),
+        "actions": actions.contiguous().cpu(),
     }, str(args.tensors))
     args.json.write_text(json.dumps({
         "ok": True,
         "python": sys.executable,
         "torch": torch.__version__,
         "threads": torch.get_num_threads(),
+        "device": device_name,
         "mkl": torch.backends.mkl.is_available(),
         "mkldnn": torch.backends.mkldnn.is_available(),
         "attention": policy.vision.config._attn_implementation,

@@ -152,6 +152,9 @@ impl DiffusionPolicy {
             .to_device(&self.device)
             .and_then(|p| p.to_dtype(self.dtype))
             .and_then(|p| self.networks.vision().forward(&p))
+            // A GPU runs the queued work after forward returns: the timing waits for it (a
+            // no-op on CPU).
+            .and_then(|out| self.device.synchronize().map(|()| out))
             .ctx(|| "encoding images".to_string())?;
         self.last_encode_ns
             .store(elapsed_ns(start), Ordering::Relaxed);
@@ -238,6 +241,10 @@ impl DiffusionPolicy {
             .ctx(|| "DDIM sampling".to_string())?;
         let x = x.squeeze(0).ctx(|| "DDIM sampling".to_string())?;
         let out = self.normalizer.denormalize_action(&x)?;
+        // As in encode_images: the timing covers the GPU's work, not only its queueing.
+        self.device
+            .synchronize()
+            .ctx(|| "DDIM sampling".to_string())?;
         self.last_denoise_ns
             .store(elapsed_ns(start), Ordering::Relaxed);
         Ok(out)

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use anyhow::{Context, Result, bail};
-use candle_core::DType;
+use candle_core::{DType, Device};
 use clap::{Parser, ValueEnum};
 use policy_model::{PolicyConfig, checkpoint, unet};
 
@@ -20,6 +20,39 @@ use crate::torch_side::{TorchSide, Unavailable};
 pub enum Model {
     Tiny,
     MimicOne,
+}
+
+/// Where both sides run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum DeviceKind {
+    Cpu,
+    /// GPU 0 (candle needs a build with `--features cuda`; torch its CUDA build).
+    Cuda,
+}
+
+impl DeviceKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            DeviceKind::Cpu => "cpu",
+            DeviceKind::Cuda => "cuda",
+        }
+    }
+
+    /// The candle device, or a sentence that says why there is none.
+    pub fn open(self) -> Result<Device> {
+        match self {
+            DeviceKind::Cpu => Ok(Device::Cpu),
+            DeviceKind::Cuda => Device::new_cuda(0).map_err(|e| {
+                let hint = if cfg!(feature = "cuda") {
+                    "is there an NVIDIA GPU, its driver (libcuda.so.1) and the CUDA 13 libraries?"
+                } else {
+                    "this policy-bench was built without its `cuda` feature (tools/cuda/build.sh \
+                     builds one with it)"
+                };
+                anyhow::anyhow!("--device cuda: cannot open CUDA device 0 ({e}); {hint}")
+            }),
+        }
+    }
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -74,6 +107,9 @@ pub struct Options {
     /// Untimed repetitions before them.
     #[arg(long, default_value_t = 2)]
     pub warmup: usize,
+    /// Where both sides run (cuda: GPU 0; the thread count then only sizes the CPU pools).
+    #[arg(long, value_enum, default_value_t = DeviceKind::Cpu)]
+    pub device: DeviceKind,
     /// Weight and activation dtype of the candle side; the PyTorch side runs f32.
     #[arg(long, value_enum, default_value_t = Dtype::F32)]
     pub dtype: Dtype,
@@ -157,6 +193,7 @@ fn parameters(cfg: &PolicyConfig) -> Parameters {
 
 fn bench_one(
     opts: &Options,
+    dev: &Device,
     dir: &Path,
     work: &Path,
     torch: &Result<TorchSide, Unavailable>,
@@ -171,12 +208,20 @@ fn bench_one(
     let steps = cfg.diffusion.num_inference_steps;
 
     eprintln!(
-        "policy-bench: {}: candle {} ...",
+        "policy-bench: {}: candle {} on {} ...",
         cfg.name,
-        opts.dtype.name()
+        opts.dtype.name(),
+        opts.device.name()
     );
     let candle_load = load_average();
-    let ours = candle_side::run(dir, opts.dtype.candle(), &inputs, opts.warmup, opts.reps)?;
+    let ours = candle_side::run(
+        dir,
+        dev,
+        opts.dtype.candle(),
+        &inputs,
+        opts.warmup,
+        opts.reps,
+    )?;
     let mut result = ConfigResult {
         name: cfg.name.clone(),
         checkpoint: dir.display().to_string(),
@@ -196,7 +241,11 @@ fn bench_one(
         }
     };
     // The candle models are dropped by now: the two sides never hold memory or cores together.
-    eprintln!("policy-bench: {}: torch f32 ...", cfg.name);
+    eprintln!(
+        "policy-bench: {}: torch f32 on {} ...",
+        cfg.name,
+        opts.device.name()
+    );
     let torch_load = load_average();
     let theirs = match side.run(dir, &inputs_path, work, opts.warmup, opts.reps)? {
         Ok(t) => t,
@@ -238,6 +287,8 @@ pub fn run(opts: &Options) -> Result<BenchReport> {
     if opts.threads == 0 || opts.reps == 0 {
         bail!("--threads and --reps must be at least 1");
     }
+    // Before anything is written: without the device there is nothing to measure.
+    let dev = opts.device.open()?;
     let work = WorkDir::new(opts.keep)?;
     let torch = if opts.no_torch {
         Err(Unavailable("--no-torch".into()))
@@ -247,6 +298,7 @@ pub fn run(opts: &Options) -> Result<BenchReport> {
             script: opts.torch_script.clone(),
             threads: opts.threads,
             omp_wait_policy: opts.omp_wait_policy.clone(),
+            device: opts.device.name().into(),
         };
         side.probe().map(|version| {
             eprintln!(
@@ -283,9 +335,10 @@ pub fn run(opts: &Options) -> Result<BenchReport> {
     };
     let mut configs = Vec::new();
     for dir in &dirs {
-        configs.push(bench_one(opts, dir, &work.path, &torch)?);
+        configs.push(bench_one(opts, &dev, dir, &work.path, &torch)?);
     }
     let report = BenchReport {
+        device: opts.device.name().into(),
         threads: opts.threads,
         candle_dtype: opts.dtype.name().into(),
         torch_dtype: "f32".into(),

@@ -33,15 +33,24 @@ fn to_f32_vec(t: &Tensor) -> Result<Vec<f32>> {
     Ok(t.to_dtype(DType::F32)?.flatten_all()?.to_vec1::<f32>()?)
 }
 
-/// The output of `f` is dropped inside the timed span, as a caller would drop it.
-fn time_case<T>(warmup: usize, reps: usize, mut f: impl FnMut() -> Result<T>) -> Result<Vec<u64>> {
+/// The output of `f` is dropped inside the timed span, as a caller would drop it. A GPU runs
+/// the work `f` queued after `f` returns: the span ends when the device has finished it (a no-op
+/// on CPU).
+fn time_case<T>(
+    dev: &Device,
+    warmup: usize,
+    reps: usize,
+    mut f: impl FnMut() -> Result<T>,
+) -> Result<Vec<u64>> {
     for _ in 0..warmup {
         f()?;
+        dev.synchronize()?;
     }
     let mut out = Vec::with_capacity(reps);
     for _ in 0..reps {
         let start = Instant::now();
         f()?;
+        dev.synchronize()?;
         out.push(start.elapsed().as_nanos() as u64);
     }
     Ok(out)
@@ -49,14 +58,14 @@ fn time_case<T>(warmup: usize, reps: usize, mut f: impl FnMut() -> Result<T>) ->
 
 pub fn run(
     dir: &Path,
+    dev: &Device,
     dtype: DType,
     inputs: &Inputs,
     warmup: usize,
     reps: usize,
 ) -> Result<CandleRun> {
-    let dev = Device::Cpu;
     let start = Instant::now();
-    let policy = DiffusionPolicy::load(dir, &dev, dtype)
+    let policy = DiffusionPolicy::load(dir, dev, dtype)
         .with_context(|| format!("loading {} in {dtype:?}", dir.display()))?;
     let cfg = policy.config().clone();
     let weights = dir.join(WEIGHTS_FILE);
@@ -72,21 +81,26 @@ pub fn run(
     )
     .with_context(|| format!("{}: building the UNet", weights.display()))?;
     let sampler = DdimSampler::new(&cfg.diffusion)?;
+    dev.synchronize()?;
     let load_s = start.elapsed().as_secs_f64();
 
     let (ho, ncam, d) = (cfg.obs_horizon, cfg.cameras.len(), cfg.vision.hidden_size);
     let n = ho * ncam;
     let t0 = sampler.timesteps()[0];
-    let newest = inputs.pixels.narrow(0, n - ncam, ncam)?.contiguous()?;
-    let one = inputs.pixels.narrow(0, n - 1, 1)?.contiguous()?;
-    let noise = inputs.noise.to_dtype(dtype)?;
+    // Inputs on the device beforehand, as the server uploads each frame once on arrival.
+    let pixels = inputs.pixels.to_device(dev)?;
+    let state = inputs.state.to_device(dev)?;
+    let noise_in = inputs.noise.to_device(dev)?;
+    let newest = pixels.narrow(0, n - ncam, ncam)?.contiguous()?;
+    let one = pixels.narrow(0, n - 1, 1)?.contiguous()?;
+    let noise = noise_in.to_dtype(dtype)?;
 
-    let emb_all = policy.encode_images(&inputs.pixels)?;
+    let emb_all = policy.encode_images(&pixels)?;
     let emb_steps = emb_all.reshape((ho, ncam, d))?;
-    let gc = policy.global_cond(&emb_steps, &inputs.state)?;
+    let gc = policy.global_cond(&emb_steps, &state)?;
     let cond = unet.prepare(&gc)?;
     let eps = unet.forward(&noise, t0, &cond)?;
-    let actions = policy.sample(&emb_steps, &inputs.state, &inputs.noise)?;
+    let actions = policy.sample(&emb_steps, &state, &noise_in)?;
     // The older steps' embeddings, as the server caches them from earlier chunks.
     let cached = emb_all.narrow(0, 0, (ho - 1) * ncam)?;
 
@@ -94,32 +108,32 @@ pub fn run(
     let mut put = |k: &str, v: Vec<u64>| timings_ns.insert(k.to_string(), v);
     put(
         "encode3",
-        time_case(warmup, reps, || Ok(policy.encode_images(&newest)?))?,
+        time_case(dev, warmup, reps, || Ok(policy.encode_images(&newest)?))?,
     );
     put(
         "encode1",
-        time_case(warmup, reps, || Ok(policy.encode_images(&one)?))?,
+        time_case(dev, warmup, reps, || Ok(policy.encode_images(&one)?))?,
     );
     put(
         "prepare",
-        time_case(warmup, reps, || Ok(unet.prepare(&gc)?))?,
+        time_case(dev, warmup, reps, || Ok(unet.prepare(&gc)?))?,
     );
     put(
         "step",
-        time_case(warmup, reps, || Ok(unet.forward(&noise, t0, &cond)?))?,
+        time_case(dev, warmup, reps, || Ok(unet.forward(&noise, t0, &cond)?))?,
     );
     put(
         "sample",
-        time_case(warmup, reps, || {
-            Ok(policy.sample(&emb_steps, &inputs.state, &inputs.noise)?)
+        time_case(dev, warmup, reps, || {
+            Ok(policy.sample(&emb_steps, &state, &noise_in)?)
         })?,
     );
     put(
         "chunk",
-        time_case(warmup, reps, || {
+        time_case(dev, warmup, reps, || {
             let new = policy.encode_images(&newest)?;
             let emb = Tensor::cat(&[&cached, &new], 0)?.reshape((ho, ncam, d))?;
-            let chunk = policy.sample(&emb, &inputs.state, &inputs.noise)?;
+            let chunk = policy.sample(&emb, &state, &noise_in)?;
             // The server copies the chunk out to publish it.
             Ok(chunk.to_dtype(DType::F32)?.to_vec2::<f32>()?)
         })?,

@@ -72,6 +72,8 @@ pub struct ConfigResult {
 
 #[derive(Clone, Debug, Serialize)]
 pub struct BenchReport {
+    /// Where both sides ran: "cpu" or "cuda".
+    pub device: String,
     pub threads: usize,
     pub candle_dtype: String,
     pub torch_dtype: String,
@@ -111,15 +113,26 @@ fn label(key: &str, steps: usize) -> String {
 impl BenchReport {
     pub fn markdown(&self) -> String {
         let mut s = format!("{}\n\n", self.machine);
+        // CPU runs read as before; a GPU run names its device (torch's name of the GPU if known).
+        let on_device = if self.device == "cpu" {
+            String::new()
+        } else {
+            let gpu = self
+                .configs
+                .iter()
+                .find_map(|c| c.torch_info.as_ref().and_then(|t| t.device.clone()));
+            format!(" on {}", gpu.unwrap_or_else(|| self.device.clone()))
+        };
         for c in &self.configs {
             let _ = writeln!(
                 s,
-                "### {} (vision {}, UNet {} parameters): candle {} vs PyTorch {}, {} threads each, batch 1, {} reps after {} warm-up\n",
+                "### {} (vision {}, UNet {} parameters): candle {} vs PyTorch {}{}, {} threads each, batch 1, {} reps after {} warm-up\n",
                 c.name,
                 millions(c.parameters.vision),
                 millions(c.parameters.unet),
                 self.candle_dtype,
                 self.torch_dtype,
+                on_device,
                 self.threads,
                 self.reps,
                 self.warmup
@@ -254,6 +267,7 @@ mod tests {
         let mut torch = side(2);
         torch.summary.remove("prepare");
         let r = BenchReport {
+            device: "cpu".into(),
             threads: 2,
             candle_dtype: "f32".into(),
             torch_dtype: "f32".into(),

@@ -19,6 +19,9 @@ pub struct TorchReport {
     pub error: Option<String>,
     pub torch: Option<String>,
     pub threads: Option<usize>,
+    /// Where it ran ("cpu", or "cuda" with the GPU's name).
+    #[serde(default)]
+    pub device: Option<String>,
     pub mkl: Option<bool>,
     pub mkldnn: Option<bool>,
     /// transformers' attention implementation of the vision tower (e.g. "sdpa").
@@ -42,6 +45,8 @@ pub struct TorchSide {
     pub script: PathBuf,
     pub threads: usize,
     pub omp_wait_policy: Option<String>,
+    /// "cpu" or "cuda" (torch's device name).
+    pub device: String,
 }
 
 /// Torch is missing or the interpreter cannot run at all: a plain sentence for the report.
@@ -53,7 +58,9 @@ impl TorchSide {
         let mut c = Command::new(&self.python);
         c.arg(&self.script)
             .arg("--threads")
-            .arg(self.threads.to_string());
+            .arg(self.threads.to_string())
+            .arg("--device")
+            .arg(&self.device);
         // Both OpenMP (torch's intra-op pool) and MKL read these before torch.set_num_threads.
         let n = self.threads.to_string();
         c.env("OMP_NUM_THREADS", &n).env("MKL_NUM_THREADS", &n);
@@ -65,14 +72,19 @@ impl TorchSide {
         c
     }
 
-    /// Checks before any model is built that the interpreter has the packages the script needs;
-    /// `Ok(torch version)`.
+    /// Checks before any model is built that the interpreter has the packages the script needs
+    /// (and, for cuda, that torch sees a GPU); `Ok(torch version)`.
     pub fn probe(&self) -> std::result::Result<String, Unavailable> {
+        let mut check = String::from(
+            "import torch, transformers, diffusers, safetensors; print(torch.__version__)",
+        );
+        if self.device == "cuda" {
+            check.push_str(
+                "\nif not torch.cuda.is_available(): raise SystemExit('torch sees no CUDA device')",
+            );
+        }
         let out = Command::new(&self.python)
-            .args([
-                "-c",
-                "import torch, transformers, diffusers, safetensors; print(torch.__version__)",
-            ])
+            .args(["-c", &check])
             .stdin(Stdio::null())
             .output()
             .map_err(|e| {
