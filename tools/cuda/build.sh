@@ -161,6 +161,9 @@ export CUDA_ROOT="$cu13"
 # No GPU to probe here: the GPU machines are H100/H200 (sm_90).
 export CUDA_COMPUTE_CAP=90
 export CARGO_INCREMENTAL=0
+# candle's kernel builder (cudaforge) runs nvcc on half the cores by default; its gguf/MoE
+# kernels (compiled to machine code, several minutes each) dominate a cold build.
+export CUDAFORGE_THREADS="${CUDAFORGE_THREADS:-$(nproc)}"
 export CARGO_TARGET_DIR="$target_dir"
 export RUSTFLAGS="${RUSTFLAGS:-} -L native=$link_dir"
 features_csv="$(IFS=,; echo "${features[*]}")"

@@ -81,8 +81,9 @@ for r in roots:
             print(d)
 PY
 )"; then
-    mapfile -t py_search <<<"$py_dirs"
-    search+=("${py_search[@]}")
+    while IFS= read -r d; do
+        [ -n "$d" ] && search+=("$d")
+    done <<<"$py_dirs"
 else
     say "warning: $python could not list its site-packages (is it the PyTorch env? set PYTHON)"
 fi
@@ -144,12 +145,15 @@ nvidia-smi -L >/dev/null 2>&1 || gpu_ok=0
 if ! "$python" -c 'import diffusers' >/dev/null 2>&1; then
     site_dir="$(mktemp -d)"
     trap 'rm -rf "$site_dir"' EXIT
-    "$python" -m pip install -q --no-index --no-deps --no-compile --disable-pip-version-check \
+    PIP_ROOT_USER_ACTION=ignore "$python" -m pip install -q --no-index --no-deps --no-compile --disable-pip-version-check \
         --target "$site_dir" "$carry"/wheels/diffusers-*.whl || die "could not install the carried diffusers wheel"
     export PYTHONPATH="$site_dir${PYTHONPATH:+:$PYTHONPATH}"
     say "diffusers from the carried wheel ($(basename "$carry"/wheels/diffusers-*.whl))"
 fi
-torch_check='import torch, transformers, diffusers, safetensors
+torch_check='try:
+    import torch, transformers, diffusers, safetensors
+except ImportError as e:
+    raise SystemExit(f"cannot import {e.name}: {e}")
 print(f"torch {torch.__version__} (CUDA {torch.version.cuda}), transformers {transformers.__version__}, diffusers {diffusers.__version__}")
 if not torch.cuda.is_available():
     raise SystemExit("torch sees no CUDA device")
@@ -160,7 +164,9 @@ torch_ok=1
 if [ "$dry_run" = 1 ]; then
     [ "$gpu_ok" = 1 ] || say "dry run: no GPU here (nvidia-smi -L failed); a real run stops at this point"
     [ "$torch_ok" = 1 ] || say "dry run: the PyTorch side is not ready with $python (above); a real run stops at this point"
-    say "dry run: layout and libraries OK; would run policy-bench --device cuda${TRAIN_BENCH_ARGS+ and train-bench} into $out"
+    would="policy-bench --device cuda"
+    [ -x "$carry/bin/train-bench" ] && would+=" and train-bench --device cuda"
+    say "dry run: layout and libraries OK; would run $would into $out"
     exit 0
 fi
 [ "$gpu_ok" = 1 ] || die "nvidia-smi sees no GPU"
