@@ -31,7 +31,7 @@ case "$cache/" in
 esac
 
 die() { echo "build.sh: $*" >&2; exit 1; }
-for cmd in python3 cargo cc readelf strip ldd; do
+for cmd in python3 cargo cc readelf strip ldd xz; do
     command -v "$cmd" >/dev/null 2>&1 || die "$cmd not found (tools/setup.sh installs the build tools)"
 done
 
@@ -196,11 +196,18 @@ for b in "${bins[@]}"; do
 done
 
 # --- 6. the carried folder --------------------------------------------------------------------
+# Each binary holds all of candle's CUDA kernels as PTX text (about 11 MB): stripped, three of
+# them come near 64 MiB, so they travel xz-compressed (run-on-gpu.sh unpacks them with Python's
+# lzma, which every CPython has).
 step "gathering the carried folder in $out_dir"
 rm -rf "$out_dir"
 mkdir -p "$out_dir/bin" "$out_dir/wheels"
+stage="$(mktemp -d)"
+trap 'rm -rf "$stage"' EXIT
 for b in "${bins[@]}"; do
-    strip -o "$out_dir/bin/$b" "$target_dir/release/$b"
+    strip -o "$stage/$b" "$target_dir/release/$b"
+    nice -n 19 xz -T0 -6 -c "$stage/$b" >"$out_dir/bin/$b.xz"
+    echo "build.sh:   $b: $(du -b "$target_dir/release/$b" | cut -f1) bytes, stripped $(du -b "$stage/$b" | cut -f1), xz $(du -b "$out_dir/bin/$b.xz" | cut -f1)"
 done
 wheel_cache="$cache/wheels"
 mkdir -p "$wheel_cache"
@@ -210,7 +217,7 @@ if ! compgen -G "$wheel_cache/diffusers-${diffusers_wheel#*==}-*.whl" >/dev/null
 fi
 cp "$wheel_cache"/diffusers-"${diffusers_wheel#*==}"-*.whl "$out_dir/wheels/"
 # glibc versions the binaries ask for (the GPU machine's must be at least the newest of them).
-glibc_max="$(for b in "$out_dir"/bin/*; do readelf -V "$b"; done | grep -oE 'GLIBC_[0-9]+\.[0-9]+(\.[0-9]+)?' \
+glibc_max="$(for b in "${bins[@]}"; do readelf -V "$stage/$b"; done | grep -oE 'GLIBC_[0-9]+\.[0-9]+(\.[0-9]+)?' \
     | sort -uV | tail -1)"
 {
     echo "commit $(git -C "$repo_root" rev-parse HEAD)$(git -C "$repo_root" diff --quiet HEAD -- . ':!target' || echo ' (with uncommitted changes)')"
@@ -233,10 +240,10 @@ step "carried folder $out_dir: $size_mib MiB (the repository's tracked files: $(
 step "no-GPU check (the stub as the driver)"
 ln -sfn libcuda.so "$link_dir/libcuda.so.1"
 run_libs="$link_dir:$cu13/lib"
-check_dir="$(mktemp -d)"
-trap 'rm -rf "$check_dir"' EXIT
+check_dir="$stage/check"
+mkdir -p "$check_dir"
 for b in "${bins[@]}"; do
-    if LD_LIBRARY_PATH="$run_libs" "$out_dir/bin/$b" --help >"$check_dir/help.txt" 2>&1; then
+    if LD_LIBRARY_PATH="$run_libs" "$stage/$b" --help >"$check_dir/help.txt" 2>&1; then
         echo "build.sh:   $b --help: starts"
     else
         case "$b" in
@@ -247,7 +254,7 @@ for b in "${bins[@]}"; do
     fi
 done
 set +e
-msg="$(LD_LIBRARY_PATH="$run_libs" TMPDIR="$check_dir" "$out_dir/bin/policy-bench" --device cuda --no-torch \
+msg="$(LD_LIBRARY_PATH="$run_libs" TMPDIR="$check_dir" "$stage/policy-bench" --device cuda --no-torch \
     --models tiny --reps 1 --warmup 0 --out "$check_dir/bench" 2>&1)"
 rc=$?
 set -e

@@ -46,11 +46,24 @@ start_s=$SECONDS
 [ -f tools/policy-bench/torch_side.py ] || die "tools/policy-bench/torch_side.py missing: run from a copy of the repository"
 [ -f "$carry/MANIFEST" ] || die "no $carry/MANIFEST: carry the folder tools/cuda/build.sh wrote (or pass --carry DIR)"
 for b in policy-bench policy-checkpoint policy; do
-    [ -x "$carry/bin/$b" ] || die "$carry/bin/$b missing or not executable (rebuild with tools/cuda/build.sh)"
+    [ -f "$carry/bin/$b.xz" ] || die "$carry/bin/$b.xz missing (rebuild with tools/cuda/build.sh)"
 done
 compgen -G "$carry/wheels/diffusers-*.whl" >/dev/null || die "no diffusers wheel in $carry/wheels"
 say "carried folder $carry ($(du -sh "$carry" | cut -f1)):"
 sed 's/^/    /' "$carry/MANIFEST"
+# The binaries travel xz-compressed; unpacked into a scratch folder with Python's lzma (no xz
+# tool needed there).
+work="$(mktemp -d)"
+trap 'rm -rf "$work"' EXIT
+bin="$work/bin"
+mkdir -p "$bin"
+for f in "$carry"/bin/*.xz; do
+    b="$(basename "$f" .xz)"
+    "$python" -c 'import lzma, shutil, sys
+with lzma.open(sys.argv[1]) as src, open(sys.argv[2], "wb") as dst:
+    shutil.copyfileobj(src, dst)' "$f" "$bin/$b" || die "could not unpack $f"
+    chmod +x "$bin/$b"
+done
 
 # --- 2. the libraries the binaries NEED ---------------------------------------------------------
 # libcuda.so.1 is the driver's; cublas (with cublasLt, which it loads), curand and cudart are the
@@ -117,14 +130,16 @@ if [ ${#missing[@]} -gt 0 ]; then
 fi
 LD_LIBRARY_PATH="$(IFS=:; echo "${lib_dirs[*]}")${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
 export LD_LIBRARY_PATH
-for b in "$carry"/bin/*; do
+for b in "$bin"/*; do
     if ldd "$b" | grep -q 'not found'; then
         ldd "$b" | grep 'not found' >&2
         die "$(basename "$b") cannot resolve the libraries above with LD_LIBRARY_PATH=$LD_LIBRARY_PATH"
     fi
-    "$b" --help >/dev/null || die "$(basename "$b") --help failed: the binary does not start here"
 done
-say "every carried binary starts"
+for b in policy-bench policy-checkpoint policy; do
+    "$bin/$b" --help >/dev/null || die "$b --help failed: the binary does not start here"
+done
+say "every carried binary resolves its libraries; policy-bench, policy-checkpoint and policy start"
 
 # --- 3. the machine -----------------------------------------------------------------------------
 {
@@ -143,8 +158,7 @@ nvidia-smi -L >/dev/null 2>&1 || gpu_ok=0
 # The GPU machine has no network: diffusers (the reference's DDIM scheduler) comes from the
 # carried wheel when the env lacks it, into a scratch folder on PYTHONPATH.
 if ! "$python" -c 'import diffusers' >/dev/null 2>&1; then
-    site_dir="$(mktemp -d)"
-    trap 'rm -rf "$site_dir"' EXIT
+    site_dir="$work/site"
     PIP_ROOT_USER_ACTION=ignore "$python" -m pip install -q --no-index --no-deps --no-compile --disable-pip-version-check \
         --target "$site_dir" "$carry"/wheels/diffusers-*.whl || die "could not install the carried diffusers wheel"
     export PYTHONPATH="$site_dir${PYTHONPATH:+:$PYTHONPATH}"
@@ -165,7 +179,7 @@ if [ "$dry_run" = 1 ]; then
     [ "$gpu_ok" = 1 ] || say "dry run: no GPU here (nvidia-smi -L failed); a real run stops at this point"
     [ "$torch_ok" = 1 ] || say "dry run: the PyTorch side is not ready with $python (above); a real run stops at this point"
     would="policy-bench --device cuda"
-    [ -x "$carry/bin/train-bench" ] && would+=" and train-bench --device cuda"
+    [ -x "$bin/train-bench" ] && would+=" and train-bench --device cuda"
     say "dry run: layout and libraries OK; would run $would into $out"
     exit 0
 fi
@@ -177,7 +191,7 @@ status=0
 # Inference: tiny and mimic-one, both sides on the GPU, in one run (a few minutes at most).
 read -r -a pb_args <<<"${POLICY_BENCH_ARGS:---reps 10 --warmup 3}"
 say "[$((SECONDS - start_s)) s] policy-bench --device cuda ${pb_args[*]}"
-if timeout 420 "$carry/bin/policy-bench" --device cuda --models tiny,mimic-one \
+if timeout 420 "$bin/policy-bench" --device cuda --models tiny,mimic-one \
     --python "$(command -v "$python")" --torch-script tools/policy-bench/torch_side.py \
     --out "$out/policy-bench" "${pb_args[@]}" 2>&1 | tee "$out/policy-bench.log"; then
     say "policy-bench: results in $out/policy-bench (policy.md, policy.json)"
@@ -188,10 +202,10 @@ fi
 
 # HOOK: the training benchmark. Its binary `train-bench` (written separately) is built by build.sh
 # once a package has it; it is expected to take --device cuda. Extra arguments: TRAIN_BENCH_ARGS.
-if [ -x "$carry/bin/train-bench" ]; then
+if [ -x "$bin/train-bench" ]; then
     read -r -a tb_args <<<"${TRAIN_BENCH_ARGS:-}"
     say "[$((SECONDS - start_s)) s] train-bench --device cuda ${tb_args[*]}"
-    if (cd "$out" && timeout 300 "$carry/bin/train-bench" --device cuda "${tb_args[@]}") 2>&1 \
+    if (cd "$out" && timeout 300 "$bin/train-bench" --device cuda "${tb_args[@]}") 2>&1 \
         | tee "$out/train-bench.log"; then
         say "train-bench: done (log in $out/train-bench.log)"
     else
