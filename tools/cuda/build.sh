@@ -196,9 +196,9 @@ for b in "${bins[@]}"; do
 done
 
 # --- 6. the carried folder --------------------------------------------------------------------
-# Each binary holds all of candle's CUDA kernels as PTX text (about 11 MB): stripped, three of
-# them come near 64 MiB, so they travel xz-compressed (run-on-gpu.sh unpacks them with Python's
-# lzma, which every CPython has).
+# Each binary holds all of candle's CUDA kernels (PTX and sm_90a code): stripped, each is about
+# 50 MB, three far over the 64 MiB a call carries; xz-compressed about 6 MB (run-on-gpu.sh unpacks
+# them with Python's lzma, which every CPython has).
 step "gathering the carried folder in $out_dir"
 rm -rf "$out_dir"
 mkdir -p "$out_dir/bin" "$out_dir/wheels"
@@ -242,8 +242,11 @@ ln -sfn libcuda.so "$link_dir/libcuda.so.1"
 run_libs="$link_dir:$cu13/lib"
 check_dir="$stage/check"
 mkdir -p "$check_dir"
+# "Starts" = prints its usage (the policy service prints it and exits 1, as for any bad command
+# line); a loader error or a crash prints none.
 for b in "${bins[@]}"; do
-    if LD_LIBRARY_PATH="$run_libs" "$stage/$b" --help >"$check_dir/help.txt" 2>&1; then
+    if LD_LIBRARY_PATH="$run_libs" "$stage/$b" --help >"$check_dir/help.txt" 2>&1 || true
+        grep -q '^Usage:' "$check_dir/help.txt"; then
         echo "build.sh:   $b --help: starts"
     else
         case "$b" in

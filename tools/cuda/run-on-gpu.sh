@@ -136,8 +136,9 @@ for b in "$bin"/*; do
         die "$(basename "$b") cannot resolve the libraries above with LD_LIBRARY_PATH=$LD_LIBRARY_PATH"
     fi
 done
+# "Starts" = prints its usage (the policy service exits 1 after it); a loader error prints none.
 for b in policy-bench policy-checkpoint policy; do
-    "$bin/$b" --help >/dev/null || die "$b --help failed: the binary does not start here"
+    { "$bin/$b" --help 2>&1 || true; } | grep -q '^Usage:' || die "$b --help printed no usage: the binary does not start here"
 done
 say "every carried binary resolves its libraries; policy-bench, policy-checkpoint and policy start"
 
