@@ -14,6 +14,7 @@
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
 
 use candle_core::{DType, Device, Shape, Tensor, Var};
 use candle_nn::VarBuilder;
@@ -154,6 +155,20 @@ struct SavedState {
     history: Vec<LogEntry>,
 }
 
+/// Where the time of one optimizer step went.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepTimes {
+    /// Batch assembly: crops, colour jitter, normalisation, noise and timesteps.
+    pub batch: Duration,
+    /// The networks built again from the variables.
+    pub rebuild: Duration,
+    /// The loss, read back as a number.
+    pub forward: Duration,
+    pub backward: Duration,
+    /// Gradient clip, AdamW and the EMA.
+    pub update: Duration,
+}
+
 /// What one optimizer step reports.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StepStats {
@@ -276,7 +291,11 @@ impl Trainer {
             .cloned()
             .zip(tensors.iter().cloned())
             .collect();
-        let vb = VarBuilder::from_backend(Box::new(TrainedVars(map)), self.compute, self.device.clone());
+        let vb = VarBuilder::from_backend(
+            Box::new(TrainedVars(map)),
+            self.compute,
+            self.device.clone(),
+        );
         Ok(PolicyNetworks::new(&self.policy, vb.clone(), vb)?)
     }
 
@@ -291,7 +310,10 @@ impl Trainer {
     pub fn batch_refs(&self, data: &TrainingSet, step: u64) -> Vec<SampleRef> {
         let spe = self.steps_per_epoch.max(1);
         let (epoch, k) = (step / spe, (step % spe) as usize);
-        let order = permutation(data.train.len(), &mut rng(self.config.seed, Stream::Order, epoch));
+        let order = permutation(
+            data.train.len(),
+            &mut rng(self.config.seed, Stream::Order, epoch),
+        );
         let b = self.config.batch_size;
         order[k * b..((k + 1) * b).min(order.len())]
             .iter()
@@ -301,6 +323,22 @@ impl Trainer {
 
     /// One optimizer step on the next batch.
     pub fn train_step(&mut self, data: &TrainingSet) -> Result<StepStats, TrainError> {
+        self.train_step_timed(data).map(|(stats, _)| stats)
+    }
+
+    /// [`Self::train_step`], with the wall time of each of its phases (the device synchronised
+    /// at each phase's end, so that queued GPU work is counted where it was issued).
+    pub fn train_step_timed(
+        &mut self,
+        data: &TrainingSet,
+    ) -> Result<(StepStats, StepTimes), TrainError> {
+        let device = self.device.clone();
+        let sync = |what: &str| {
+            device
+                .synchronize()
+                .ctx(|| format!("synchronising after {what}"))
+        };
+        let start = Instant::now();
         let step = self.step;
         let refs = self.batch_refs(data, step);
         let mut aug = rng(self.config.seed, Stream::Augment, step);
@@ -312,7 +350,11 @@ impl Trainer {
             self.policy.diffusion.num_train_timesteps,
             &self.device,
         )?;
+        sync("the batch")?;
+        let t_batch = Instant::now();
         let networks = self.networks()?;
+        sync("the network rebuild")?;
+        let t_rebuild = Instant::now();
         let loss = policy_loss(&networks, &self.ddpm, &batch)?;
         let loss_value = loss
             .to_dtype(DType::F64)
@@ -324,8 +366,11 @@ impl Trainer {
                 loss: loss_value,
             });
         }
+        let t_forward = Instant::now();
         let mut grads = loss.backward().ctx(|| "the backward pass".into())?;
         drop(networks);
+        sync("the backward pass")?;
+        let t_backward = Instant::now();
         let grad_norm = match self.config.grad_clip_norm {
             Some(max) => clip_grad_norm(&self.vars, &mut grads, max),
             None => clip_grad_norm(&self.vars, &mut grads, f64::INFINITY),
@@ -338,15 +383,25 @@ impl Trainer {
         if let Some(ema) = &mut self.ema {
             ema.update(&self.vars).ctx(|| "the EMA update".into())?;
         }
+        sync("the update")?;
+        let t_update = Instant::now();
         let epoch = self.epoch();
         self.step += 1;
-        Ok(StepStats {
+        let stats = StepStats {
             step: self.step,
             epoch,
             loss: loss_value,
             lr,
             grad_norm,
-        })
+        };
+        let times = StepTimes {
+            batch: t_batch - start,
+            rebuild: t_rebuild - t_batch,
+            forward: t_forward - t_rebuild,
+            backward: t_backward - t_forward,
+            update: t_update - t_backward,
+        };
+        Ok((stats, times))
     }
 
     /// The weights the checkpoint ships: the EMA when the run keeps one.
@@ -365,7 +420,10 @@ impl Trainer {
         if data.val.is_empty() || self.config.val_samples == 0 {
             return Ok(None);
         }
-        let order = permutation(data.val.len(), &mut rng(self.config.seed, Stream::Validation, 0));
+        let order = permutation(
+            data.val.len(),
+            &mut rng(self.config.seed, Stream::Validation, 0),
+        );
         let refs: Vec<SampleRef> = order
             .iter()
             .take(self.config.val_samples)
@@ -404,12 +462,8 @@ impl Trainer {
         if partial.exists() {
             std::fs::remove_dir_all(&partial).map_err(|e| file_err(&partial, e))?;
         }
-        let shipped: HashMap<String, Tensor> = self
-            .names
-            .iter()
-            .cloned()
-            .zip(self.shipped())
-            .collect();
+        let shipped: HashMap<String, Tensor> =
+            self.names.iter().cloned().zip(self.shipped()).collect();
         policy_model::checkpoint::write(&partial, &self.policy, &shipped, &data.normalization())?;
         let mut tensors = HashMap::new();
         for (i, (name, var)) in self.names.iter().zip(&self.vars).enumerate() {
@@ -448,7 +502,12 @@ impl Trainer {
 
     /// The run saved in the checkpoint folder `dir`, continuing at its step. `data` must be the
     /// dataset it trained on (the same episodes and split).
-    pub fn resume(dir: &Path, data: &TrainingSet, source: &str, device: &Device) -> Result<Self, TrainError> {
+    pub fn resume(
+        dir: &Path,
+        data: &TrainingSet,
+        source: &str,
+        device: &Device,
+    ) -> Result<Self, TrainError> {
         let err = |message: String| TrainError::Resume {
             path: dir.to_path_buf(),
             message,
@@ -459,14 +518,17 @@ impl Trainer {
         let state: SavedState = serde_json::from_str(&text)
             .map_err(|e| err(format!("{}: {e}", state_path.display())))?;
         let now = DatasetInfo::of(source, data);
-        if (now.episodes, now.frames, &now.train_episodes, &now.val_episodes)
-            != (
-                state.dataset.episodes,
-                state.dataset.frames,
-                &state.dataset.train_episodes,
-                &state.dataset.val_episodes,
-            )
-        {
+        if (
+            now.episodes,
+            now.frames,
+            &now.train_episodes,
+            &now.val_episodes,
+        ) != (
+            state.dataset.episodes,
+            state.dataset.frames,
+            &state.dataset.train_episodes,
+            &state.dataset.val_episodes,
+        ) {
             return Err(err(format!(
                 "the dataset differs from the one trained on ({} episodes / {} frames, train {:?}, held out {:?}; now {} / {}, {:?}, {:?})",
                 state.dataset.episodes,
