@@ -26,7 +26,6 @@ says so with `"ok": false` and the exit status is 3.
 """
 import argparse
 import json
-import resource
 import sys
 import time
 from pathlib import Path
@@ -51,6 +50,15 @@ def parse_args():
     p.add_argument("--device", default="cpu", choices=["cpu", "cuda"])
     p.add_argument("--json", required=True, type=Path)
     return p.parse_args()
+
+
+def peak_rss() -> int:
+    """This process's peak resident memory so far (VmHWM; ru_maxrss would carry the parent's
+    peak over the fork)."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) * 1024
+    return 0
 
 
 def film_permutation(ho: int, ncam: int, d: int, state: int):
@@ -188,8 +196,7 @@ def main() -> int:
             losses[name] = step()
             ns.append(time.perf_counter_ns() - start)
         timings[name] = ns
-        # ru_maxrss is in KiB on Linux: the process's peak so far.
-        rss[name] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+        rss[name] = peak_rss()
 
     args.json.write_text(json.dumps({
         "ok": True,
