@@ -16,9 +16,14 @@
 //!   sum) in f32; LayerNorm always accumulates in f32.
 //!
 //! candle's fused LayerNorm and softmax kernels have no backward pass: a graph that tracks
-//! gradients (training from a `VarMap`) takes their composed forms instead.
+//! gradients (training from a `VarMap`) takes ours instead (`train_kernels`: LayerNorm, softmax
+//! and QuickGELU with their backward, f32 on CPU), or the composed forms elsewhere. The composed
+//! forms keep every intermediate tensor for the backward pass and walk it once per op: they made
+//! the tower's training step slow and its memory about 1.6 times larger.
 
-use candle_core::{D, DType, IndexOp, Module, Result, Tensor};
+mod train_kernels;
+
+use candle_core::{DType, IndexOp, Module, Result, Tensor};
 use candle_nn::{Linear, VarBuilder};
 use serde::{Deserialize, Serialize};
 
@@ -186,10 +191,10 @@ fn compute_dtype(dtype: DType) -> DType {
 }
 
 /// LayerNorm over the last dimension. candle's fused kernel has no backward pass, so a graph that
-/// tracks gradients (training) takes the composed form, which has one.
+/// tracks gradients (training) takes `train_kernels`', which has one.
 fn layer_norm(ln: &LayerNormParams, xs: &Tensor) -> Result<Tensor> {
     if xs.track_op() || ln.weight.track_op() {
-        candle_nn::ops::layer_norm_slow(xs, &ln.weight, &ln.bias, ln.eps)
+        train_kernels::layer_norm(xs, &ln.weight, &ln.bias, ln.eps)
     } else {
         candle_nn::ops::layer_norm(xs, &ln.weight, &ln.bias, ln.eps)
     }
@@ -282,7 +287,7 @@ impl Attention {
         // k^T as the right operand: a strided view the matmul reads directly.
         let scores = q.matmul(&k.t()?)?;
         let probs = if scores.track_op() {
-            candle_nn::ops::softmax(&scores, D::Minus1)?
+            train_kernels::softmax_last_dim(&scores)?
         } else {
             candle_nn::ops::softmax_last_dim(&scores)?
         };
@@ -335,6 +340,7 @@ impl EncoderLayer {
         let xs = (attn + residual)?;
         let hidden = self.fc1.forward(&layer_norm(&self.layer_norm2, &xs)?)?;
         let hidden = match self.act {
+            VisionActivation::QuickGelu if hidden.track_op() => train_kernels::quick_gelu(&hidden)?,
             VisionActivation::QuickGelu => {
                 (&hidden * candle_nn::ops::sigmoid(&(&hidden * 1.702)?)?)?
             }

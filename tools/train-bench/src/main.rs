@@ -134,18 +134,17 @@ fn peak_rss() -> u64 {
 
 /// An estimate of a candle policy step's memory (bytes). A graph that tracks gradients keeps
 /// every intermediate tensor until the backward pass is done; per token and layer of the tower
-/// that is, in floats: 27 hidden-wide (LayerNorm's composed form 5 twice, q/k/v with their bias
-/// add and the head-major copy 9, attention output and its copy 2, out_proj with bias 2, fc2 with
-/// bias 2, two residual adds), 5 intermediate-wide (fc1 with bias 2, QuickGELU's composed form
-/// 3) and 4 score rows per head (scores and the softmax's composed form 3). Besides: the
-/// pixels and their patches, and 7 f32 copies of the parameters (variables, gradients, both
-/// moments, the EMA, the networks' fused copies, the update's temporaries). The UNet's
-/// activations are small beside the tower's.
+/// that is, in floats: 19 hidden-wide (LayerNorm 1 twice, q/k/v with their bias add and the
+/// head-major copy 9, attention output and its copy 2, out_proj with bias 2, fc2 with bias 2,
+/// two residual adds), 3 intermediate-wide (fc1 with bias 2, QuickGELU 1) and 2 score rows per
+/// head (scores, softmax). Besides: the pixels and their patches, and 7 f32 copies of the
+/// parameters (variables, gradients, both moments, the EMA, the networks' fused copies, the
+/// update's temporaries). The UNet's activations are small beside the tower's.
 fn estimate_bytes(p: &PolicyConfig, batch: usize, params: usize) -> u64 {
     let v = &p.vision;
     let tokens = (v.image_size / v.patch_size).pow(2) + 1;
     let per_token =
-        27 * v.hidden_size + 5 * v.intermediate_size + 4 * v.num_attention_heads * tokens;
+        19 * v.hidden_size + 3 * v.intermediate_size + 2 * v.num_attention_heads * tokens;
     let images = batch * p.obs_horizon * p.cameras.len();
     let pixels = images * 2 * v.num_channels * v.image_size * v.image_size;
     let activations = images * v.num_hidden_layers * tokens * per_token + pixels;
