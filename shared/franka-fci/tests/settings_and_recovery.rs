@@ -195,8 +195,17 @@ fn after_a_reflex_the_robot_moves_again_only_after_recovery() {
         "{refused:?}"
     );
     client.automatic_error_recovery().unwrap();
-    let state = client.receive_state(Duration::from_secs(1)).unwrap();
-    assert_eq!(state.robot_mode, RobotMode::Idle);
+    // States sent while the recovery ran may still be queued (the robot passes through
+    // AutomaticErrorRecovery, as the real one does): read until it is idle, and nothing else.
+    let deadline = std::time::Instant::now() + Duration::from_secs(1);
+    let state = loop {
+        let state = client.receive_state(Duration::from_secs(1)).unwrap();
+        if state.robot_mode == RobotMode::Idle {
+            break state;
+        }
+        assert_eq!(state.robot_mode, RobotMode::AutomaticErrorRecovery);
+        assert!(std::time::Instant::now() < deadline, "still recovering after 1 s");
+    };
     assert!(!state.errors.any() && !state.reflex_reason.any());
     let state = client.start_torque_control().unwrap();
     client.send_torques(state.message_id, &[0.0; 7]).unwrap();
