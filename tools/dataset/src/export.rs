@@ -8,7 +8,8 @@
 //!
 //! - a camera's image is its frame exposed nearest to that instant (a camera that drifts from
 //!   the nominal rate repeats or skips a frame now and then; both are counted and reported; a
-//!   camera with no frame within one period of an instant, or missing more than [`EDGE_S`] of
+//!   camera with no frame within 1.5 periods of an instant ([`STOPPED_PERIODS`]: two or more
+//!   frames in a row missing; one dropped frame is a repeat), or missing more than [`EDGE_S`] of
 //!   the episode's start or end, fails the episode: it stopped);
 //! - `observation.*` is the arm's and hand's state nearest to it (1 ms apart);
 //! - `action` is the target in force over the frame's interval: the newest target stamped at or
@@ -34,6 +35,11 @@ pub const ROBOT_TYPE: &str = "panda_tendon_hand";
 
 /// How much of an episode's start or end a camera may miss (s): as much as a crash may lose.
 pub const EDGE_S: f64 = 1.0;
+
+/// A grid instant with no frame within this many periods means the camera stopped. One dropped
+/// frame leaves the nearest frame up to one period (plus jitter) away: the neighbour is used
+/// twice and counted as repeated. Two or more in a row missing fail the episode.
+pub const STOPPED_PERIODS: f64 = 1.5;
 
 pub fn image_key(camera: &str) -> String {
     format!("observation.images.{camera}")
@@ -183,10 +189,10 @@ fn plan(rec: &Recording, fps: u32, episode: u32) -> anyhow::Result<(Plan, Vec<Ca
                 j += 1;
             }
             let off = c.times[j].abs_diff(t);
-            if off as f64 > period_ns {
+            if off as f64 > STOPPED_PERIODS * period_ns {
                 bail!(
                     "{path}: episode {episode}: camera {name} has no frame within {:.0} ms of {:.3} s into the episode (nearest {:.0} ms away): its stream stopped",
-                    period_ns / 1e6,
+                    STOPPED_PERIODS * period_ns / 1e6,
                     (t - t0) as f64 / 1e9,
                     off as f64 / 1e6
                 );
