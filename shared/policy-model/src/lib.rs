@@ -20,3 +20,6 @@ pub use error::PolicyError;
 pub use networks::PolicyNetworks;
 pub use normalize::{NormalizationStats, Normalizer};
 pub use policy::{DiffusionPolicy, InferenceTiming, WarmUp};
+
+#[cfg(test)]
+pub(crate) mod test_util;
