@@ -83,6 +83,15 @@ impl MessageStream {
                     std::thread::sleep(Duration::from_micros(100));
                 }
                 Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
+                // The peer has hung up: a send after its close is answered by a reset.
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        io::ErrorKind::BrokenPipe | io::ErrorKind::ConnectionReset
+                    ) =>
+                {
+                    return Err(CommandChannelError::Closed);
+                }
                 Err(source) => {
                     return Err(CommandChannelError::Io {
                         what: "send",

@@ -421,10 +421,13 @@ impl FakeRobot {
         payload: &P,
         shared: &Shared,
     ) {
-        if let Err(e) = session.tcp.send(&encode_message(command_id, payload))
-            && !session.hung_up
-        {
-            shared.log().violation(format!("TCP send {}: {e}", P::NAME));
+        match session.tcp.send(&encode_message(command_id, payload)) {
+            Ok(()) => {}
+            // A client may send its last command and hang up before the answer arrives (a
+            // StopMove on drop); the hang-up is seen here when it wins the race with the read.
+            Err(CommandChannelError::Closed) => session.hung_up = true,
+            Err(_) if session.hung_up => {}
+            Err(e) => shared.log().violation(format!("TCP send {}: {e}", P::NAME)),
         }
     }
 
