@@ -185,6 +185,11 @@ fn a_killed_recorder_loses_at_most_a_second_and_the_next_episode_is_whole() {
     let total: u64 = meta.messages.values().sum();
     assert_eq!(read["summary_messages"].as_u64(), Some(total), "{read}");
     assert!(meta.messages["arm/state/v1"] > 1000, "{meta:?}");
+    // The sim's judgement of its task is recorded (10 Hz) and kept in the metadata: the arm
+    // scene has no task to judge.
+    assert!(meta.messages["sim/task/outcome/v1"] > 10, "{meta:?}");
+    let judged = meta.sim_outcome.as_ref().expect("the sim's outcome");
+    assert_eq!((judged.verdict.as_str(), &judged.failure), ("no_task", &None));
     let lost = meta.samples_lost.get("arm/state/v1").copied().unwrap_or(0);
     assert!(lost > 0, "1.5 s without reading: {meta:?}");
     assert_eq!(

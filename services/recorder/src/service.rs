@@ -141,6 +141,9 @@ impl Recorder {
                 TopicId::SimWorldState => {
                     Box::new(TypedTap::open(ipc, &m::sim_world_state(), true)?)
                 }
+                TopicId::SimTaskOutcome => {
+                    Box::new(TypedTap::open(ipc, &m::sim_task_outcome(), true)?)
+                }
                 TopicId::CameraFrame => {
                     for (_, camera) in station.cameras() {
                         let lane = match &jpeg {
@@ -169,7 +172,10 @@ impl Recorder {
             (Some(scene), Some(seed)) => match crate::task_config::of_sim(scene, seed) {
                 Ok(c) => Some(c),
                 Err(e) => {
-                    eprintln!("recorder: cannot draw the task config of scene {} seed {seed}: {e}; episodes go without it", scene.name());
+                    eprintln!(
+                        "recorder: cannot draw the task config of scene {} seed {seed}: {e}; episodes go without it",
+                        scene.name()
+                    );
                     None
                 }
             },
@@ -286,6 +292,12 @@ impl Recorder {
         episode.meta_mut().discarded |= discarded;
         episode.meta_mut().policy_id = self.observed.policy_id.take();
         episode.meta_mut().chunk_latency = self.observed.take_latency();
+        // The sim's judgement as the episode ended (one measured during it: cleared at start).
+        episode.meta_mut().sim_outcome = self
+            .observed
+            .task_outcome
+            .take()
+            .map(|o| outcome_record(&o));
         self.observed.tracing = false;
         let index = episode.meta().index;
         match episode.finish(&self.store, reason) {
@@ -310,6 +322,7 @@ impl Recorder {
     }
 
     fn start_episode(&mut self, health: &mut Health, event: &EpisodeEvent) -> EpisodeEventOutcome {
+        self.observed.task_outcome = None;
         let (Some(kind), Some(failure)) = (
             EpisodeKind::from_code(event.episode_kind),
             StagedFailure::from_code(event.staged_failure),
@@ -347,7 +360,13 @@ impl Recorder {
             kind: kind.label().to_string(),
             staged_failure: (failure != StagedFailure::None).then(|| failure.label().to_string()),
             // The store's name of the file (`mcap_path`) and the metadata's are one: `stem`.
-            ..EpisodeMeta::recording(index, &d.station, &task, anchor.unix_ns, anchor.monotonic_ns)
+            ..EpisodeMeta::recording(
+                index,
+                &d.station,
+                &task,
+                anchor.unix_ns,
+                anchor.monotonic_ns,
+            )
         };
         match EpisodeFile::create(
             &self.store,
@@ -562,5 +581,29 @@ impl Lifecycle for Recorder {
         self.end_episode(health, Some("the recorder stopped"), false);
         self.publish_status();
         Ok(())
+    }
+}
+
+/// The sim's judgement in the words of the episode's metadata.
+fn outcome_record(o: &station_msgs::SimTaskOutcome) -> episode_store::SimOutcomeRecord {
+    use station_msgs::{TaskFailure, TaskVerdict};
+    let label = |code, name: Option<&'static str>| {
+        name.map_or(format!("unknown code {code}"), str::to_string)
+    };
+    episode_store::SimOutcomeRecord {
+        verdict: label(
+            o.verdict,
+            TaskVerdict::from_code(o.verdict).map(|v| v.label()),
+        ),
+        failure: (o.failure != TaskFailure::None as u32).then(|| {
+            label(
+                o.failure,
+                TaskFailure::from_code(o.failure).map(|f| f.label()),
+            )
+        }),
+        sim_step: o.seq,
+        object_pos_m: o.object_pos_m,
+        max_lift_m: o.max_lift_m,
+        impact_speed_m_s: o.impact_speed_m_s,
     }
 }

@@ -20,6 +20,8 @@ pub struct Observed {
     /// While an episode records: the latency trace of each live chunk.
     pub tracing: bool,
     pub chunks: Vec<ChunkTrace>,
+    /// The sim's newest judgement of its task (cleared when an episode starts).
+    pub task_outcome: Option<station_msgs::SimTaskOutcome>,
 }
 
 /// One live chunk on its way, stamps in CLOCK_MONOTONIC ns.
@@ -182,6 +184,12 @@ impl Recorded for station_msgs::PolicyRequest {}
 impl Recorded for station_msgs::ExecutorControl {}
 impl Recorded for station_msgs::SimWorldState {
     const SEQ_STRIDE: u64 = station_msgs::SimWorldState::EVERY_STEPS;
+}
+impl Recorded for station_msgs::SimTaskOutcome {
+    const SEQ_STRIDE: u64 = station_msgs::SimTaskOutcome::EVERY_STEPS;
+    fn observe(&self, observed: &mut Observed, _received_ns: u64) {
+        observed.task_outcome = Some(*self);
+    }
 }
 impl Recorded for station_msgs::ExecutorRequest {}
 impl Recorded for station_msgs::EpisodeEvent {}

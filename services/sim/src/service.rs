@@ -12,9 +12,9 @@ use crate::{Scene, SimError};
 use station_config::{ServiceSpec, SimSpec, Station};
 use station_ipc::{Ipc, Publisher, Subscriber, WaitOutcome, shutdown};
 use station_msgs::{
-    ArmHardwareState, ArmTorqueCommand, HandActuatorCommand, HandHardwareState, SimWorldState,
-    monotonic_ns, sim_arm_command, sim_arm_state, sim_hand_command, sim_hand_state,
-    sim_world_state,
+    ArmHardwareState, ArmTorqueCommand, HandActuatorCommand, HandHardwareState, SimTaskOutcome,
+    SimWorldState, monotonic_ns, sim_arm_command, sim_arm_state, sim_hand_command, sim_hand_state,
+    sim_task_outcome, sim_world_state,
 };
 use station_rt::PeriodicTimer;
 use station_service::Health;
@@ -84,11 +84,13 @@ struct Ports {
     arm_state: Publisher<ArmHardwareState>,
     hand_state: Option<Publisher<HandHardwareState>>,
     world_state: Publisher<SimWorldState>,
+    outcome: Publisher<SimTaskOutcome>,
     arm_cmd: Subscriber<ArmTorqueCommand>,
     hand_cmd: Subscriber<HandActuatorCommand>,
     arm_msg: ArmHardwareState,
     hand_msg: HandHardwareState,
     world_msg: SimWorldState,
+    outcome_msg: SimTaskOutcome,
 }
 
 impl Ports {
@@ -112,11 +114,13 @@ impl Ports {
                 None
             },
             world_state: ipc.publisher(&sim_world_state())?,
+            outcome: ipc.publisher(&sim_task_outcome())?,
             arm_cmd,
             hand_cmd,
             arm_msg: ArmHardwareState::default(),
             hand_msg: HandHardwareState::default(),
             world_msg: SimWorldState::default(),
+            outcome_msg: SimTaskOutcome::default(),
         })
     }
 
@@ -137,12 +141,18 @@ impl Ports {
             self.world_msg.stamp_ns = now;
             let _ = self.world_state.send(&self.world_msg);
         }
+        if world.seq().is_multiple_of(SimTaskOutcome::EVERY_STEPS) {
+            world.task_outcome(&mut self.outcome_msg);
+            self.outcome_msg.stamp_ns = now;
+            let _ = self.outcome.send(&self.outcome_msg);
+        }
     }
 
     fn failures(&self) -> u64 {
         self.arm_state.failures()
             + self.hand_state.as_ref().map_or(0, |p| p.failures())
             + self.world_state.failures()
+            + self.outcome.failures()
     }
 }
 

@@ -7,10 +7,10 @@
 use crate::SimError;
 use mujoco_rs::prelude::*;
 use sim_scene::model::{self, Scene};
-use sim_scene::{SceneInstance, TaskConfig};
+use sim_scene::{SceneInstance, TaskConfig, TaskMonitor};
 use station_msgs::{
     ARM_JOINTS, ArmHardwareState, ArmTorqueCommand, ControlMode, HAND_ACTUATED, HAND_JOINTS,
-    HandActuatorCommand, HandHardwareState, SimWorldState,
+    HandActuatorCommand, HandHardwareState, SimTaskOutcome, SimWorldState,
 };
 use std::sync::Arc;
 
@@ -124,6 +124,8 @@ pub struct World {
     hand_dev: Device<HAND_ACTUATED>,
     step: u64,
     bad_qacc_seen: i32,
+    /// The task's judge, stepped with the physics.
+    monitor: TaskMonitor,
 }
 
 fn id(model: &MjModel, scene: Scene, kind: MjtObjBase, name: &str) -> Result<usize, SimError> {
@@ -179,6 +181,7 @@ impl World {
         } else {
             None
         };
+        let monitor = TaskMonitor::new(scene, model)?;
         let mut world = World {
             scene: scene_instance,
             arm_qadr,
@@ -189,6 +192,7 @@ impl World {
             hand_dev: Device::new([0.0; HAND_ACTUATED]),
             step: 0,
             bad_qacc_seen: 0,
+            monitor,
         };
         let q0 = world.arm_q();
         world.start(q0);
@@ -218,6 +222,11 @@ impl World {
         self.arm = Device::new(arm_q0);
         let hand_q = self.hand_actuated_q();
         self.hand_dev = Device::new(hand_q);
+        // A fresh judge from the start pose (no heap: it only holds indices and numbers).
+        if let Ok(monitor) = TaskMonitor::new(self.scene.config().scene, self.scene.model()) {
+            self.monitor = monitor;
+        }
+        self.monitor.observe(self.scene.model(), self.scene.data());
     }
 
     fn hand_actuated_q(&self) -> [f64; HAND_ACTUATED] {
@@ -350,6 +359,7 @@ impl World {
         }
         self.scene.data_mut().step();
         self.step += 1;
+        self.monitor.observe(self.scene.model(), self.scene.data());
         let bad = self.scene.data().ffi().warning[5].number;
         if bad != self.bad_qacc_seen {
             self.bad_qacc_seen = bad;
@@ -374,6 +384,14 @@ impl World {
     /// Writes the world's kinematic state for renderers (`stamp_ns` is the caller's).
     pub fn world_state(&self, out: &mut SimWorldState) {
         self.scene.world_state(self.step, out);
+    }
+
+    /// Writes the sim's judgement of the task so far (`stamp_ns` is the caller's).
+    pub fn task_outcome(&self, out: &mut SimTaskOutcome) {
+        out.seq = self.step;
+        out.seed = self.scene.config().seed;
+        out.scene.set(self.scene.config().scene.name());
+        self.monitor.outcome(out);
     }
 
     /// Writes the hand's hardware state; false (and `out` untouched) when the scene has no hand.

@@ -114,6 +114,29 @@ pub struct EpisodeMeta {
     /// The sim's task config of the episode, as its scene and seed drew it.
     #[serde(default)]
     pub task_config: Option<TaskConfigRecord>,
+    /// The sim's judgement of the task as the episode ended (`sim/task/outcome/v1`).
+    #[serde(default)]
+    pub sim_outcome: Option<SimOutcomeRecord>,
+}
+
+/// How a simulated episode went, as the sim measured it: its verdict (`succeeded`, `not_yet`,
+/// `no_task`) and, if no success, the failure (`no_grasp`, `unstable_grasp`, `misalignment`,
+/// `rough_placement`, `not_released`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SimOutcomeRecord {
+    pub verdict: String,
+    pub failure: Option<String>,
+    /// The sim step it was measured at (ms of sim time since the reset).
+    pub sim_step: u64,
+    pub object_pos_m: [f64; 3],
+    pub max_lift_m: f64,
+    pub impact_speed_m_s: f64,
+}
+
+impl SimOutcomeRecord {
+    pub fn succeeded(&self) -> bool {
+        self.verdict == "succeeded"
+    }
 }
 
 /// A task config (the paper's: table, background, lighting) and the episode's distractors, in
@@ -129,7 +152,10 @@ pub struct TaskConfigRecord {
 impl TaskConfigRecord {
     /// The config without the distractors (which change from episode to episode).
     pub fn config(&self) -> String {
-        format!("table {}, floor {}, light {}", self.table, self.background, self.lighting)
+        format!(
+            "table {}, floor {}, light {}",
+            self.table, self.background, self.lighting
+        )
     }
 }
 
@@ -155,7 +181,13 @@ impl EpisodeMeta {
     /// A demonstration of `task` about to be recorded as episode `index` of `station`, started
     /// at the given clocks: unlabelled, uncurated, nothing written yet. Callers fill in the rest
     /// with struct update syntax.
-    pub fn recording(index: u32, station: &str, task: &str, started_unix_ns: u64, started_monotonic_ns: u64) -> Self {
+    pub fn recording(
+        index: u32,
+        station: &str,
+        task: &str,
+        started_unix_ns: u64,
+        started_monotonic_ns: u64,
+    ) -> Self {
         Self {
             index,
             file: format!("{}.mcap", stem(index)),
@@ -182,6 +214,7 @@ impl EpisodeMeta {
             bytes: 0,
             chunk_latency: Vec::new(),
             task_config: None,
+            sim_outcome: None,
         }
     }
 

@@ -15,11 +15,13 @@
 
 pub mod instance;
 pub mod model;
+pub mod outcome;
 pub mod rng;
 pub mod task;
 
 pub use instance::{PoseMismatch, SceneInstance, WorldConfig};
 pub use model::{Scene, SceneModel};
+pub use outcome::TaskMonitor;
 pub use task::TaskConfig;
 
 /// A scene that does not compile or lacks a named element.

@@ -101,6 +101,8 @@ pub enum TopicId {
     SimHandState,
     SimHandCommand,
     SimWorldState,
+    /// The sim's judgement of its task.
+    SimTaskOutcome,
     /// `camera/<name>/frame/v1` of every camera service of the station.
     CameraFrame,
 }
@@ -127,6 +129,7 @@ impl TopicId {
             TopicId::SimHandState => names::SIM_HAND_STATE,
             TopicId::SimHandCommand => names::SIM_HAND_COMMAND,
             TopicId::SimWorldState => names::SIM_WORLD_STATE,
+            TopicId::SimTaskOutcome => names::SIM_TASK_OUTCOME,
             TopicId::CameraFrame => "camera/*/frame/v1",
         }
     }
@@ -190,6 +193,7 @@ pub const SIM: Ports = Ports {
         req(TopicId::SimArmState),
         req(TopicId::SimHandState),
         req(TopicId::SimWorldState),
+        req(TopicId::SimTaskOutcome),
     ],
     subscribes: &[opt(TopicId::SimArmCommand), opt(TopicId::SimHandCommand)],
 };
@@ -285,6 +289,7 @@ pub const RECORDER: Ports = Ports {
         opt(TopicId::ExecutorRequest),
         opt(TopicId::EpisodeEvent),
         opt(TopicId::SimWorldState),
+        opt(TopicId::SimTaskOutcome),
         opt(TopicId::CameraFrame),
     ],
 };

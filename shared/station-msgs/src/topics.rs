@@ -25,6 +25,7 @@ pub mod names {
     pub const SIM_HAND_STATE: &str = "sim/hand/state/v1";
     pub const SIM_HAND_COMMAND: &str = "sim/hand/command/v1";
     pub const SIM_WORLD_STATE: &str = "sim/world/state/v2";
+    pub const SIM_TASK_OUTCOME: &str = "sim/task/outcome/v1";
 }
 
 /// How a topic's shared memory is sized. The publisher's data segment holds about
@@ -323,6 +324,19 @@ pub fn sim_world_state() -> Topic<SimWorldState> {
     )
     // The recorder keeps every one (the objects' true poses): a third of a second of them.
     .with_deep_buffer(32)
+}
+
+/// The sim's judgement of its task (success, failure mode): 10 Hz, newest wins.
+pub fn sim_task_outcome() -> Topic<SimTaskOutcome> {
+    Topic::new(
+        names::SIM_TASK_OUTCOME.into(),
+        Qos {
+            history: 1,
+            buffer: 2,
+            max_subscribers: 8,
+            max_publishers: 2,
+        },
+    )
 }
 
 #[cfg(test)]

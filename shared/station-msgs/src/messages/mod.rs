@@ -28,6 +28,7 @@ mod policy;
 mod recording;
 mod robot;
 mod supervision;
+mod task;
 
 pub use executor::*;
 pub use hardware::*;
@@ -35,6 +36,7 @@ pub use policy::*;
 pub use recording::*;
 pub use robot::*;
 pub use supervision::*;
+pub use task::*;
 
 #[cfg(test)]
 mod tests {
