@@ -68,6 +68,10 @@ pub trait InputSource {
     /// a problem of the device or its link (disconnected, a malformed message): the service
     /// reports it and holds; the source tries to recover on later polls by itself.
     fn poll(&mut self, now_ns: u64, input: &mut OperatorInput) -> Result<(), SourceError>;
+
+    /// The simulated world's time (ns since its reset), before each poll, for a source that
+    /// plays on the sim's clock; the others ignore it.
+    fn sim_time(&mut self, _sim_ns: u64) {}
 }
 
 #[derive(Debug, thiserror::Error)]

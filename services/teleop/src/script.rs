@@ -20,6 +20,7 @@ use crate::input::{
 };
 use crate::timeline::Timeline;
 use nalgebra::Isometry3;
+use station_config::ScriptClock;
 use station_msgs::{HAND_ACTUATED, Pose, TeleopSource};
 use std::path::Path;
 
@@ -133,12 +134,22 @@ fn parse(line: &str, at: &str) -> Result<(f64, Frame), String> {
 
 pub struct ScriptedSource {
     timeline: Timeline<Frame>,
+    clock: ScriptClock,
+    /// The sim's time, when the script plays on it (none yet: the script waits).
+    sim_ns: Option<u64>,
 }
 
 impl ScriptedSource {
     pub fn load(path: &Path, looped: bool) -> Result<Self, SourceError> {
+        Self::load_on(path, looped, ScriptClock::Wall)
+    }
+
+    /// A script whose `t_s` counts on `clock`.
+    pub fn load_on(path: &Path, looped: bool, clock: ScriptClock) -> Result<Self, SourceError> {
         Ok(Self {
             timeline: Timeline::load(path, NAME, looped, parse)?,
+            clock,
+            sim_ns: None,
         })
     }
 
@@ -163,8 +174,20 @@ impl InputSource for ScriptedSource {
         NAME
     }
 
+    fn sim_time(&mut self, sim_ns: u64) {
+        self.sim_ns = Some(sim_ns);
+    }
+
     fn poll(&mut self, now_ns: u64, input: &mut OperatorInput) -> Result<(), SourceError> {
-        let newest = self.timeline.due(now_ns);
+        let script_ns = match self.clock {
+            ScriptClock::Wall => now_ns,
+            // Before the sim's first world state the operator has not begun.
+            ScriptClock::Sim => match self.sim_ns {
+                Some(t) => t,
+                None => return Ok(()),
+            },
+        };
+        let newest = self.timeline.due(script_ns);
         // Between frames the operator keeps doing what the last frame said: the samples are
         // refreshed each poll so they never read as stale.
         let current = newest.or_else(|| self.timeline.current());

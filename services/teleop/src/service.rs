@@ -8,11 +8,11 @@ use crate::script::ScriptedSource;
 use crate::spacemouse::SpaceMouseSource;
 use crate::vision_pro::VisionProSource;
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
-use station_config::{FingerInput, TeleopSpec, WristInput};
+use station_config::{FingerInput, ScriptClock, TeleopSpec, WristInput};
 use station_ipc::{Ipc, IpcError, Publisher, Subscriber};
 use station_msgs::{
     ArmState, ArmTarget, EpisodeEvent, EpisodeKind, FixedStr, HandState, HandTarget,
-    RecorderStatus, TeleopCommand, monotonic_ns,
+    RecorderStatus, SimWorldState, TeleopCommand, monotonic_ns,
 };
 use station_rt::PeriodicTimer;
 use station_service::{Health, Lifecycle};
@@ -41,6 +41,8 @@ pub struct Teleop {
     hand_state: Subscriber<HandState>,
     hand_target: Subscriber<HandTarget>,
     recorder: Subscriber<RecorderStatus>,
+    /// The sim's world state, for a script on the sim's clock.
+    sim_clock: Option<Subscriber<SimWorldState>>,
     sources: Vec<Box<dyn InputSource>>,
     retarget: Option<Box<dyn FingerRetarget>>,
     core: TeleopCore,
@@ -102,7 +104,11 @@ impl Teleop {
                     "a scripted operator needs [service.teleop.scripted] file".into(),
                 )
             })?;
-            sources.push(Box::new(ScriptedSource::load(file, spec.scripted.looped)?));
+            sources.push(Box::new(ScriptedSource::load_on(
+                file,
+                spec.scripted.looped,
+                spec.scripted.clock,
+            )?));
         }
         if spec.wrist == WristInput::Spacemouse {
             sources.push(Box::new(SpaceMouseSource::new(
@@ -143,6 +149,11 @@ impl Teleop {
             hand_state: ipc.subscriber(&station_msgs::hand_state())?,
             hand_target: ipc.subscriber(&station_msgs::hand_target())?,
             recorder: ipc.subscriber(&station_msgs::recorder_status())?,
+            sim_clock: if scripted && spec.scripted.clock == ScriptClock::Sim {
+                Some(ipc.subscriber(&station_msgs::sim_world_state())?)
+            } else {
+                None
+            },
             sources,
             retarget,
             core: TeleopCore::new(core_config(spec)),
@@ -233,7 +244,15 @@ impl Lifecycle for Teleop {
         }
         let started = monotonic_ns();
         self.read_robot()?;
+        // The sim's step is its time in ms.
+        let sim_ns = match &self.sim_clock {
+            Some(sub) => sub.latest()?.map(|w| w.seq * 1_000_000),
+            None => None,
+        };
         for source in &mut self.sources {
+            if let Some(t) = sim_ns {
+                source.sim_time(t);
+            }
             if let Err(e) = source.poll(started, &mut self.input) {
                 health.error_fmt(format_args!("{e}"));
             }

@@ -1277,6 +1277,7 @@ impl Cx<'_> {
                     .as_ref()
                     .map(|p| self.relative(p.get_ref())),
                 looped: s.get_ref().looped.unwrap_or(false),
+                clock: s.get_ref().clock.unwrap_or_default(),
             },
             None => ScriptedSpec::default(),
         };

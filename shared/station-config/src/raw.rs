@@ -10,7 +10,7 @@ use toml::Spanned;
 use crate::{
     ArmBackendKind, BlendKind, CameraSource, ClutchMode, ErrorRecovery, ExecutorStartMode,
     FingerInput, HandBackendKind, HandSide, PixelFormat, PolicyDevice, PolicyDtype,
-    RecorderCompression, RestartPolicy, Scene, WristInput,
+    RecorderCompression, RestartPolicy, Scene, ScriptClock, WristInput,
 };
 
 #[derive(Deserialize)]
@@ -259,4 +259,5 @@ pub(crate) struct RawScripted {
     pub file: Option<Spanned<String>>,
     #[serde(rename = "loop")]
     pub looped: Option<bool>,
+    pub clock: Option<ScriptClock>,
 }

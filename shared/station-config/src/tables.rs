@@ -568,6 +568,19 @@ pub struct ScriptedSpec {
     pub file: Option<PathBuf>,
     /// Start over at the end instead of holding the last frame.
     pub looped: bool,
+    /// The clock the script plays on.
+    pub clock: ScriptClock,
+}
+
+/// What a script's `t_s` counts: the station's wall clock, or the simulated world's time (its
+/// steps, from `sim/world/state/v2`), so that a scripted operator acts in the sim's time when
+/// the sim runs faster or slower than the wall (lock-step, a loaded machine).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ScriptClock {
+    #[default]
+    Wall,
+    Sim,
 }
 
 /// `[service.teleop]`: the operator's devices to `teleop/command` and episode events.

@@ -320,6 +320,8 @@ pub const TELEOP: Ports = Ports {
         opt(TopicId::HandTarget),
         // Whether an episode records: the episode button starts one or stops it.
         opt(TopicId::RecorderStatus),
+        // The sim's time, for a script that plays on it.
+        opt(TopicId::SimWorldState),
     ],
 };
 
