@@ -24,14 +24,33 @@ pub const CAMERAS: [&str; 3] = ["wrist_top", "wrist_bottom", "overhead"];
 /// How long a station gets to come up (cameras compile the scene, the policy warms up).
 const READY_TIMEOUT: Duration = Duration::from_secs(180);
 
+/// Who drives the robot in an episode.
+#[derive(Debug, Clone)]
+pub enum Driver {
+    /// An operator stream through teleop's scripted source.
+    Script {
+        script: PathBuf,
+        /// The script's length in sim seconds (the episode ends then, if its end is not seen).
+        script_s: f64,
+    },
+    /// The policy server: the station comes up with `start_checkpoint` live and the executor
+    /// holding, `checkpoint` is hot-swapped in through the orchestrator, then the executor plays
+    /// it for at most `seconds` of sim time (less once the task has succeeded and stays so).
+    Policy {
+        start_checkpoint: PathBuf,
+        checkpoint: PathBuf,
+        seconds: f64,
+    },
+}
+
+/// A success that holds this long (sim s) ends a policy episode early.
+const SUCCESS_HOLD_S: f64 = 2.0;
+
 /// What one episode runs.
 #[derive(Debug, Clone)]
 pub struct EpisodeSpec {
     pub seed: u64,
-    /// The operator stream (teleop's scripted source).
-    pub script: PathBuf,
-    /// The script's length in sim seconds (the episode ends then, if its end is not seen).
-    pub script_s: f64,
+    pub driver: Driver,
     /// Record the episode (three sim cameras, the recorder into this folder).
     pub record_into: Option<PathBuf>,
     pub task: String,
@@ -94,7 +113,8 @@ pub fn station_file(spec: &EpisodeSpec, work: &Path) -> String {
     }
     let mut teleop_deps = vec!["arm", "hand", "executor"];
     let camera_services: Vec<String> = CAMERAS.iter().map(|c| format!("camera_{c}")).collect();
-    if let Some(dir) = &spec.record_into {
+    let policy = matches!(spec.driver, Driver::Policy { .. });
+    if spec.record_into.is_some() || policy {
         for (camera, service_name) in CAMERAS.iter().zip(&camera_services) {
             s += &service(service_name, "camera", &["sim"], again);
             s += &format!(
@@ -102,6 +122,8 @@ pub fn station_file(spec: &EpisodeSpec, work: &Path) -> String {
                  rate_hz = 15\npixel_format = \"rgb8\"\nmax_readers = 4\n"
             );
         }
+    }
+    if let Some(dir) = &spec.record_into {
         s += &service("recorder", "recorder", &[], again);
         s += &format!(
             "[service.recorder]\ndir = {}\njpeg_cameras = [{}]\njpeg_quality = 90\n",
@@ -112,17 +134,34 @@ pub fn station_file(spec: &EpisodeSpec, work: &Path) -> String {
         teleop_deps.extend(camera_services.iter().map(String::as_str));
     }
     s += &service("executor", "executor", &["arm", "hand"], again);
-    s += "[service.executor]\nstart_mode = \"teleop\"\n";
-    // Last: the operator starts when the whole station is ready.
-    s += &service("teleop", "teleop", &teleop_deps, again);
-    s += &format!(
-        "[service.teleop]\nwrist = \"scripted\"\nfingers = \"scripted\"\nclutch = \"always\"\n\
-         episode_button = 1\ntask = {:?}\noperator = {:?}\n\
-         [service.teleop.scripted]\nfile = {}\nclock = \"sim\"\n",
-        spec.task,
-        spec.operator,
-        q(&spec.script)
-    );
+    match &spec.driver {
+        Driver::Script { script, .. } => {
+            s += "[service.executor]\nstart_mode = \"teleop\"\n";
+            // Last: the operator starts when the whole station is ready.
+            s += &service("teleop", "teleop", &teleop_deps, again);
+            s += &format!(
+                "[service.teleop]\nwrist = \"scripted\"\nfingers = \"scripted\"\nclutch = \"always\"\n\
+                 episode_button = 1\ntask = {:?}\noperator = {:?}\n\
+                 [service.teleop.scripted]\nfile = {}\nclock = \"sim\"\n",
+                spec.task,
+                spec.operator,
+                q(script)
+            );
+        }
+        Driver::Policy {
+            start_checkpoint, ..
+        } => {
+            // The robot holds until the checkpoint under test is live.
+            s += "[service.executor]\nstart_mode = \"hold\"\n";
+            let mut deps: Vec<&str> = camera_services.iter().map(String::as_str).collect();
+            deps.extend(["arm", "hand"]);
+            s += &service("policy", "policy", &deps, again);
+            s += &format!(
+                "env = {{ RAYON_NUM_THREADS = \"1\" }}\n[service.policy]\ncheckpoint = {}\n",
+                q(start_checkpoint)
+            );
+        }
+    }
     s
 }
 
@@ -179,44 +218,70 @@ pub fn run(spec: &EpisodeSpec, work: &Path) -> anyhow::Result<EpisodeResult> {
             }
             std::thread::sleep(Duration::from_millis(20));
         }
-        // The operator's two button presses (start, end) are the episode; with no recorder to
-        // answer, both are starts.
-        let mut presses = 0;
-        let mut first_ms: Option<u64> = None;
-        let mut last_ms = 0;
-        let limit = Instant::now() + Duration::from_secs_f64(spec.script_s * 10.0 + 60.0);
-        loop {
-            while let Some(e) = events.receive()? {
-                if e.note.as_str() == "teleop button" || e.kind == EpisodeEventKind::Start as u32 {
-                    presses += 1;
+        let tools = orchestrator.parent().context("the tool's folder")?;
+        let (first_ms, outcome) = match &spec.driver {
+            Driver::Script { script_s, .. } => watch_script(
+                spec.seed, *script_s, &events, &world, &outcomes, &mut up, work,
+            )?,
+            Driver::Policy {
+                checkpoint,
+                seconds,
+                ..
+            } => {
+                // The checkpoint under test, hot-swapped in through the orchestrator.
+                let swap = Command::new(&orchestrator)
+                    .args(["swap", "policy"])
+                    .arg(checkpoint)
+                    .arg("--station")
+                    .arg(&file)
+                    .output()
+                    .with_context(|| format!("cannot run {} swap", orchestrator.display()))?;
+                std::fs::write(
+                    work.join("swap.log"),
+                    [swap.stdout.as_slice(), swap.stderr.as_slice()].concat(),
+                )?;
+                if !swap.status.success() {
+                    bail!(
+                        "the swap to {} failed: {}",
+                        checkpoint.display(),
+                        String::from_utf8_lossy(&swap.stderr).trim()
+                    );
                 }
+                if spec.record_into.is_some() {
+                    let mut start = EpisodeEvent {
+                        kind: EpisodeEventKind::Start as u32,
+                        episode_kind: station_msgs::EpisodeKind::PolicyRollout as u32,
+                        ..Default::default()
+                    };
+                    start.task.set(&spec.task);
+                    start.operator.set(&spec.operator);
+                    start.note.set(&format!("recipe eval seed {}", spec.seed));
+                    control_bench::send_episode_event(ipc, start)?;
+                }
+                let mode = Command::new(tools.join("station-cmd"))
+                    .arg("--station")
+                    .arg(&file)
+                    .args(["mode", "policy"])
+                    .output()
+                    .context("cannot run station-cmd")?;
+                if !mode.status.success() {
+                    bail!(
+                        "station-cmd mode policy: {}",
+                        String::from_utf8_lossy(&mode.stderr).trim()
+                    );
+                }
+                let r = watch_policy(spec.seed, *seconds, &world, &outcomes, &mut up, work)?;
+                if spec.record_into.is_some() {
+                    let stop = EpisodeEvent {
+                        kind: EpisodeEventKind::Stop as u32,
+                        ..Default::default()
+                    };
+                    control_bench::send_episode_event(ipc, stop)?;
+                }
+                r
             }
-            if let Some(w) = world.latest()? {
-                first_ms.get_or_insert(w.seq);
-                last_ms = w.seq;
-            }
-            let sim_s = first_ms.map_or(0.0, |f| (last_ms - f) as f64 / 1e3);
-            // The script's end, or (its second press unseen) its length and a margin.
-            if presses >= 2 || sim_s > spec.script_s + 10.0 {
-                break;
-            }
-            if up.0.try_wait()?.is_some() {
-                bail!(
-                    "the station of seed {} stopped during the episode: see {}",
-                    spec.seed,
-                    work.join("orchestrator.log").display()
-                );
-            }
-            if Instant::now() > limit {
-                bail!(
-                    "the episode of seed {} did not end in time (sim at {sim_s:.1} s)",
-                    spec.seed
-                );
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        let outcome = *outcomes.latest()?.context("no sim/task/outcome/v1")?;
-        let sim_s = first_ms.map_or(0.0, |f| (outcome.seq.saturating_sub(f)) as f64 / 1e3);
+        };
+        let sim_s = outcome.seq.saturating_sub(first_ms) as f64 / 1e3;
         // The collector's label, from the sim's measurement.
         let mut recorded = None;
         if spec.record_into.is_some() {
@@ -246,6 +311,106 @@ pub fn run(spec: &EpisodeSpec, work: &Path) -> anyhow::Result<EpisodeResult> {
     });
     up.down();
     result
+}
+
+type Sub<T> = station_ipc::Subscriber<T>;
+
+/// Follows a scripted operator to its end: its two episode-button presses (with no recorder to
+/// answer, both are starts), or its length and a margin. The first sim step seen and the sim's
+/// judgement at the end.
+fn watch_script(
+    seed: u64,
+    script_s: f64,
+    events: &Sub<EpisodeEvent>,
+    world: &Sub<station_msgs::SimWorldState>,
+    outcomes: &Sub<SimTaskOutcome>,
+    up: &mut Up,
+    work: &Path,
+) -> anyhow::Result<(u64, SimTaskOutcome)> {
+    let mut presses = 0;
+    let mut first_ms: Option<u64> = None;
+    let mut last_ms = 0;
+    let limit = Instant::now() + Duration::from_secs_f64(script_s * 10.0 + 60.0);
+    loop {
+        while let Some(e) = events.receive()? {
+            if e.note.as_str() == "teleop button" || e.kind == EpisodeEventKind::Start as u32 {
+                presses += 1;
+            }
+        }
+        if let Some(w) = world.latest()? {
+            first_ms.get_or_insert(w.seq);
+            last_ms = w.seq;
+        }
+        let sim_s = first_ms.map_or(0.0, |f| (last_ms - f) as f64 / 1e3);
+        if presses >= 2 || sim_s > script_s + 10.0 {
+            break;
+        }
+        check_running(up, seed, work, sim_s, limit)?;
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let outcome = *outcomes.latest()?.context("no sim/task/outcome/v1")?;
+    Ok((first_ms.unwrap_or(0), outcome))
+}
+
+/// Lets the policy drive for `seconds` of sim time, or until its success has held
+/// [`SUCCESS_HOLD_S`]; the first sim step seen and the sim's judgement at the end.
+fn watch_policy(
+    seed: u64,
+    seconds: f64,
+    world: &Sub<station_msgs::SimWorldState>,
+    outcomes: &Sub<SimTaskOutcome>,
+    up: &mut Up,
+    work: &Path,
+) -> anyhow::Result<(u64, SimTaskOutcome)> {
+    let limit = Instant::now() + Duration::from_secs_f64(seconds * 10.0 + 60.0);
+    let first_ms = loop {
+        if let Some(w) = world.latest()? {
+            break w.seq;
+        }
+        check_running(up, seed, work, 0.0, limit)?;
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let mut succeeded_since: Option<u64> = None;
+    loop {
+        let Some(o) = outcomes.latest()?.map(|o| *o) else {
+            check_running(up, seed, work, 0.0, limit)?;
+            std::thread::sleep(Duration::from_millis(20));
+            continue;
+        };
+        let sim_s = o.seq.saturating_sub(first_ms) as f64 / 1e3;
+        if o.verdict == TaskVerdict::Succeeded as u32 {
+            let since = *succeeded_since.get_or_insert(o.seq);
+            if (o.seq - since) as f64 / 1e3 >= SUCCESS_HOLD_S {
+                return Ok((first_ms, o));
+            }
+        } else {
+            succeeded_since = None;
+        }
+        if sim_s >= seconds {
+            return Ok((first_ms, o));
+        }
+        check_running(up, seed, work, sim_s, limit)?;
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn check_running(
+    up: &mut Up,
+    seed: u64,
+    work: &Path,
+    sim_s: f64,
+    limit: Instant,
+) -> anyhow::Result<()> {
+    if up.0.try_wait()?.is_some() {
+        bail!(
+            "the station of seed {seed} stopped during the episode: see {}",
+            work.join("orchestrator.log").display()
+        );
+    }
+    if Instant::now() > limit {
+        bail!("the episode of seed {seed} did not end in time (sim at {sim_s:.1} s)");
+    }
+    Ok(())
 }
 
 fn all_ready(s: &OrchestratorStatus) -> bool {

@@ -8,7 +8,7 @@
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use recipe::episode::{self, EpisodeSpec};
+use recipe::episode::{self, Driver, EpisodeSpec};
 use recipe::expert::{self, BreadScene};
 use recipe::stats::Tally;
 use sim_scene::rng::Rng;
@@ -43,6 +43,31 @@ enum Cmd {
         /// Play the expert straight into the sim in this process (no station).
         #[arg(long)]
         dry_run: bool,
+    },
+    /// A checkpoint's success rate: each episode a fresh station on a seed (its task config)
+    /// the checkpoint has not been trained on, the checkpoint hot-swapped in through the
+    /// orchestrator, then the policy driving; failures are written as reset scenes.
+    Eval {
+        #[arg(long)]
+        checkpoint: PathBuf,
+        #[arg(long, default_value = "bread")]
+        task: String,
+        #[arg(long, default_value_t = 30)]
+        episodes: u64,
+        /// The first episode's seed (keep evaluation seeds apart from the training data's).
+        #[arg(long, default_value_t = 900_000)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+        /// The policy the station starts with, before the swap.
+        #[arg(long, default_value = "configs/policies/tiny-untrained")]
+        start_checkpoint: PathBuf,
+        /// Sim seconds the policy gets (the expert takes about 20).
+        #[arg(long, default_value_t = 45.0)]
+        seconds: f64,
+        /// Record the rollouts into OUT/episodes.
+        #[arg(long)]
+        record: bool,
     },
 }
 
@@ -102,8 +127,10 @@ fn run() -> anyhow::Result<()> {
                     ScriptedSource::write(&script, &frames)?;
                     let spec = EpisodeSpec {
                         seed: s,
-                        script,
-                        script_s: end,
+                        driver: Driver::Script {
+                            script,
+                            script_s: end,
+                        },
                         record_into: record.then(|| out.join("episodes")),
                         task: task.clone(),
                         operator: "scripted-expert".into(),
@@ -134,6 +161,87 @@ fn run() -> anyhow::Result<()> {
             }
             println!("expert, {task}: {}", tally.summary());
             println!("per episode: {}", results_path.display());
+            Ok(())
+        }
+        Cmd::Eval {
+            checkpoint,
+            task,
+            episodes,
+            seed,
+            out,
+            start_checkpoint,
+            seconds,
+            record,
+        } => {
+            anyhow::ensure!(
+                task == "bread",
+                "--task {task}: only bread is judged by the sim (so far)"
+            );
+            let absolute = |p: &PathBuf, what: &str| {
+                std::path::absolute(p)
+                    .ok()
+                    .filter(|a| a.join("config.json").is_file())
+                    .with_context(|| {
+                        format!("{what} {}: no checkpoint there (config.json)", p.display())
+                    })
+            };
+            let checkpoint = absolute(&checkpoint, "--checkpoint")?;
+            let start_checkpoint = absolute(&start_checkpoint, "--start-checkpoint")?;
+            std::fs::create_dir_all(&out)
+                .with_context(|| format!("cannot create {}", out.display()))?;
+            let mut results = std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(out.join("results.jsonl"))?;
+            let mut resets = std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(out.join("reset_scenes.jsonl"))?;
+            let mut tally = Tally::default();
+            for s in seed..seed + episodes {
+                let spec = EpisodeSpec {
+                    seed: s,
+                    driver: Driver::Policy {
+                        start_checkpoint: start_checkpoint.clone(),
+                        checkpoint: checkpoint.clone(),
+                        seconds,
+                    },
+                    record_into: record.then(|| out.join("episodes")),
+                    task: task.clone(),
+                    operator: "policy".into(),
+                };
+                let r = episode::run(&spec, &out.join(format!("stations/seed-{s:06}")))?;
+                let failure = r.failure();
+                tally.add(r.success(), failure);
+                let o = &r.outcome;
+                let line = serde_json::json!({
+                    "seed": s, "success": r.success(), "failure": failure,
+                    "max_lift_m": o.max_lift_m, "impact_speed_m_s": o.impact_speed_m_s,
+                    "object_pos_m": o.object_pos_m, "sim_s": r.sim_s, "wall_s": r.wall_s,
+                    "episode": r.recorded, "checkpoint": checkpoint,
+                });
+                writeln!(results, "{line}")?;
+                if let Some(f) = failure {
+                    // A reset scene for the next round of collection: the scene (its seed) and
+                    // how the policy failed in it.
+                    let scene = serde_json::json!({
+                        "scene": "bread", "seed": s, "failure": f, "object_pos_m": o.object_pos_m,
+                        "checkpoint": checkpoint,
+                    });
+                    writeln!(resets, "{scene}")?;
+                }
+                println!(
+                    "seed {s}: {} after {:.1} s sim ({:.1} s wall)",
+                    failure.unwrap_or("success"),
+                    r.sim_s,
+                    r.wall_s
+                );
+            }
+            println!(
+                "policy {}, {task}: {}",
+                checkpoint.display(),
+                tally.summary()
+            );
             Ok(())
         }
     }

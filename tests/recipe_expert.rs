@@ -1,0 +1,78 @@
+//! The scripted expert through the live station under the orchestrator (`recipe expert
+//! --record`): its stream goes through teleop's scripted source, the executor and the
+//! controllers to the paced sim; its episode button starts and stops the recording; the sim's
+//! measurement becomes the label. The recorded episode is a complete, labelled demonstration
+//! with the sim's outcome in its metadata and the three cameras in its file.
+
+use episode_store::{FileStatus, Label, Store};
+use station_tests::*;
+use std::process::Command;
+
+#[test]
+fn a_recorded_expert_episode_is_a_labelled_success() {
+    for b in [
+        "sim",
+        "arm",
+        "hand",
+        "executor",
+        "teleop",
+        "camera",
+        "recorder",
+        "orchestrator",
+    ] {
+        let _ = bin(b);
+    }
+    let out = std::env::temp_dir().join(format!("recipe-expert-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let run = Command::new(bin("recipe"))
+        .args([
+            "expert",
+            "--episodes",
+            "1",
+            "--seed",
+            "4000",
+            "--record",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let text = output_text(&run);
+    assert!(run.status.success(), "{text}");
+    assert!(text.contains("seed 4000: success"), "{text}");
+    assert!(text.contains("1/1 = 100.0 %"), "{text}");
+
+    let store = Store::open(&out.join("episodes")).unwrap();
+    let meta = store.load(1).unwrap();
+    assert_eq!(meta.status, FileStatus::Complete, "{meta:?}");
+    assert_eq!(
+        (
+            meta.task.as_str(),
+            meta.operator.as_str(),
+            meta.kind.as_str()
+        ),
+        ("bread", "scripted-expert", "demonstration")
+    );
+    assert_eq!(
+        (meta.label, meta.label_note.as_str()),
+        (Label::Success, "sim: succeeded")
+    );
+    assert_eq!(
+        (meta.scene.as_deref(), meta.sim_seed),
+        (Some("bread"), Some(4000))
+    );
+    let judged = meta.sim_outcome.as_ref().expect("the sim's outcome");
+    assert!(judged.succeeded(), "{judged:?}");
+    assert_eq!(meta.total_lost(), 0, "{:?}", meta.samples_lost);
+    for camera in ["wrist_top", "wrist_bottom", "overhead"] {
+        let n = meta.messages[&format!("camera/{camera}/frame/v1")];
+        // 15 Hz over an episode of about 20 s.
+        assert!(n > 150, "{camera}: {n} frames");
+    }
+    assert!(
+        meta.messages["teleop/command/v2"] > 500,
+        "{:?}",
+        meta.messages
+    );
+    let _ = std::fs::remove_dir_all(&out);
+}
