@@ -5,9 +5,11 @@
 //! - [`episode`]: one episode through the live station under the orchestrator: the expert's
 //!   stream through teleop's scripted source, the recorder recording, the sim's judgement read
 //!   at the end and given as the collector's label;
+//! - [`runs`]: the stages (expert episodes, evaluation, curation), each resumable;
 //! - [`stats`]: success rates with their 95 % interval, failure modes tallied.
 
 pub mod episode;
 pub mod expert;
 pub mod rig;
+pub mod runs;
 pub mod stats;

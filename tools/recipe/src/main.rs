@@ -1,20 +1,21 @@
 //! `recipe`: the mimic-one recipe on the simulated station.
 //!
-//! `recipe expert --episodes 50 --out runs/expert` runs the scripted expert operator through the
-//! live station, one station per episode (its seed: robot start pose, object poses, task
-//! config), and prints its success rate as the sim measures it; `--record` keeps the episodes
-//! (three cameras, labelled by the sim's outcome) for training; `--dry-run` plays the expert
-//! straight into the sim in this process instead (seconds an episode, no station).
+//! - `recipe expert --episodes 50 --out runs/expert` runs the scripted expert operator through
+//!   the live station, one station per episode (its seed: robot start pose, object poses, task
+//!   config), and prints its success rate as the sim measures it; `--record` keeps the episodes
+//!   (three cameras, labelled by the sim's outcome); `--dry-run` plays the expert straight into
+//!   the sim in this process instead (seconds an episode, no station).
+//! - `recipe eval --checkpoint DIR --episodes 30 --out runs/eval` evaluates a checkpoint, each
+//!   episode on an unseen seed with the checkpoint hot-swapped into a live station.
+//! - `recipe run --demos 100 --out runs/bread` does it all: collect, curate, train, evaluate,
+//!   and prints the paper's table; run again, it goes on where it stopped.
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use recipe::episode::{self, Driver, EpisodeSpec};
-use recipe::expert::{self, BreadScene};
-use recipe::stats::Tally;
-use sim_scene::rng::Rng;
-use std::io::Write;
-use std::path::PathBuf;
-use teleop::script::ScriptedSource;
+use recipe::runs::{self, EvalRun, ExpertRun};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
 
 #[derive(Parser)]
 #[command(about = "The mimic-one recipe on the simulated station")]
@@ -69,12 +70,41 @@ enum Cmd {
         #[arg(long)]
         record: bool,
     },
+    /// The whole recipe: the expert's demonstrations (recorded, labelled by the sim), curated,
+    /// exported and trained on, the trained policy evaluated through the live station; prints the
+    /// paper's table. Every stage resumes: run the same command again after a stop.
+    Run {
+        #[arg(long, default_value = "bread")]
+        task: String,
+        #[arg(long, default_value_t = 100)]
+        demos: u64,
+        /// The first demonstration's seed.
+        #[arg(long, default_value_t = 10_000)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+        /// The policy trained: the tiny config's networks at this image size (224: the
+        /// station's cameras; smaller trains several times faster on a CPU).
+        #[arg(long, default_value_t = 96)]
+        image_size: u32,
+        #[arg(long, default_value_t = 3000)]
+        steps: u64,
+        #[arg(long, default_value_t = 32)]
+        batch_size: u64,
+        /// Stop training after this many steps in this invocation (run again to go on).
+        #[arg(long)]
+        train_stop_after: Option<u64>,
+        #[arg(long, default_value_t = 30)]
+        eval_episodes: u64,
+        #[arg(long, default_value_t = 900_000)]
+        eval_seed: u64,
+        #[arg(long, default_value_t = 45.0)]
+        seconds: f64,
+        /// The policy the evaluation stations start with, before the swap.
+        #[arg(long, default_value = "configs/policies/tiny-untrained")]
+        start_checkpoint: PathBuf,
+    },
 }
-
-/// The operator stream's rate (a tracker's is 60-90 Hz; 30 Hz is smooth at the executor's 15).
-const SCRIPT_RATE_HZ: f64 = 30.0;
-/// The teleop's episode button as a `buttons` bit.
-const EPISODE_BUTTON_BIT: u32 = 1 << 1;
 
 fn main() -> std::process::ExitCode {
     match run() {
@@ -96,71 +126,15 @@ fn run() -> anyhow::Result<()> {
             record,
             dry_run,
         } => {
-            anyhow::ensure!(
-                task == "bread",
-                "--task {task}: the expert knows bread only (so far)"
-            );
-            std::fs::create_dir_all(out.join("scripts"))
-                .with_context(|| format!("cannot create {}", out.display()))?;
-            let results_path = out.join("results.jsonl");
-            let mut results = std::fs::OpenOptions::new()
-                .create(true)
-                .append(true)
-                .open(&results_path)?;
-            let mut tally = Tally::default();
-            for s in seed..seed + episodes {
-                let scene = BreadScene::of_seed(s)?;
-                let plan = expert::bread(&scene, &mut Rng::stream(s, 0xE4E7));
-                let (outcome, wall_s, recorded) = if dry_run {
-                    let t0 = std::time::Instant::now();
-                    let o = recipe::rig::dry_run(sim::Scene::Bread, s, &plan)?;
-                    (o, t0.elapsed().as_secs_f64(), None)
-                } else {
-                    let mut frames = plan.script(SCRIPT_RATE_HZ, &mut Rng::stream(s, 0x7E3));
-                    let end = plan.duration_s();
-                    for f in &mut frames {
-                        if f.t_s < episode::BUTTON_HOLD_S || f.t_s > end - episode::BUTTON_HOLD_S {
-                            f.buttons = EPISODE_BUTTON_BIT;
-                        }
-                    }
-                    let script = out.join(format!("scripts/seed-{s:06}.jsonl"));
-                    ScriptedSource::write(&script, &frames)?;
-                    let spec = EpisodeSpec {
-                        seed: s,
-                        driver: Driver::Script {
-                            script,
-                            script_s: end,
-                        },
-                        record_into: record.then(|| out.join("episodes")),
-                        task: task.clone(),
-                        operator: "scripted-expert".into(),
-                    };
-                    let r = episode::run(&spec, &out.join(format!("stations/seed-{s:06}")))?;
-                    (r.outcome, r.wall_s, r.recorded)
-                };
-                let success = outcome.verdict == station_msgs::TaskVerdict::Succeeded as u32;
-                let failure = station_msgs::TaskFailure::from_code(outcome.failure)
-                    .map_or("unknown", |f| f.label());
-                tally.add(success, (!success).then_some(failure));
-                let line = serde_json::json!({
-                    "seed": s, "success": success, "failure": (!success).then_some(failure),
-                    "max_lift_m": outcome.max_lift_m, "impact_speed_m_s": outcome.impact_speed_m_s,
-                    "object_pos_m": outcome.object_pos_m, "wall_s": wall_s, "episode": recorded,
-                    "dry_run": dry_run,
-                });
-                writeln!(results, "{line}")?;
-                println!(
-                    "seed {s}: {} (lift {:.3} m, impact {:.2} m/s, loaf at [{:.3} {:.3} {:.3}]) in {wall_s:.1} s",
-                    if success { "success" } else { failure },
-                    outcome.max_lift_m,
-                    outcome.impact_speed_m_s,
-                    outcome.object_pos_m[0],
-                    outcome.object_pos_m[1],
-                    outcome.object_pos_m[2],
-                );
-            }
+            let tally = runs::expert(&ExpertRun {
+                task: task.clone(),
+                seeds: seed..seed + episodes,
+                out: out.clone(),
+                record,
+                dry_run,
+            })?;
             println!("expert, {task}: {}", tally.summary());
-            println!("per episode: {}", results_path.display());
+            println!("per episode: {}", out.join("results.jsonl").display());
             Ok(())
         }
         Cmd::Eval {
@@ -173,70 +147,15 @@ fn run() -> anyhow::Result<()> {
             seconds,
             record,
         } => {
-            anyhow::ensure!(
-                task == "bread",
-                "--task {task}: only bread is judged by the sim (so far)"
-            );
-            let absolute = |p: &PathBuf, what: &str| {
-                std::path::absolute(p)
-                    .ok()
-                    .filter(|a| a.join("config.json").is_file())
-                    .with_context(|| {
-                        format!("{what} {}: no checkpoint there (config.json)", p.display())
-                    })
-            };
-            let checkpoint = absolute(&checkpoint, "--checkpoint")?;
-            let start_checkpoint = absolute(&start_checkpoint, "--start-checkpoint")?;
-            std::fs::create_dir_all(&out)
-                .with_context(|| format!("cannot create {}", out.display()))?;
-            let mut results = std::fs::OpenOptions::new()
-                .create(true)
-                .append(true)
-                .open(out.join("results.jsonl"))?;
-            let mut resets = std::fs::OpenOptions::new()
-                .create(true)
-                .append(true)
-                .open(out.join("reset_scenes.jsonl"))?;
-            let mut tally = Tally::default();
-            for s in seed..seed + episodes {
-                let spec = EpisodeSpec {
-                    seed: s,
-                    driver: Driver::Policy {
-                        start_checkpoint: start_checkpoint.clone(),
-                        checkpoint: checkpoint.clone(),
-                        seconds,
-                    },
-                    record_into: record.then(|| out.join("episodes")),
-                    task: task.clone(),
-                    operator: "policy".into(),
-                };
-                let r = episode::run(&spec, &out.join(format!("stations/seed-{s:06}")))?;
-                let failure = r.failure();
-                tally.add(r.success(), failure);
-                let o = &r.outcome;
-                let line = serde_json::json!({
-                    "seed": s, "success": r.success(), "failure": failure,
-                    "max_lift_m": o.max_lift_m, "impact_speed_m_s": o.impact_speed_m_s,
-                    "object_pos_m": o.object_pos_m, "sim_s": r.sim_s, "wall_s": r.wall_s,
-                    "episode": r.recorded, "checkpoint": checkpoint,
-                });
-                writeln!(results, "{line}")?;
-                if let Some(f) = failure {
-                    // A reset scene for the next round of collection: the scene (its seed) and
-                    // how the policy failed in it.
-                    let scene = serde_json::json!({
-                        "scene": "bread", "seed": s, "failure": f, "object_pos_m": o.object_pos_m,
-                        "checkpoint": checkpoint,
-                    });
-                    writeln!(resets, "{scene}")?;
-                }
-                println!(
-                    "seed {s}: {} after {:.1} s sim ({:.1} s wall)",
-                    failure.unwrap_or("success"),
-                    r.sim_s,
-                    r.wall_s
-                );
-            }
+            let tally = runs::eval(&EvalRun {
+                task: task.clone(),
+                checkpoint: checkpoint.clone(),
+                start_checkpoint,
+                seeds: seed..seed + episodes,
+                out,
+                seconds,
+                record,
+            })?;
             println!(
                 "policy {}, {task}: {}",
                 checkpoint.display(),
@@ -244,5 +163,230 @@ fn run() -> anyhow::Result<()> {
             );
             Ok(())
         }
+        Cmd::Run {
+            task,
+            demos,
+            seed,
+            out,
+            image_size,
+            steps,
+            batch_size,
+            train_stop_after,
+            eval_episodes,
+            eval_seed,
+            seconds,
+            start_checkpoint,
+        } => {
+            std::fs::create_dir_all(&out)
+                .with_context(|| format!("cannot create {}", out.display()))?;
+            let start_checkpoint = runs::checkpoint_dir(&start_checkpoint, "--start-checkpoint")?;
+            let timings = out.join("timings.jsonl");
+            let time = |stage: &str, f: &mut dyn FnMut() -> anyhow::Result<()>| {
+                let t0 = Instant::now();
+                f()?;
+                let line =
+                    serde_json::json!({"stage": stage, "wall_s": t0.elapsed().as_secs_f64()});
+                let mut text = std::fs::read_to_string(&timings).unwrap_or_default();
+                text += &format!("{line}\n");
+                std::fs::write(&timings, text)?;
+                anyhow::Ok(())
+            };
+            // 1. Demonstrations.
+            let collect = out.join("collect");
+            let mut collected = None;
+            time("collect", &mut || {
+                collected = Some(runs::expert(&ExpertRun {
+                    task: task.clone(),
+                    seeds: seed..seed + demos,
+                    out: collect.clone(),
+                    record: true,
+                    dry_run: false,
+                })?);
+                Ok(())
+            })?;
+            let collected = collected.expect("the stage ran");
+            println!("collected: {}", collected.summary());
+            // 2. Curation.
+            let episodes = collect.join("episodes");
+            let (kept, removed) = runs::curate(&episodes)?;
+            println!(
+                "curated: {kept} kept, {removed} removed by {}",
+                runs::CURATOR
+            );
+            // 3. Training.
+            let policy = out.join("policy.json");
+            write_policy_config(&start_checkpoint, image_size, &task, &policy)?;
+            let train_out = out.join("train");
+            let mut finished = None;
+            time("train", &mut || {
+                finished = train(
+                    &episodes,
+                    &task,
+                    &policy,
+                    &train_out,
+                    steps,
+                    batch_size,
+                    train_stop_after,
+                )?;
+                Ok(())
+            })?;
+            let Some(checkpoint) = finished else {
+                println!(
+                    "training stopped before step {steps}: run the same command again to go on"
+                );
+                return Ok(());
+            };
+            // 4. Evaluation.
+            let mut evaluated = None;
+            time("eval", &mut || {
+                evaluated = Some(runs::eval(&EvalRun {
+                    task: task.clone(),
+                    checkpoint: checkpoint.clone(),
+                    start_checkpoint: start_checkpoint.clone(),
+                    seeds: eval_seed..eval_seed + eval_episodes,
+                    out: out.join("eval"),
+                    seconds,
+                    record: false,
+                })?);
+                Ok(())
+            })?;
+            let evaluated = evaluated.expect("the stage ran");
+            print_table(
+                &task, &collected, kept, removed, image_size, steps, &evaluated, &timings,
+            )?;
+            Ok(())
+        }
     }
+}
+
+/// The tiny config's networks at `image_size` (the start checkpoint's config, resized).
+fn write_policy_config(
+    start: &Path,
+    image_size: u32,
+    task: &str,
+    out: &Path,
+) -> anyhow::Result<()> {
+    let path = start.join("config.json");
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    let mut c: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
+    c["name"] = format!("recipe-{task}-{image_size}px").into();
+    c["vision"]["image_size"] = image_size.into();
+    c["image"]["out_size"] = image_size.into();
+    std::fs::write(out, serde_json::to_string_pretty(&c)?)?;
+    Ok(())
+}
+
+/// The newest finished checkpoint of a training run (`checkpoints/<step>`), and its step.
+fn latest_checkpoint(train_out: &Path) -> Option<(u64, PathBuf)> {
+    std::fs::read_dir(train_out.join("checkpoints"))
+        .ok()?
+        .flatten()
+        .filter_map(|e| {
+            let step: u64 = e.file_name().to_str()?.parse().ok()?;
+            Some((step, e.path()))
+        })
+        .max_by_key(|(step, _)| *step)
+}
+
+/// Trains (or resumes training) with the `train` tool beside this one; the final checkpoint
+/// once the run reached `steps`.
+fn train(
+    episodes: &Path,
+    task: &str,
+    policy: &Path,
+    train_out: &Path,
+    steps: u64,
+    batch_size: u64,
+    stop_after: Option<u64>,
+) -> anyhow::Result<Option<PathBuf>> {
+    if let Some((step, dir)) = latest_checkpoint(train_out)
+        && step >= steps
+    {
+        return Ok(Some(dir));
+    }
+    let tool = std::env::current_exe()?
+        .parent()
+        .context("the tool's folder")?
+        .join("train");
+    let mut cmd = Command::new(&tool);
+    match latest_checkpoint(train_out) {
+        Some((step, dir)) => {
+            println!("training: resuming at step {step}");
+            cmd.arg("--resume").arg(dir).arg("--out").arg(train_out);
+        }
+        None => {
+            cmd.arg("--episodes")
+                .arg(episodes)
+                .args(["--task", task, "--policy"])
+                .arg(policy)
+                .arg("--out")
+                .arg(train_out)
+                .args(["--steps", &steps.to_string()])
+                .args(["--batch-size", &batch_size.to_string()]);
+        }
+    }
+    if let Some(n) = stop_after {
+        cmd.args(["--stop-after", &n.to_string()]);
+    }
+    let status = cmd
+        .status()
+        .with_context(|| format!("cannot run {}", tool.display()))?;
+    anyhow::ensure!(status.success(), "{} failed ({status})", tool.display());
+    Ok(latest_checkpoint(train_out)
+        .filter(|(step, _)| *step >= steps)
+        .map(|(_, dir)| dir))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn print_table(
+    task: &str,
+    collected: &recipe::stats::Tally,
+    kept: usize,
+    removed: usize,
+    image_size: u32,
+    steps: u64,
+    evaluated: &recipe::stats::Tally,
+    timings: &Path,
+) -> anyhow::Result<()> {
+    let mut stage_s = std::collections::BTreeMap::<String, f64>::new();
+    for line in std::fs::read_to_string(timings).unwrap_or_default().lines() {
+        let v: serde_json::Value = serde_json::from_str(line)?;
+        *stage_s
+            .entry(v["stage"].as_str().unwrap_or("?").to_string())
+            .or_default() += v["wall_s"].as_f64().unwrap_or(0.0);
+    }
+    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
+    let minutes = |s: &str| stage_s.get(s).copied().unwrap_or(0.0) / 60.0;
+    println!();
+    println!(
+        "| Task | Demos (success / filtered) | Policy | Steps | Success (95 % CI) | Failures | Collect / train / eval (min, {cores} cores) |"
+    );
+    println!("|---|---|---|---|---|---|---|");
+    let failures: Vec<String> = evaluated
+        .failures
+        .iter()
+        .map(|(m, n)| format!("{m} {n}"))
+        .collect();
+    let (lo, hi) = recipe::stats::wilson_95(evaluated.successes, evaluated.episodes);
+    println!(
+        "| {task} | {} ({kept} / {}) | tiny, {image_size} px | {steps} | {}/{} = {:.1} % ({:.1}-{:.1} %) | {} | {:.0} / {:.0} / {:.0} |",
+        collected.episodes,
+        removed + collected.episodes - collected.successes,
+        evaluated.successes,
+        evaluated.episodes,
+        100.0 * evaluated.rate(),
+        100.0 * lo,
+        100.0 * hi,
+        if failures.is_empty() {
+            "-".into()
+        } else {
+            failures.join(", ")
+        },
+        minutes("collect"),
+        minutes("train"),
+        minutes("eval"),
+    );
+    Ok(())
 }
