@@ -21,6 +21,7 @@ impl FakeModel {
                 action_horizon: CHUNK_ACTIONS,
                 action_dim: ACTION_DIM,
                 first_action_row: 0,
+                action_base: action_repr::ActionBase::LastObserved,
             },
             encoded: Cell::new(0),
         }

@@ -18,6 +18,8 @@ pub struct ModelSpec {
     /// The sampled chunk's row of the newest frame's action (`PolicyConfig::first_action_row`):
     /// the published chunk starts there.
     pub first_action_row: usize,
+    /// The pose the state rows are in and the chunk is decoded with (`PolicyConfig::action_base`).
+    pub action_base: action_repr::ActionBase,
 }
 
 pub trait ChunkModel {
@@ -55,6 +57,7 @@ impl CandlePolicy {
             action_horizon: config.action_horizon,
             action_dim: config.action_dim,
             first_action_row: config.first_action_row,
+            action_base: config.action_base,
         };
         Ok(Self {
             policy,

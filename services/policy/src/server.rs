@@ -336,10 +336,20 @@ impl<M: ChunkModel> PolicyServer<M> {
             rows.push(Tensor::stack(&step_rows, 0)?);
         }
         let embeddings = Tensor::stack(&rows, 0)?;
-        let (_, base) = self
+        let (_, last_observed) = self
             .arm
             .nearest(stamps[OBS_HORIZON - 1])
             .ok_or(ServeError::NoArmState)?;
+        // The pose the rows are in (the identity for a policy of absolute poses); the executor
+        // decodes the chunk with it.
+        let base = match self.model.spec().action_base {
+            action_repr::ActionBase::Absolute => {
+                action_repr::pose_from_isometry(&action_repr::nalgebra::Isometry3::identity())
+            }
+            action_repr::ActionBase::LastObserved | action_repr::ActionBase::FirstCommanded => {
+                last_observed
+            }
+        };
         let mut state = Vec::with_capacity(OBS_HORIZON * ACTION_DIM);
         for &stamp in &stamps {
             let (_, pose) = self.arm.nearest(stamp).ok_or(ServeError::NoArmState)?;
@@ -430,7 +440,11 @@ mod tests {
     /// Frames of all three cameras every policy step, ending just now, and 1 kHz states whose
     /// x position is the time in ms since the first frame.
     fn fed_server(steps: u64) -> (PolicyServer<FakeModel>, u64) {
-        let mut server = PolicyServer::new(FakeModel::new(), ServerSettings::default()).unwrap();
+        fed_server_of(FakeModel::new(), steps)
+    }
+
+    fn fed_server_of(model: FakeModel, steps: u64) -> (PolicyServer<FakeModel>, u64) {
+        let mut server = PolicyServer::new(model, ServerSettings::default()).unwrap();
         let now = monotonic_ns();
         let start = now - (steps - 1) * PERIOD;
         let mut t = start.saturating_sub(10_000_000);
@@ -524,6 +538,20 @@ mod tests {
         );
         assert_eq!(chunk.actions[5][0], 5.0);
         let _ = start;
+    }
+
+    #[test]
+    fn a_policy_of_absolute_poses_gets_absolute_state_rows_and_an_identity_base() {
+        let mut model = FakeModel::new();
+        model.spec.action_base = action_repr::ActionBase::Absolute;
+        let (mut server, _) = fed_server_of(model, 3);
+        let chunk = server.answer(&request(7)).unwrap();
+        assert_eq!(chunk.base_ee_in_base.position_m, [0.0; 3]);
+        assert_eq!(chunk.base_ee_in_base.orientation_xyzw, [0.0, 0.0, 0.0, 1.0]);
+        // Row 0 = the newest state row: the arm's own pose in the base frame.
+        let newest_ms = 2.0 * PERIOD as f64 / 1e6;
+        let x = f64::from(chunk.actions[0][0]);
+        assert!((x - newest_ms / 1000.0).abs() < 1.01e-3, "state x {x}");
     }
 
     #[test]

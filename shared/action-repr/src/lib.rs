@@ -27,6 +27,51 @@ pub const ROW_DIM: usize = ACTION_DIM;
 
 const _: () = assert!(ARM_DIM + HAND_ACTUATED == ROW_DIM);
 
+/// What the arm's poses of a sample (state and action rows) are expressed in: the recipe's
+/// relative representation and the two the paper's ablation compares it with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ActionBase {
+    /// The last observed end-effector pose, for state and actions (the recipe's).
+    #[default]
+    LastObserved,
+    /// The robot's base frame: absolute poses.
+    Absolute,
+    /// Actions relative to the chunk's first commanded pose (state to the last observed pose),
+    /// while inference, which cannot know that pose, decodes relative to the last observed one:
+    /// the known bug (paper: a mismatch with the conditioning at inference).
+    FirstCommanded,
+}
+
+impl ActionBase {
+    pub const ALL: [ActionBase; 3] = [
+        ActionBase::LastObserved,
+        ActionBase::Absolute,
+        ActionBase::FirstCommanded,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            ActionBase::LastObserved => "last_observed",
+            ActionBase::Absolute => "absolute",
+            ActionBase::FirstCommanded => "first_commanded",
+        }
+    }
+
+    pub fn parse(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|b| b.name() == name)
+    }
+
+    /// The pose a server encodes its state rows in and the executor decodes the chunk with,
+    /// given the last observed pose.
+    pub fn serving_base(self, last_observed: &Isometry3<f64>) -> Isometry3<f64> {
+        match self {
+            ActionBase::Absolute => Isometry3::identity(),
+            ActionBase::LastObserved | ActionBase::FirstCommanded => *last_observed,
+        }
+    }
+}
+
 /// How far a message quaternion's norm may be from 1 (rounding) before the pose is refused.
 pub const UNIT_QUATERNION_TOLERANCE: f64 = 1e-3;
 

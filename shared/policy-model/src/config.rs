@@ -11,6 +11,7 @@ use crate::preprocess::ImagePreprocess;
 use crate::schedule::DiffusionConfig;
 use crate::unet::UnetConfig;
 use crate::vision::VisionConfig;
+pub use action_repr::ActionBase;
 
 /// One action row of this station: translation (3) + 6D rotation (6) + hand joints (16).
 pub const STATION_ACTION_DIM: usize = 3 + 6 + 16;
@@ -54,6 +55,14 @@ pub struct PolicyConfig {
     /// `n_obs_steps - 1 ..`.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub first_action_row: usize,
+    /// What the arm's poses of state and action rows are expressed in: the last observed pose
+    /// (the recipe's); `absolute` and `first_commanded` are the paper's ablation.
+    #[serde(default, skip_serializing_if = "is_last_observed")]
+    pub action_base: ActionBase,
+}
+
+fn is_last_observed(b: &ActionBase) -> bool {
+    *b == ActionBase::LastObserved
 }
 
 fn is_zero(v: &usize) -> bool {
@@ -101,6 +110,7 @@ impl PolicyConfig {
             image,
             vision_weights: None,
             first_action_row: 0,
+            action_base: ActionBase::LastObserved,
         }
     }
 

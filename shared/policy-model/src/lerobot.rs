@@ -602,6 +602,9 @@ fn import_config(dir: &Path, opts: &ImportOptions) -> Result<PolicyConfig, Polic
         state_projection: None,
         vision_weights: None,
         first_action_row: obs_horizon.saturating_sub(1),
+        // lerobot's policies are trained on the dataset's rows as they are: the station's rows
+        // are relative to the last observed pose.
+        action_base: Default::default(),
     };
     cfg.validate().map_err(|e| e.in_file(&path))?;
     Ok(cfg)

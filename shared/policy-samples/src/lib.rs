@@ -24,7 +24,7 @@
 pub mod augment;
 pub mod lerobot;
 
-use action_repr::{ROW_DIM, encode_action_row, encode_state_row};
+use action_repr::{ActionBase, ROW_DIM, encode_action_row, encode_state_row};
 use nalgebra::Isometry3;
 use station_msgs::HAND_ACTUATED;
 
@@ -155,8 +155,17 @@ impl Episode {
     /// # Panics
     /// If `t` is not a frame of the episode (a caller's indexing error).
     pub fn sample(&self, t: usize, h: Horizons) -> Sample<'_> {
+        self.sample_in(t, h, ActionBase::LastObserved)
+    }
+
+    /// [`Episode::sample`] with the arm's poses in `repr` (the ablation's representations).
+    pub fn sample_in(&self, t: usize, h: Horizons, repr: ActionBase) -> Sample<'_> {
         assert!(t < self.len(), "frame {t} of an episode of {}", self.len());
-        let base = self.observed[t].pose;
+        let base = repr.serving_base(&self.observed[t].pose);
+        let action_base = match repr {
+            ActionBase::FirstCommanded => self.commanded[t].pose,
+            _ => base,
+        };
         let obs_frames: Vec<usize> = (0..h.obs)
             .map(|k| (t + k + 1).saturating_sub(h.obs))
             .collect();
@@ -171,7 +180,10 @@ impl Episode {
         let (action, action_is_pad) = (t..t + h.action)
             .map(|f| {
                 let c = &self.commanded[f.min(last)];
-                (encode_action_row(&base, &c.pose, &c.hand_rad), f > last)
+                (
+                    encode_action_row(&action_base, &c.pose, &c.hand_rad),
+                    f > last,
+                )
             })
             .unzip();
         let images = obs_frames
@@ -200,7 +212,8 @@ impl Episode {
 pub struct Sample<'a> {
     pub episode: usize,
     pub frame: usize,
-    /// The last observed pose every row is relative to.
+    /// The pose the state rows are in and a server decodes the actions with: the last observed
+    /// pose (the identity for absolute poses).
     pub base: Isometry3<f64>,
     /// `Ho` state rows, oldest first.
     pub state: Vec<[f32; ROW_DIM]>,
@@ -265,12 +278,22 @@ impl Stats {
     /// The ranges over the samples `refs` of `episodes` (padding rows left out: they repeat a
     /// real row). `None` for no samples.
     pub fn over(episodes: &[Episode], refs: &[SampleRef], h: Horizons) -> Option<Stats> {
+        Self::over_in(episodes, refs, h, ActionBase::LastObserved)
+    }
+
+    /// [`Stats::over`] of the samples in `repr`.
+    pub fn over_in(
+        episodes: &[Episode],
+        refs: &[SampleRef],
+        h: Horizons,
+        repr: ActionBase,
+    ) -> Option<Stats> {
         if refs.is_empty() {
             return None;
         }
         let (mut state, mut action) = (Range::empty(), Range::empty());
         for r in refs {
-            let s = episodes[r.episode].sample(r.frame, h);
+            let s = episodes[r.episode].sample_in(r.frame, h, repr);
             s.state.iter().for_each(|row| state.add(row));
             s.action
                 .iter()

@@ -131,3 +131,52 @@ fn a_broken_episode_is_named() {
     );
     assert!(check_horizons(Horizons { obs: 0, action: 4 }).is_err());
 }
+
+#[test]
+fn the_ablations_representations_put_the_rows_in_their_frames() {
+    let e = episode(10);
+    let h = Horizons { obs: 2, action: 3 };
+    assert_eq!(
+        e.sample_in(5, h, ActionBase::LastObserved).action,
+        e.sample(5, h).action
+    );
+    // Absolute: the base frame's own coordinates; a server decodes with the identity.
+    let a = e.sample_in(5, h, ActionBase::Absolute);
+    assert_eq!(a.base, Isometry3::identity());
+    assert!(
+        close(a.state[1][0], 0.05) && close(a.state[1][2], 0.5),
+        "{:?}",
+        a.state[1]
+    );
+    assert!(
+        close(a.action[0][0], 0.07) && close(a.action[2][0], 0.09),
+        "{:?}",
+        a.action
+    );
+    // The quarter turn about z: the rotation's first column is the base's y.
+    assert!(
+        close(a.action[0][3], 0.0) && close(a.action[0][4], 1.0),
+        "{:?}",
+        a.action[0]
+    );
+    // First commanded pose (the known bug): the first action row is the identity, the state
+    // still relative to the last observed pose, the server's base that pose too.
+    let f = e.sample_in(5, h, ActionBase::FirstCommanded);
+    assert_eq!(f.state, e.sample(5, h).state);
+    assert_eq!(f.base, e.observed[5].pose);
+    assert!(
+        f.action[0][..3].iter().all(|v| close(*v, 0.0)),
+        "{:?}",
+        f.action[0]
+    );
+    assert_eq!(&f.action[0][3..9], &[1.0, 0.0, 0.0, 0.0, 1.0, 0.0]);
+    // The next targets 1 and 2 cm on along the world's x: the turned frame's -y.
+    assert!(
+        close(f.action[1][1], -0.01) && close(f.action[2][1], -0.02),
+        "{:?}",
+        f.action
+    );
+    for repr in ActionBase::ALL {
+        assert_eq!(ActionBase::parse(repr.name()), Some(repr));
+    }
+}

@@ -5,6 +5,7 @@
 //! generator seeded by the run's seed and the step, so that a resumed run draws what the
 //! uninterrupted run would have.
 
+use action_repr::ActionBase;
 use candle_core::{Device, Tensor};
 use policy_model::preprocess::{FramePreprocessor, ImagePreprocess};
 use policy_model::training::DiffusionBatch;
@@ -124,6 +125,8 @@ pub enum DataError {
 pub struct TrainingSet {
     pub episodes: Vec<Episode>,
     pub horizons: Horizons,
+    /// The pose the arm's rows are in (the policy config's `action_base`).
+    pub repr: ActionBase,
     /// Positions in `episodes`.
     pub train_episodes: Vec<usize>,
     pub val_episodes: Vec<usize>,
@@ -154,7 +157,8 @@ impl TrainingSet {
             .iter()
             .map(|c| format!("observation.images.{c}"))
             .collect();
-        let sizes: Vec<(usize, usize)> = first.cameras.iter().map(|c| (c.width, c.height)).collect();
+        let sizes: Vec<(usize, usize)> =
+            first.cameras.iter().map(|c| (c.width, c.height)).collect();
         for e in &episodes {
             let found: Vec<String> = e.cameras.iter().map(|c| c.key.clone()).collect();
             if found != keys {
@@ -190,9 +194,12 @@ impl TrainingSet {
         };
         let train = refs_of(&train_episodes);
         let val = refs_of(&val_episodes);
-        let stats = Stats::over(&episodes, &train, horizons).ok_or(DataError::NoTrainingSamples)?;
-        let normalizer = Normalizer::new(normalization(&stats), policy.state_dim, policy.action_dim)
-            .map_err(DataError::Statistics)?;
+        let repr = policy.action_base;
+        let stats = Stats::over_in(&episodes, &train, horizons, repr)
+            .ok_or(DataError::NoTrainingSamples)?;
+        let normalizer =
+            Normalizer::new(normalization(&stats), policy.state_dim, policy.action_dim)
+                .map_err(DataError::Statistics)?;
         let unit = ImagePreprocess {
             out_size: policy.image.out_size,
             mean: [0.0; 3],
@@ -213,6 +220,7 @@ impl TrainingSet {
         Ok(Self {
             episodes,
             horizons,
+            repr,
             train_episodes,
             val_episodes,
             train,
@@ -252,7 +260,7 @@ impl TrainingSet {
         let mut actions: Vec<f32> = Vec::with_capacity(b * h.action * action_repr::ROW_DIM);
         let mut chunks = pixels.chunks_exact_mut(per_image);
         for r in refs {
-            let s = self.episodes[r.episode].sample(r.frame, h);
+            let s = self.episodes[r.episode].sample_in(r.frame, h, self.repr);
             state.extend(s.state.iter().flatten());
             actions.extend(s.action.iter().flatten());
             // One crop per camera and one jitter per sample, shared by its observation steps (one
@@ -302,7 +310,11 @@ impl TrainingSet {
         let state = Tensor::from_vec(state, (b, h.obs, dim), device)?;
         let actions = Tensor::from_vec(actions, (b, h.action, dim), device)?;
         let pixels = Tensor::from_vec(pixels, (b * h.obs * ncam, 3, side, side), device)?;
-        let noise_t = Tensor::from_vec(normal(b * h.action * dim, noise), (b, h.action, dim), device)?;
+        let noise_t = Tensor::from_vec(
+            normal(b * h.action * dim, noise),
+            (b, h.action, dim),
+            device,
+        )?;
         let timesteps = (0..b).map(|_| below(noise, train_timesteps)).collect();
         Ok(DiffusionBatch {
             pixels,

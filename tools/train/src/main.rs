@@ -30,7 +30,11 @@ enum DeviceArg {
 #[command(about = "Train the station's diffusion policy and write checkpoints the station loads")]
 struct Args {
     /// A LeRobot v3.0 dataset of this station's layout (`dataset export` writes one).
-    #[arg(long, conflicts_with = "episodes", required_unless_present = "episodes")]
+    #[arg(
+        long,
+        conflicts_with = "episodes",
+        required_unless_present = "episodes"
+    )]
     dataset: Option<PathBuf>,
     /// The recorder's episode folder: its training data (labelled successes, not removed by a
     /// curator) is exported to OUT/dataset first, at 15 fps.
@@ -39,6 +43,10 @@ struct Args {
     /// Only this task's episodes (with --episodes).
     #[arg(long, requires = "episodes")]
     task: Option<String>,
+    /// What the arm's poses are expressed in: `last_observed` (the recipe's), `absolute` or
+    /// `first_commanded` (the paper's ablation); ignored with --resume (the run's config wins).
+    #[arg(long, value_parser = parse_action_base)]
+    action_base: Option<action_repr::ActionBase>,
     /// The run's folder: checkpoints/<step>/, log.jsonl.
     #[arg(long)]
     out: PathBuf,
@@ -109,7 +117,18 @@ impl Args {
         macro_rules! set {
             ($($field:ident),*) => { $( if let Some(v) = self.$field { c.$field = v; } )* };
         }
-        set!(epochs, batch_size, lr, warmup_steps, crop, val_fraction, val_samples, val_every, save_every, seed);
+        set!(
+            epochs,
+            batch_size,
+            lr,
+            warmup_steps,
+            crop,
+            val_fraction,
+            val_samples,
+            val_every,
+            save_every,
+            seed
+        );
         c.steps = self.steps.or(c.steps);
         if let Some(wd) = self.weight_decay {
             c.adamw.weight_decay = wd;
@@ -133,11 +152,18 @@ fn device(d: DeviceArg) -> anyhow::Result<Device> {
         DeviceArg::Cpu => Ok(Device::Cpu),
         DeviceArg::Cuda => {
             if !candle_core::utils::cuda_is_available() {
-                bail!("--device cuda: this build has no CUDA support (build with `--features cuda`)");
+                bail!(
+                    "--device cuda: this build has no CUDA support (build with `--features cuda`)"
+                );
             }
             Device::new_cuda(0).context("--device cuda")
         }
     }
+}
+
+fn parse_action_base(name: &str) -> Result<action_repr::ActionBase, String> {
+    action_repr::ActionBase::parse(name)
+        .ok_or_else(|| format!("{name:?}: one of last_observed, absolute, first_commanded"))
 }
 
 fn policy_config(name: &str) -> anyhow::Result<PolicyConfig> {
@@ -154,7 +180,10 @@ fn dataset_root(args: &Args) -> anyhow::Result<PathBuf> {
     if let Some(d) = &args.dataset {
         return Ok(d.clone());
     }
-    let store_dir = args.episodes.as_ref().expect("clap requires --dataset or --episodes");
+    let store_dir = args
+        .episodes
+        .as_ref()
+        .expect("clap requires --dataset or --episodes");
     let root = args.out.join("dataset");
     if root.join("meta/info.json").exists() {
         eprintln!("using the export in {}", root.display());
@@ -175,12 +204,21 @@ fn dataset_root(args: &Args) -> anyhow::Result<PathBuf> {
         bail!(
             "{}: no training data{} (label episodes a success first)",
             store_dir.display(),
-            args.task.as_ref().map_or(String::new(), |t| format!(" for task {t}"))
+            args.task
+                .as_ref()
+                .map_or(String::new(), |t| format!(" for task {t}"))
         );
     }
     eprintln!("exporting {} episodes to {}", chosen.len(), root.display());
-    dataset::export::export(&store, &chosen, &root, 15, lerobot_dataset::VideoCodec::H264, |_, _, _| {})
-        .with_context(|| format!("exporting {} to {}", store_dir.display(), root.display()))?;
+    dataset::export::export(
+        &store,
+        &chosen,
+        &root,
+        15,
+        lerobot_dataset::VideoCodec::H264,
+        |_, _, _| {},
+    )
+    .with_context(|| format!("exporting {} to {}", store_dir.display(), root.display()))?;
     Ok(root)
 }
 
@@ -210,7 +248,9 @@ fn main() -> anyhow::Result<()> {
         None => None,
     };
     let init = match &args.init {
-        Some(dir) => Some(Checkpoint::open(dir).with_context(|| format!("--init {}", dir.display()))?),
+        Some(dir) => {
+            Some(Checkpoint::open(dir).with_context(|| format!("--init {}", dir.display()))?)
+        }
         None => None,
     };
     let mut policy = match (&resumed_policy, &init) {
@@ -218,10 +258,16 @@ fn main() -> anyhow::Result<()> {
         (None, Some(c)) => c.config.clone(),
         (None, None) => policy_config(&args.policy)?,
     };
+    if resumed_policy.is_none()
+        && let Some(base) = args.action_base
+    {
+        policy.action_base = base;
+    }
     if resumed_policy.is_none() {
-        policy.name = args.name.clone().unwrap_or_else(|| {
-            format!("{}-trained", policy.name.trim_end_matches("-untrained"))
-        });
+        policy.name = args
+            .name
+            .clone()
+            .unwrap_or_else(|| format!("{}-trained", policy.name.trim_end_matches("-untrained")));
     }
 
     let load_start = Instant::now();
@@ -243,7 +289,8 @@ fn main() -> anyhow::Result<()> {
         }
         None => {
             let cfg = args.train_config();
-            cfg.validate().map_err(|e| anyhow::anyhow!("options: {e}"))?;
+            cfg.validate()
+                .map_err(|e| anyhow::anyhow!("options: {e}"))?;
             let data = TrainingSet::new(episodes, &policy, cfg.crop, cfg.val_fraction, cfg.seed)?;
             let mut weights = match &init {
                 Some(c) => c.load_all(&device)?,
@@ -323,7 +370,11 @@ fn main() -> anyhow::Result<()> {
         bar.set_message(msg.clone());
         let last = s.step == end;
         let validate = s.step % trainer.config.val_every == 0 || last;
-        let val_loss = if validate { trainer.validation_loss(&data)? } else { None };
+        let val_loss = if validate {
+            trainer.validation_loss(&data)?
+        } else {
+            None
+        };
         if s.step % args.log_every == 0 || validate || last {
             let entry = LogEntry {
                 step: s.step,
