@@ -104,6 +104,36 @@ enum Cmd {
         #[arg(long, default_value = "configs/policies/tiny-untrained")]
         start_checkpoint: PathBuf,
     },
+    /// The paper's central claim: the same curated demonstrations (those of a `recipe run`
+    /// folder) and the same training budget, with the arm's poses relative to the last observed
+    /// pose, absolute, and relative to the chunk's first commanded pose (the known bug); each
+    /// evaluated through the live station; prints their success rates side by side. Resumes.
+    Ablation {
+        #[arg(long, default_value = "bread")]
+        task: String,
+        /// A `recipe run` folder: its curated demonstrations (FROM/collect/episodes).
+        #[arg(long)]
+        from: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 96)]
+        image_size: u32,
+        #[arg(long, default_value_t = 3000)]
+        steps: u64,
+        #[arg(long, default_value_t = 32)]
+        batch_size: u64,
+        /// Stop each training after this many steps in this invocation (run again to go on).
+        #[arg(long)]
+        train_stop_after: Option<u64>,
+        #[arg(long, default_value_t = 30)]
+        eval_episodes: u64,
+        #[arg(long, default_value_t = 900_000)]
+        eval_seed: u64,
+        #[arg(long, default_value_t = 45.0)]
+        seconds: f64,
+        #[arg(long, default_value = "configs/policies/tiny-untrained")]
+        start_checkpoint: PathBuf,
+    },
 }
 
 fn main() -> std::process::ExitCode {
@@ -227,6 +257,7 @@ fn run() -> anyhow::Result<()> {
                     steps,
                     batch_size,
                     train_stop_after,
+                    &[],
                 )?;
                 Ok(())
             })?;
@@ -254,6 +285,93 @@ fn run() -> anyhow::Result<()> {
             print_table(
                 &task, &collected, kept, removed, image_size, steps, &evaluated, &timings,
             )?;
+            Ok(())
+        }
+        Cmd::Ablation {
+            task,
+            from,
+            out,
+            image_size,
+            steps,
+            batch_size,
+            train_stop_after,
+            eval_episodes,
+            eval_seed,
+            seconds,
+            start_checkpoint,
+        } => {
+            let episodes = from.join("collect/episodes");
+            anyhow::ensure!(
+                episodes.is_dir(),
+                "--from {}: no collect/episodes there (a `recipe run` folder)",
+                from.display()
+            );
+            let start_checkpoint = runs::checkpoint_dir(&start_checkpoint, "--start-checkpoint")?;
+            std::fs::create_dir_all(&out)
+                .with_context(|| format!("cannot create {}", out.display()))?;
+            let policy = out.join("policy.json");
+            write_policy_config(&start_checkpoint, image_size, &task, &policy)?;
+            // Every representation's training first (the long part), then every evaluation.
+            let mut trained = Vec::new();
+            for base in action_repr::ActionBase::ALL {
+                let dir = out.join(base.name());
+                let name = format!("ablation-{}", base.name());
+                let finished = train(
+                    &episodes,
+                    &task,
+                    &policy,
+                    &dir.join("train"),
+                    steps,
+                    batch_size,
+                    train_stop_after,
+                    &["--action-base", base.name(), "--name", &name],
+                )?;
+                trained.push((base, dir, finished));
+            }
+            if trained.iter().any(|(_, _, f)| f.is_none()) {
+                println!(
+                    "training stopped before step {steps}: run the same command again to go on"
+                );
+                return Ok(());
+            }
+            let mut rows = Vec::new();
+            for (base, dir, checkpoint) in trained {
+                let tally = runs::eval(&EvalRun {
+                    task: task.clone(),
+                    checkpoint: checkpoint.expect("checked above"),
+                    start_checkpoint: start_checkpoint.clone(),
+                    seeds: eval_seed..eval_seed + eval_episodes,
+                    out: dir.join("eval"),
+                    seconds,
+                    record: false,
+                })?;
+                rows.push((base, tally));
+            }
+            println!();
+            println!("| Arm poses relative to | Success (95 % CI) | Failures |");
+            println!("|---|---|---|");
+            for (base, t) in rows {
+                let (lo, hi) = recipe::stats::wilson_95(t.successes, t.episodes);
+                let failures: Vec<String> =
+                    t.failures.iter().map(|(m, n)| format!("{m} {n}")).collect();
+                println!(
+                    "| {} | {}/{} = {:.1} % ({:.1}-{:.1} %) | {} |",
+                    base.name(),
+                    t.successes,
+                    t.episodes,
+                    100.0 * t.rate(),
+                    100.0 * lo,
+                    100.0 * hi,
+                    if failures.is_empty() {
+                        "-".into()
+                    } else {
+                        failures.join(", ")
+                    }
+                );
+            }
+            println!(
+                "(the same demonstrations, {steps} steps of batch {batch_size} each, tiny at {image_size} px)"
+            );
             Ok(())
         }
     }
@@ -300,6 +418,7 @@ fn train(
     steps: u64,
     batch_size: u64,
     stop_after: Option<u64>,
+    extra: &[&str],
 ) -> anyhow::Result<Option<PathBuf>> {
     if let Some((step, dir)) = latest_checkpoint(train_out)
         && step >= steps
@@ -324,7 +443,8 @@ fn train(
                 .arg("--out")
                 .arg(train_out)
                 .args(["--steps", &steps.to_string()])
-                .args(["--batch-size", &batch_size.to_string()]);
+                .args(["--batch-size", &batch_size.to_string()])
+                .args(extra);
         }
     }
     if let Some(n) = stop_after {
