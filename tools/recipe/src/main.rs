@@ -408,6 +408,9 @@ fn latest_checkpoint(train_out: &Path) -> Option<(u64, PathBuf)> {
         .max_by_key(|(step, _)| *step)
 }
 
+/// Steps between a run's checkpoints (and validations).
+const SAVE_EVERY: u64 = 250;
+
 /// Trains (or resumes training) with the `train` tool beside this one; the final checkpoint
 /// once the run reached `steps`.
 fn train(
@@ -444,6 +447,9 @@ fn train(
                 .arg(train_out)
                 .args(["--steps", &steps.to_string()])
                 .args(["--batch-size", &batch_size.to_string()])
+                // A stop loses at most this much training.
+                .args(["--save-every", &SAVE_EVERY.to_string()])
+                .args(["--val-every", &SAVE_EVERY.to_string()])
                 .args(extra);
         }
     }
