@@ -433,18 +433,21 @@ fn train(
         .context("the tool's folder")?
         .join("train");
     let mut cmd = Command::new(&tool);
+    // The data always (a resumed run reuses its export of it), then either where to go on or
+    // the run's settings.
+    cmd.arg("--episodes")
+        .arg(episodes)
+        .args(["--task", task])
+        .arg("--out")
+        .arg(train_out);
     match latest_checkpoint(train_out) {
         Some((step, dir)) => {
             println!("training: resuming at step {step}");
-            cmd.arg("--resume").arg(dir).arg("--out").arg(train_out);
+            cmd.arg("--resume").arg(dir);
         }
         None => {
-            cmd.arg("--episodes")
-                .arg(episodes)
-                .args(["--task", task, "--policy"])
+            cmd.arg("--policy")
                 .arg(policy)
-                .arg("--out")
-                .arg(train_out)
                 .args(["--steps", &steps.to_string()])
                 .args(["--batch-size", &batch_size.to_string()])
                 // A stop loses at most this much training.
