@@ -83,26 +83,8 @@ enum Cmd {
         seed: u64,
         #[arg(long)]
         out: PathBuf,
-        /// The policy trained: the tiny config's networks at this image size (224: the
-        /// station's cameras; smaller trains several times faster on a CPU).
-        #[arg(long, default_value_t = 96)]
-        image_size: u32,
-        #[arg(long, default_value_t = 3000)]
-        steps: u64,
-        #[arg(long, default_value_t = 32)]
-        batch_size: u64,
-        /// Stop training after this many steps in this invocation (run again to go on).
-        #[arg(long)]
-        train_stop_after: Option<u64>,
-        #[arg(long, default_value_t = 30)]
-        eval_episodes: u64,
-        #[arg(long, default_value_t = 900_000)]
-        eval_seed: u64,
-        #[arg(long, default_value_t = 45.0)]
-        seconds: f64,
-        /// The policy the evaluation stations start with, before the swap.
-        #[arg(long, default_value = "configs/policies/tiny-untrained")]
-        start_checkpoint: PathBuf,
+        #[command(flatten)]
+        budget: Budget,
     },
     /// The paper's central claim: the same curated demonstrations (those of a `recipe run`
     /// folder) and the same training budget, with the arm's poses relative to the last observed
@@ -116,24 +98,36 @@ enum Cmd {
         from: PathBuf,
         #[arg(long)]
         out: PathBuf,
-        #[arg(long, default_value_t = 96)]
-        image_size: u32,
-        #[arg(long, default_value_t = 3000)]
-        steps: u64,
-        #[arg(long, default_value_t = 32)]
-        batch_size: u64,
-        /// Stop each training after this many steps in this invocation (run again to go on).
-        #[arg(long)]
-        train_stop_after: Option<u64>,
-        #[arg(long, default_value_t = 30)]
-        eval_episodes: u64,
-        #[arg(long, default_value_t = 900_000)]
-        eval_seed: u64,
-        #[arg(long, default_value_t = 45.0)]
-        seconds: f64,
-        #[arg(long, default_value = "configs/policies/tiny-untrained")]
-        start_checkpoint: PathBuf,
+        #[command(flatten)]
+        budget: Budget,
     },
+}
+
+/// What a run trains and evaluates with (`run` and `ablation` alike).
+#[derive(clap::Args)]
+struct Budget {
+    /// The policy trained: the tiny config's networks at this image size (224: the station's
+    /// cameras; smaller trains several times faster on a CPU).
+    #[arg(long, default_value_t = 96)]
+    image_size: u32,
+    #[arg(long, default_value_t = 3000)]
+    steps: u64,
+    #[arg(long, default_value_t = 32)]
+    batch_size: u64,
+    /// Stop training after this many steps in this invocation (run again to go on).
+    #[arg(long)]
+    train_stop_after: Option<u64>,
+    #[arg(long, default_value_t = 30)]
+    eval_episodes: u64,
+    /// The first evaluation seed (apart from the demonstrations').
+    #[arg(long, default_value_t = 900_000)]
+    eval_seed: u64,
+    /// Sim seconds the policy gets in an evaluation episode.
+    #[arg(long, default_value_t = 45.0)]
+    seconds: f64,
+    /// The policy the evaluation stations start with, before the swap.
+    #[arg(long, default_value = "configs/policies/tiny-untrained")]
+    start_checkpoint: PathBuf,
 }
 
 fn main() -> std::process::ExitCode {
@@ -198,14 +192,17 @@ fn run() -> anyhow::Result<()> {
             demos,
             seed,
             out,
-            image_size,
-            steps,
-            batch_size,
-            train_stop_after,
-            eval_episodes,
-            eval_seed,
-            seconds,
-            start_checkpoint,
+            budget:
+                Budget {
+                    image_size,
+                    steps,
+                    batch_size,
+                    train_stop_after,
+                    eval_episodes,
+                    eval_seed,
+                    seconds,
+                    start_checkpoint,
+                },
         } => {
             std::fs::create_dir_all(&out)
                 .with_context(|| format!("cannot create {}", out.display()))?;
@@ -291,14 +288,17 @@ fn run() -> anyhow::Result<()> {
             task,
             from,
             out,
-            image_size,
-            steps,
-            batch_size,
-            train_stop_after,
-            eval_episodes,
-            eval_seed,
-            seconds,
-            start_checkpoint,
+            budget:
+                Budget {
+                    image_size,
+                    steps,
+                    batch_size,
+                    train_stop_after,
+                    eval_episodes,
+                    eval_seed,
+                    seconds,
+                    start_checkpoint,
+                },
         } => {
             let episodes = from.join("collect/episodes");
             anyhow::ensure!(
