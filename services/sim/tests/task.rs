@@ -252,3 +252,31 @@ fn a_renderers_copy_takes_the_sims_seed_with_its_distractors() {
         assert_eq!(sim.body_pos(body), copy.body_pos(body), "{body}");
     }
 }
+
+/// The protocol's "change the task config about every 100 episodes": the episodes of one config
+/// id share table, floor and light, and draw their own distractors and start; another id is
+/// another config; a plain seed stays its own config.
+#[test]
+fn episodes_of_one_config_share_its_look_and_not_their_distractors() {
+    use sim::task::{config_of, episode_seed};
+    let look = |t: &TaskConfig| (t.table.clone(), t.floor.clone(), t.light.clone());
+    let configs: Vec<TaskConfig> = (0..12)
+        .map(|e| model::build(Scene::Bread, episode_seed(7, e)).unwrap().1)
+        .collect();
+    assert!(configs.iter().all(|c| look(c) == look(&configs[0])));
+    let distractors: std::collections::BTreeSet<String> = configs
+        .iter()
+        .map(|c| format!("{:?}", c.distractors))
+        .collect();
+    assert!(distractors.len() > 3, "{distractors:?}");
+    let other = model::build(Scene::Bread, episode_seed(8, 0)).unwrap().1;
+    assert_ne!(look(&other), look(&configs[0]));
+    assert_eq!(config_of(episode_seed(7, 3)), Some(7));
+    assert_eq!(config_of(3), None);
+    // Start poses are the episode's own.
+    let q = |s| {
+        let w = world(Scene::Bread, s);
+        w.arm_q()
+    };
+    assert_ne!(q(episode_seed(7, 0)), q(episode_seed(7, 1)));
+}

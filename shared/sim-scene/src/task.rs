@@ -20,6 +20,25 @@ use mujoco_rs::prelude::*;
 use std::f64::consts::PI;
 use std::fmt::{self, Write as _};
 
+/// The paper's protocol (1.3) changes the task config "about every 100 episodes": an episode
+/// seed can carry the id of its config in its high 32 bits ([`episode_seed`]), and the episodes
+/// of one id share table, floor and light (their distractors, start poses and object poses are
+/// their own). Seeds below 2^32 are each their own config, as before.
+pub fn episode_seed(config: u32, episode: u32) -> u64 {
+    (u64::from(config) + 1) << 32 | u64::from(episode)
+}
+
+/// The config id of a seed made by [`episode_seed`].
+pub fn config_of(seed: u64) -> Option<u64> {
+    match seed >> 32 {
+        0 => None,
+        c => Some(c - 1),
+    }
+}
+
+/// The stream table, floor and light are drawn from for a shared config.
+const CONFIG_STREAM: u64 = 0xC0F1_6000;
+
 /// Paper 1.2: distractors "in approximately 50% of the episodes".
 pub const DISTRACTOR_EPISODE_FRACTION: f64 = 0.5;
 /// At most this many distractors in an episode (a few household objects, not clutter). Scenes
@@ -247,12 +266,17 @@ impl TaskConfig {
     }
 
     /// Draws the config of episode `seed`; distractors stand where `workspace` leaves room.
+    /// A seed made by [`episode_seed`] takes table, floor and light from its config id (shared
+    /// by every episode of that id) and only the distractors from itself; any other seed draws
+    /// all four from itself (each episode its own config).
     pub fn draw(seed: u64, workspace: &Workspace) -> Self {
         // A stream of its own: the start pose and object draws of `World::reset` stay as they were.
         let mut rng = Rng::stream(seed, TASK_STREAM);
-        let table = draw_table(&mut rng);
-        let floor = draw_floor(&mut rng);
-        let light = draw_light(&mut rng);
+        let mut shared = config_of(seed).map(|c| Rng::stream(c, CONFIG_STREAM));
+        let look = shared.as_mut().unwrap_or(&mut rng);
+        let table = draw_table(look);
+        let floor = draw_floor(look);
+        let light = draw_light(look);
         let distractors = draw_distractors(&mut rng, workspace);
         TaskConfig {
             table,

@@ -44,6 +44,10 @@ enum Cmd {
         /// Play the expert straight into the sim in this process (no station).
         #[arg(long)]
         dry_run: bool,
+        /// A new task config (table, floor, light) every this many episodes (the paper: about
+        /// 100); without it every episode's seed draws its own.
+        #[arg(long)]
+        config_every: Option<u64>,
     },
     /// A checkpoint's success rate: each episode a fresh station on a seed (its task config)
     /// the checkpoint has not been trained on, the checkpoint hot-swapped in through the
@@ -69,6 +73,10 @@ enum Cmd {
         /// Record the rollouts into OUT/episodes.
         #[arg(long)]
         record: bool,
+        /// A new task config every this many episodes (config ids from --seed: keep them apart
+        /// from the training data's).
+        #[arg(long)]
+        config_every: Option<u64>,
     },
     /// The whole recipe: the expert's demonstrations (recorded, labelled by the sim), curated,
     /// exported and trained on, the trained policy evaluated through the live station; prints the
@@ -83,6 +91,9 @@ enum Cmd {
         seed: u64,
         #[arg(long)]
         out: PathBuf,
+        /// A new task config every this many demonstrations (and evaluation episodes).
+        #[arg(long)]
+        config_every: Option<u64>,
         #[command(flatten)]
         budget: Budget,
     },
@@ -149,10 +160,11 @@ fn run() -> anyhow::Result<()> {
             out,
             record,
             dry_run,
+            config_every,
         } => {
             let tally = runs::expert(&ExpertRun {
                 task: task.clone(),
-                seeds: seed..seed + episodes,
+                seeds: runs::seeds(seed, episodes, config_every)?,
                 out: out.clone(),
                 record,
                 dry_run,
@@ -170,12 +182,13 @@ fn run() -> anyhow::Result<()> {
             start_checkpoint,
             seconds,
             record,
+            config_every,
         } => {
             let tally = runs::eval(&EvalRun {
                 task: task.clone(),
                 checkpoint: checkpoint.clone(),
                 start_checkpoint,
-                seeds: seed..seed + episodes,
+                seeds: runs::seeds(seed, episodes, config_every)?,
                 out,
                 seconds,
                 record,
@@ -192,6 +205,7 @@ fn run() -> anyhow::Result<()> {
             demos,
             seed,
             out,
+            config_every,
             budget:
                 Budget {
                     image_size,
@@ -224,7 +238,7 @@ fn run() -> anyhow::Result<()> {
             time("collect", &mut || {
                 collected = Some(runs::expert(&ExpertRun {
                     task: task.clone(),
-                    seeds: seed..seed + demos,
+                    seeds: runs::seeds(seed, demos, config_every)?,
                     out: collect.clone(),
                     record: true,
                     dry_run: false,
@@ -271,7 +285,7 @@ fn run() -> anyhow::Result<()> {
                     task: task.clone(),
                     checkpoint: checkpoint.clone(),
                     start_checkpoint: start_checkpoint.clone(),
-                    seeds: eval_seed..eval_seed + eval_episodes,
+                    seeds: runs::seeds(eval_seed, eval_episodes, config_every)?,
                     out: out.join("eval"),
                     seconds,
                     record: false,
@@ -340,7 +354,7 @@ fn run() -> anyhow::Result<()> {
                     task: task.clone(),
                     checkpoint: checkpoint.expect("checked above"),
                     start_checkpoint: start_checkpoint.clone(),
-                    seeds: eval_seed..eval_seed + eval_episodes,
+                    seeds: runs::seeds(eval_seed, eval_episodes, None)?,
                     out: dir.join("eval"),
                     seconds,
                     record: false,

@@ -22,6 +22,25 @@ const EPISODE_BUTTON_BIT: u32 = 1 << 1;
 pub const EXPERT: &str = "scripted-expert";
 pub const CURATOR: &str = "recipe-curator";
 
+/// The episode seeds of a stage: `n` episodes from `first`, each its own task config, or with
+/// `config_every`, a new config (table, floor, light) every that many episodes, config ids
+/// counted from `first` too (`sim_scene::task::episode_seed`).
+pub fn seeds(first: u64, n: u64, config_every: Option<u64>) -> anyhow::Result<Vec<u64>> {
+    let small = |v: u64, what: &str| {
+        u32::try_from(v).map_err(|_| anyhow::anyhow!("{what} {v}: with --config-every, below 2^32"))
+    };
+    (first..first + n)
+        .map(|s| match config_every {
+            None => Ok(s),
+            Some(0) => anyhow::bail!("--config-every 0: at least 1"),
+            Some(every) => Ok(sim_scene::task::episode_seed(
+                small(first + (s - first) / every, "config")?,
+                small(s, "seed")?,
+            )),
+        })
+        .collect()
+}
+
 /// The seeds a stage's `results.jsonl` has, and their tally.
 fn done(results: &Path) -> anyhow::Result<(BTreeSet<u64>, Tally)> {
     let mut seeds = BTreeSet::new();
@@ -54,7 +73,7 @@ fn append(path: &Path) -> anyhow::Result<std::fs::File> {
 #[derive(Debug, Clone)]
 pub struct ExpertRun {
     pub task: String,
-    pub seeds: std::ops::Range<u64>,
+    pub seeds: Vec<u64>,
     pub out: PathBuf,
     pub record: bool,
     pub dry_run: bool,
@@ -74,7 +93,12 @@ pub fn expert(run: &ExpertRun) -> anyhow::Result<Tally> {
     let results_path = out.join("results.jsonl");
     let (done_seeds, mut tally) = done(&results_path)?;
     let mut results = append(&results_path)?;
-    for s in run.seeds.clone().filter(|s| !done_seeds.contains(s)) {
+    for s in run
+        .seeds
+        .iter()
+        .copied()
+        .filter(|s| !done_seeds.contains(s))
+    {
         let scene = BreadScene::of_seed(s)?;
         let plan = expert::bread(&scene, &mut Rng::stream(s, 0xE4E7));
         let t0 = std::time::Instant::now();
@@ -134,7 +158,7 @@ pub struct EvalRun {
     pub task: String,
     pub checkpoint: PathBuf,
     pub start_checkpoint: PathBuf,
-    pub seeds: std::ops::Range<u64>,
+    pub seeds: Vec<u64>,
     pub out: PathBuf,
     pub seconds: f64,
     pub record: bool,
@@ -164,7 +188,12 @@ pub fn eval(run: &EvalRun) -> anyhow::Result<Tally> {
     let (done_seeds, mut tally) = done(&results_path)?;
     let mut results = append(&results_path)?;
     let mut resets = append(&out.join("reset_scenes.jsonl"))?;
-    for s in run.seeds.clone().filter(|s| !done_seeds.contains(s)) {
+    for s in run
+        .seeds
+        .iter()
+        .copied()
+        .filter(|s| !done_seeds.contains(s))
+    {
         let spec = EpisodeSpec {
             seed: s,
             driver: Driver::Policy {
@@ -250,4 +279,22 @@ pub fn curate(dir: &Path) -> anyhow::Result<(usize, usize)> {
         if keep { kept += 1 } else { removed += 1 }
     }
     Ok((kept, removed))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sim_scene::task::config_of;
+
+    #[test]
+    fn seeds_change_their_config_every_n_episodes() {
+        assert_eq!(seeds(10, 3, None).unwrap(), vec![10, 11, 12]);
+        let s = seeds(10, 5, Some(2)).unwrap();
+        let configs: Vec<Option<u64>> = s.iter().map(|&s| config_of(s)).collect();
+        assert_eq!(configs, [10, 10, 11, 11, 12].map(Some));
+        // Every episode is its own (start pose, objects, distractors).
+        let unique: BTreeSet<u64> = s.iter().copied().collect();
+        assert_eq!(unique.len(), 5);
+        assert!(seeds(10, 1, Some(0)).is_err());
+    }
 }
