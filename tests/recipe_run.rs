@@ -5,8 +5,7 @@
 use station_tests::*;
 use std::process::Command;
 
-// A slow suite: see the README's "Run the tests". Under full load of both cores the recorder can
-// drop a camera frame, and the curator then removes the episode, so CI does not run it.
+// A slow suite (about 2 min with both cores): see the README's "Run the tests".
 #[test]
 #[ignore = "recipe suite: --run-ignored ignored-only (README, Run the tests)"]
 fn a_stopped_recipe_run_goes_on_where_it_stopped_and_ends_in_the_table() {

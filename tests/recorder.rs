@@ -3,6 +3,8 @@
 //! - `kill -9` of the recorder mid-episode: the file reads up to at most 1 s before the kill, the
 //!   restarted recorder marks it interrupted and leaves it alone, and the next episode records
 //!   normally;
+//! - a recorder stopped for 0.3 s (a starved machine) loses nothing: its camera queues hold half a
+//!   second at 15 Hz, its state queues a second;
 //! - a stopped episode is complete (summary, indexes, the metadata records), holds every message
 //!   its metadata counts, and takes a label after its stop.
 
@@ -21,7 +23,7 @@ fn recording_station() -> TestStation {
         TestCamera::new("wrist", 64, 48, 15.0),
         TestCamera::new("overhead", 64, 48, 15.0),
     ];
-    // A recorder stopped by the test for 1.5 s must not be taken for hung.
+    // A recorder stopped by the test for 2.5 s must not be taken for hung.
     let station = TestStation::with_station_fields(
         &cameras,
         "scene = \"arm\"\nheartbeat_timeout_ms = 5000\n",
@@ -149,13 +151,13 @@ fn a_killed_recorder_loses_at_most_a_second_and_the_next_episode_is_whole() {
         output_text(&out)
     );
     std::thread::sleep(Duration::from_secs(1));
-    // A recorder that falls behind (stopped for 1.5 s: up to 1500 arm states, 256 queued for it)
+    // A recorder that falls behind (stopped for 2.5 s: 37 frames a camera, 8 queued for it)
     // loses samples, and says so: in the episode's metadata and in `orchestrator status`, exactly
     // as many as are missing from the file.
     let second_pid =
         service_pid(&wait_status(&ipc, START, all_ready).unwrap(), "recorder").unwrap();
     kill(Pid::from_raw(second_pid as i32), Signal::SIGSTOP).unwrap();
-    std::thread::sleep(Duration::from_millis(1500));
+    std::thread::sleep(Duration::from_millis(2500));
     kill(Pid::from_raw(second_pid as i32), Signal::SIGCONT).unwrap();
     let lost_status = wait_status(&ipc, Duration::from_secs(10), |s| {
         s.services()
@@ -189,14 +191,26 @@ fn a_killed_recorder_loses_at_most_a_second_and_the_next_episode_is_whole() {
     // scene has no task to judge.
     assert!(meta.messages["sim/task/outcome/v1"] > 10, "{meta:?}");
     let judged = meta.sim_outcome.as_ref().expect("the sim's outcome");
-    assert_eq!((judged.verdict.as_str(), &judged.failure), ("no_task", &None));
-    let lost = meta.samples_lost.get("arm/state/v1").copied().unwrap_or(0);
-    assert!(lost > 0, "1.5 s without reading: {meta:?}");
     assert_eq!(
-        read["seq_gaps"]["arm/state/v1"].as_u64(),
-        Some(lost),
-        "{read}"
+        (judged.verdict.as_str(), &judged.failure),
+        ("no_task", &None)
     );
+    let lost = meta
+        .samples_lost
+        .get("camera/wrist/frame/v1")
+        .copied()
+        .unwrap_or(0);
+    assert!(lost > 0, "2.5 s without reading: {meta:?}");
+    // Each loss counted is a gap in the file's sequence (the sim's topics count steps instead).
+    for topic in [
+        "arm/state/v1",
+        "camera/wrist/frame/v1",
+        "camera/overhead/frame/v1",
+    ] {
+        let counted = meta.samples_lost.get(topic).copied().unwrap_or(0);
+        let gaps = read["seq_gaps"].get(topic).and_then(|g| g.as_u64());
+        assert_eq!(gaps.unwrap_or(0), counted, "{topic}: {read}");
+    }
     let reported = lost_status.expect("orchestrator status shows the recorder's losses");
     let recorder = reported
         .services()
@@ -227,6 +241,43 @@ fn a_killed_recorder_loses_at_most_a_second_and_the_next_episode_is_whole() {
         assert!(read["metadata"][record].is_object(), "{record}: {read}");
     }
     assert_eq!(read["metadata"]["episode"]["task"], "reach", "{read}");
+    // A recorder stopped for 0.3 s (300 arm states, 4-5 frames a camera: more than the newest-frame
+    // readers' queue of 2, within the recorder's 8) catches up from its deep queues and loses nothing.
+    let out = station_cmd(&station, &["episode", "start", "--task", "reach"]);
+    assert!(
+        String::from_utf8_lossy(&out.stdout).contains("recording episode 3"),
+        "{}",
+        output_text(&out)
+    );
+    std::thread::sleep(Duration::from_secs(1));
+    kill(Pid::from_raw(second_pid as i32), Signal::SIGSTOP).unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    kill(Pid::from_raw(second_pid as i32), Signal::SIGCONT).unwrap();
+    std::thread::sleep(Duration::from_secs(1));
+    station_cmd(&station, &["episode", "stop"]);
+    let meta = store.load(3).unwrap();
+    eprintln!(
+        "episode 3: {:?}, lost {:?}",
+        meta.messages, meta.samples_lost
+    );
+    assert_eq!(meta.status, FileStatus::Complete);
+    assert_eq!(meta.total_lost(), 0, "{:?}", meta.samples_lost);
+    for camera in ["camera/wrist/frame/v1", "camera/overhead/frame/v1"] {
+        assert!(meta.messages[camera] >= 25, "2.4 s at 15 Hz: {meta:?}");
+    }
+    let read = read_mcap(&store.mcap_path(3));
+    for (topic, n) in &meta.messages {
+        assert_eq!(read["topics"][topic].as_u64(), Some(*n), "{topic}: {read}");
+    }
+    // No gap in the sequences of the file (the sim's topics count steps, not messages).
+    for topic in [
+        "arm/state/v1",
+        "camera/wrist/frame/v1",
+        "camera/overhead/frame/v1",
+    ] {
+        assert!(read["seq_gaps"].get(topic).is_none(), "{topic}: {read}");
+    }
+
     // The restart left the cut file as it was.
     assert_eq!(
         std::fs::metadata(store.mcap_path(1)).unwrap().len(),

@@ -4,8 +4,8 @@
 //!
 //! A fixed 5 ms drain rather than a wait on every topic's event: the recorder reads about fifteen
 //! topics, over 2 kHz together, and a wake-up per sample would re-arm every listener at each one.
-//! The fastest topics (1 kHz states) queue 256 samples for the recorder (a deep subscriber):
-//! fifty drain periods, so a recorder stalled for up to a quarter second loses nothing.
+//! The fastest topics (1 kHz states) queue 1024 samples for the recorder (a deep subscriber): a
+//! second; the cameras 8 frames: half a second at 15 Hz. A recorder stalled for less loses nothing.
 
 use crate::RecorderError;
 use crate::episode::{ClockAnchor, EpisodeFile};

@@ -273,7 +273,8 @@ impl FrameTap {
     ) -> Result<Self, RecorderError> {
         let topic = station_msgs::camera_frame(camera, max_readers);
         Ok(Self {
-            sub: ipc.slice_subscriber(&topic)?,
+            // The deep queue: a recorder starved of CPU for a moment loses no frame.
+            sub: ipc.deep_slice_subscriber(&topic)?,
             topic: topic.name().to_string(),
             camera: camera.to_string(),
             gaps: GapCounter::default(),

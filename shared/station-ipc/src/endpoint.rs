@@ -427,10 +427,16 @@ pub struct SliceSubscriber<H: Debug + ZeroCopySend + Default + 'static> {
 pub type SliceSample<H> = Sample<Transport, [u8], H>;
 
 impl<H: Debug + ZeroCopySend + Default + 'static> SliceSubscriber<H> {
-    pub(crate) fn open(ipc: &Ipc, topic: &Topic<[u8], H>, wakeup: bool) -> Result<Self, IpcError> {
+    pub(crate) fn open(
+        ipc: &Ipc,
+        topic: &Topic<[u8], H>,
+        wakeup: bool,
+        buffer: usize,
+    ) -> Result<Self, IpcError> {
         let service = open_slice_service(ipc, topic)?;
         let subscriber = service
             .subscriber_builder()
+            .buffer_size(buffer)
             .create()
             .map_err(|e| topic_err(topic.name(), "cannot create subscriber", e))?;
         let listener = if wakeup {
@@ -520,13 +526,22 @@ impl Ipc {
         &self,
         topic: &Topic<[u8], H>,
     ) -> Result<SliceSubscriber<H>, IpcError> {
-        SliceSubscriber::open(self, topic, false)
+        SliceSubscriber::open(self, topic, false, topic.qos().buffer)
+    }
+
+    /// A slice subscriber with the topic's deep queue ([`Topic::deep_buffer`]): the recorder's
+    /// camera frames, so a recorder starved of CPU for a moment loses no frame.
+    pub fn deep_slice_subscriber<H: Debug + ZeroCopySend + Default + 'static>(
+        &self,
+        topic: &Topic<[u8], H>,
+    ) -> Result<SliceSubscriber<H>, IpcError> {
+        SliceSubscriber::open(self, topic, false, topic.deep_buffer())
     }
 
     pub fn waiting_slice_subscriber<H: Debug + ZeroCopySend + Default + 'static>(
         &self,
         topic: &Topic<[u8], H>,
     ) -> Result<SliceSubscriber<H>, IpcError> {
-        SliceSubscriber::open(self, topic, true)
+        SliceSubscriber::open(self, topic, true, topic.qos().buffer)
     }
 }

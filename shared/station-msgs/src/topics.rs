@@ -99,8 +99,16 @@ impl<T: ?Sized, H> Topic<T, H> {
     }
 }
 
+/// The recorder's queue of camera frames: about half a second at 15 Hz, a quarter at 30 Hz, so a
+/// recorder starved of CPU for that long (a loaded 2-core machine, a VM's stall) loses no frame.
+/// The readers that want the newest frame keep the topic's queue of 2. iceoryx2 reserves the
+/// deep queue for every reader slot: three 640x480 cameras of 4 readers hold about 115 MiB at 8
+/// (the station's shared-memory budget is 128 MiB, `tests/station_up.rs`), 196 MiB at 16.
+pub const CAMERA_RECORDER_QUEUE: usize = 8;
+
 /// Frames of one camera: `[u8]` pixels behind a [`CameraFrameHeader`].
 /// `max_readers` comes from the station file; one more slot is kept for the topic monitor.
+/// Shared memory holds about `(max_readers + 1) * (CAMERA_RECORDER_QUEUE + 2)` frames a camera.
 pub fn camera_frame(camera: &str, max_readers: usize) -> Topic<[u8], CameraFrameHeader> {
     Topic::new(
         format!("camera/{camera}/frame/v1"),
@@ -111,6 +119,7 @@ pub fn camera_frame(camera: &str, max_readers: usize) -> Topic<[u8], CameraFrame
             max_publishers: 2,
         },
     )
+    .with_deep_buffer(CAMERA_RECORDER_QUEUE)
 }
 
 /// The heartbeat of one service.
@@ -193,16 +202,21 @@ const TWO_WRITER_QOS: Qos = Qos {
     max_publishers: 2,
 };
 
-/// The recorder's queue of a 1 kHz state: a quarter second, so a stalled recorder (a VM that
-/// takes its CPU away) loses nothing shorter.
-const DEEP_1KHZ: usize = 256;
+/// The recorder's queue of a 1 kHz state: a second, so a stalled recorder (a VM that takes its CPU
+/// away, a 2-core machine running the sim, the policy and a build) loses nothing shorter; its
+/// cameras' queue ([`CAMERA_RECORDER_QUEUE`]) holds half of that at 15 Hz.
+const DEEP_1KHZ: usize = 1024;
+/// The same second of a topic of up to 100 Hz (teleop commands, the sim's world state).
+const DEEP_100HZ: usize = 128;
+/// The same second of a topic of up to 30 Hz (targets, the sim's outcome).
+const DEEP_30HZ: usize = 32;
 
 pub fn arm_state() -> Topic<ArmState> {
     Topic::new(names::ARM_STATE.into(), STATE_QOS).with_deep_buffer(DEEP_1KHZ)
 }
 
 pub fn arm_target() -> Topic<ArmTarget> {
-    Topic::new(names::ARM_TARGET.into(), COMMAND_QOS)
+    Topic::new(names::ARM_TARGET.into(), COMMAND_QOS).with_deep_buffer(DEEP_30HZ)
 }
 
 /// Commands by hand to the arm controller (`station-cmd arm-recover`): any few clients, no
@@ -224,11 +238,12 @@ pub fn hand_state() -> Topic<HandState> {
 }
 
 pub fn hand_target() -> Topic<HandTarget> {
-    Topic::new(names::HAND_TARGET.into(), COMMAND_QOS)
+    Topic::new(names::HAND_TARGET.into(), COMMAND_QOS).with_deep_buffer(DEEP_30HZ)
 }
 
 pub fn teleop_command() -> Topic<TeleopCommand> {
-    Topic::new(names::TELEOP_COMMAND.into(), TWO_WRITER_QOS)
+    // Up to 90 Hz (a Vision Pro's stream).
+    Topic::new(names::TELEOP_COMMAND.into(), TWO_WRITER_QOS).with_deep_buffer(DEEP_100HZ)
 }
 
 /// Two policy instances publish chunks during a swap; a killed one's port lingers until cleanup.
@@ -322,8 +337,8 @@ pub fn sim_world_state() -> Topic<SimWorldState> {
             max_publishers: 2,
         },
     )
-    // The recorder keeps every one (the objects' true poses): a third of a second of them.
-    .with_deep_buffer(32)
+    // The recorder keeps every one (the objects' true poses).
+    .with_deep_buffer(DEEP_100HZ)
 }
 
 /// The sim's judgement of its task (success, failure mode): 10 Hz, newest wins.
@@ -337,6 +352,7 @@ pub fn sim_task_outcome() -> Topic<SimTaskOutcome> {
             max_publishers: 2,
         },
     )
+    .with_deep_buffer(DEEP_30HZ)
 }
 
 #[cfg(test)]
