@@ -10,9 +10,9 @@ use std::process::Command;
 
 // A slow suite: see the README's "Run the tests". Under full load of both cores the recorder can
 // drop a camera frame (counted, so the assertion below fails), so CI does not run it.
-#[test]
-#[ignore = "recipe suite: --run-ignored ignored-only (README, Run the tests)"]
-fn a_recorded_expert_episode_is_a_labelled_success() {
+/// `recipe expert --episodes 1 --seed 4000 --record` with `extra` arguments: the tool's output
+/// and the recorded episode's metadata.
+fn record_one(extra: &[&str]) -> (String, episode_store::EpisodeMeta) {
     for b in [
         "sim",
         "arm",
@@ -25,7 +25,11 @@ fn a_recorded_expert_episode_is_a_labelled_success() {
     ] {
         let _ = bin(b);
     }
-    let out = std::env::temp_dir().join(format!("recipe-expert-{}", std::process::id()));
+    let out = std::env::temp_dir().join(format!(
+        "recipe-expert-{}-{}",
+        std::process::id(),
+        extra.join("-")
+    ));
     let _ = std::fs::remove_dir_all(&out);
     let run = Command::new(bin("recipe"))
         .args([
@@ -38,15 +42,23 @@ fn a_recorded_expert_episode_is_a_labelled_success() {
             "--out",
         ])
         .arg(&out)
+        .args(extra)
         .output()
         .unwrap();
     let text = output_text(&run);
     assert!(run.status.success(), "{text}");
-    assert!(text.contains("seed 4000: success"), "{text}");
-    assert!(text.contains("1/1 = 100.0 %"), "{text}");
-
     let store = Store::open(&out.join("episodes")).unwrap();
     let meta = store.load(1).unwrap();
+    let _ = std::fs::remove_dir_all(&out);
+    (text, meta)
+}
+
+// About half a minute, alone (.config/nextest.toml).
+#[test]
+fn a_recorded_expert_episode_is_a_labelled_success() {
+    let (text, meta) = record_one(&[]);
+    assert!(text.contains("seed 4000: success"), "{text}");
+    assert!(text.contains("1/1 = 100.0 %"), "{text}");
     assert_eq!(meta.status, FileStatus::Complete, "{meta:?}");
     assert_eq!(
         (
@@ -56,6 +68,7 @@ fn a_recorded_expert_episode_is_a_labelled_success() {
         ),
         ("bread", "scripted-expert", "demonstration")
     );
+    assert_eq!(meta.staged_failure, None);
     assert_eq!(
         (meta.label, meta.label_note.as_str()),
         (Label::Success, "sim: succeeded")
@@ -77,5 +90,22 @@ fn a_recorded_expert_episode_is_a_labelled_success() {
         "{:?}",
         meta.messages
     );
-    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// The sim stages a missed grasp at the start; the expert recovers; the recording is a
+/// self-correction episode that names its failure, labelled by the sim.
+#[test]
+fn a_recorded_self_correction_names_its_staged_failure() {
+    let (text, meta) = record_one(&["--stage", "no_grasp"]);
+    assert!(text.contains("seed 4000: success"), "{text}");
+    assert_eq!(meta.status, FileStatus::Complete, "{meta:?}");
+    assert_eq!(
+        (meta.kind.as_str(), meta.staged_failure.as_deref()),
+        ("self_correction", Some("no_grasp"))
+    );
+    assert_eq!(
+        (meta.label, meta.label_note.as_str()),
+        (Label::Success, "sim: succeeded")
+    );
+    assert_eq!(meta.total_lost(), 0, "{:?}", meta.samples_lost);
 }

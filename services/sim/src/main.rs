@@ -25,6 +25,24 @@ fn run() -> anyhow::Result<()> {
         args.table.seed,
         world.task_config()
     );
+    if args.table.stage != station_msgs::StagedFailure::None {
+        let s = world.stage(args.table.stage)?;
+        let ((p0, y0), (p1, y1)) = (s.loaf_before, s.loaf);
+        eprintln!(
+            "sim: staged {}: the loaf moved from ({:.3}, {:.3}) yaw {:.2} to ({:.3}, {:.3}) yaw \
+             {:.2}; the flange at ({:.3}, {:.3}, {:.3})",
+            s.failure.label(),
+            p0[0],
+            p0[1],
+            y0,
+            p1[0],
+            p1[1],
+            y1,
+            s.flange.translation.x,
+            s.flange.translation.y,
+            s.flange.translation.z
+        );
+    }
     sim::run_loop(&ctx.ipc, &mut ctx.health, &mut world, &args)?;
     Ok(())
 }

@@ -215,6 +215,17 @@ impl World {
         Ok(())
     }
 
+    /// Stages `failure` on the start ([`SceneInstance::stage`]): a self-correction episode's
+    /// start, the devices at rest at the staged pose. Call it after `new` or `reset`.
+    pub fn stage(
+        &mut self,
+        failure: station_msgs::StagedFailure,
+    ) -> Result<sim_scene::stage::Staged, SimError> {
+        let staged = self.scene.stage(failure)?;
+        self.start(staged.arm_q);
+        Ok(staged)
+    }
+
     /// The devices and the step count at the start pose (the scene is already there).
     fn start(&mut self, arm_q0: [f64; ARM_JOINTS]) {
         self.step = 0;

@@ -46,6 +46,7 @@ fn run(seed: u64, tag: &str) -> (ArmHardwareState, HandHardwareState, u64) {
             lockstep_hand: true,
             lockstep_timeout: Duration::from_secs(2),
             max_steps: Some(STEPS),
+            ..Default::default()
         },
     );
     let sim = sim_thread(domain.settings.clone(), args);
@@ -148,6 +149,7 @@ fn a_silent_controller_costs_missed_ticks_not_a_hang() {
             lockstep_hand: false,
             lockstep_timeout: Duration::from_millis(5),
             max_steps: Some(30),
+            ..Default::default()
         },
     );
     let stats = sim_thread(domain.settings.clone(), args).join().unwrap();

@@ -1,17 +1,12 @@
 //! The sim's judgement of the bread task on real physics (no processes): the loaf is put where
 //! an operator would leave it and the world is stepped with the arm on its brake.
 
+mod common;
+
+use common::{bread, run};
 use mujoco_rs::prelude::*;
 use sim::{Scene, World, WorldConfig};
 use station_msgs::{SimTaskOutcome, TaskFailure, TaskVerdict};
-
-fn bread(seed: u64) -> World {
-    World::new(WorldConfig {
-        scene: Scene::Bread,
-        seed,
-    })
-    .expect("the bread scene loads")
-}
 
 /// Puts the loaf's centre at `pos` (at rest, level, its length along x) and steps `seconds`.
 fn put_loaf_and_run(w: &mut World, pos: [f64; 3], seconds: f64) -> SimTaskOutcome {
@@ -22,15 +17,6 @@ fn put_loaf_and_run(w: &mut World, pos: [f64; 3], seconds: f64) -> SimTaskOutcom
     data.qpos_mut()[a..a + 7].copy_from_slice(&[pos[0], pos[1], pos[2], 1.0, 0.0, 0.0, 0.0]);
     data.qvel_mut()[d..d + 6].fill(0.0);
     run(w, seconds)
-}
-
-fn run(w: &mut World, seconds: f64) -> SimTaskOutcome {
-    for _ in 0..(seconds * 1000.0) as usize {
-        w.step().expect("the world steps");
-    }
-    let mut out = SimTaskOutcome::default();
-    w.task_outcome(&mut out);
-    out
 }
 
 fn basket(w: &World) -> [f64; 3] {
@@ -62,7 +48,10 @@ fn a_loaf_set_down_in_the_basket_is_a_success() {
     assert_eq!(o.verdict, TaskVerdict::Succeeded as u32, "{o:?}");
     assert_eq!(failure(&o), TaskFailure::None);
     assert_eq!(o.in_target, 1);
-    assert!(o.impact_speed_m_s > 0.2 && o.impact_speed_m_s < 1.0, "{o:?}");
+    assert!(
+        o.impact_speed_m_s > 0.2 && o.impact_speed_m_s < 1.0,
+        "{o:?}"
+    );
 }
 
 #[test]

@@ -12,7 +12,7 @@ use station_config::{FingerInput, ScriptClock, TeleopSpec, WristInput};
 use station_ipc::{Ipc, IpcError, Publisher, Subscriber};
 use station_msgs::{
     ArmState, ArmTarget, EpisodeEvent, EpisodeKind, FixedStr, HandState, HandTarget,
-    RecorderStatus, SimWorldState, TeleopCommand, monotonic_ns,
+    RecorderStatus, SimWorldState, StagedFailure, TeleopCommand, monotonic_ns,
 };
 use station_rt::PeriodicTimer;
 use station_service::{Health, Lifecycle};
@@ -196,7 +196,13 @@ impl Teleop {
             ..Default::default()
         };
         if kind == station_msgs::EpisodeEventKind::Start {
-            e.episode_kind = EpisodeKind::Demonstration as u32;
+            // A session staging failures records self-corrections, each with its failure.
+            e.episode_kind = if self.spec.staged_failure == StagedFailure::None {
+                EpisodeKind::Demonstration
+            } else {
+                EpisodeKind::SelfCorrection
+            } as u32;
+            e.staged_failure = self.spec.staged_failure as u32;
             e.task = FixedStr::new(&self.spec.task);
             e.operator = FixedStr::new(&self.spec.operator);
         } else {

@@ -161,6 +161,11 @@ impl SceneInstance {
         self.config
     }
 
+    /// Where each arm joint's angle is in `qpos`, J1..J7.
+    pub fn arm_qpos_adr(&self) -> [usize; ARM_JOINTS] {
+        self.arm_qadr
+    }
+
     /// The task config this scene was built with (table, background, lighting, distractors).
     pub fn task_config(&self) -> &TaskConfig {
         &self.task

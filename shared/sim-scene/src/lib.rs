@@ -6,6 +6,7 @@
 //! - [`task`]: the task config drawn from the seed (table, background, lighting, distractors);
 //! - [`instance`]: a compiled scene with its MuJoCo data, the seed's start pose (robot and
 //!   objects), and the kinematic state a renderer poses from ([`SimWorldState`]);
+//! - [`stage`]: the failure states a self-correction episode starts from;
 //! - [`rng`]: the seeded draws.
 //!
 //! [`SimWorldState`]: station_msgs::SimWorldState
@@ -17,6 +18,7 @@ pub mod instance;
 pub mod model;
 pub mod outcome;
 pub mod rng;
+pub mod stage;
 pub mod task;
 
 pub use instance::{PoseMismatch, SceneInstance, WorldConfig};
@@ -30,6 +32,12 @@ pub enum SceneError {
     #[error("sim model {scene:?}: {message}")]
     Model {
         scene: &'static str,
+        message: String,
+    },
+    #[error("sim scene {scene:?}: cannot stage {failure:?}: {message}")]
+    Stage {
+        scene: &'static str,
+        failure: &'static str,
         message: String,
     },
 }

@@ -872,6 +872,27 @@ impl Cx<'_> {
         }
     }
 
+    /// A staged failure by its label (`no_grasp`); the error lists the labels.
+    fn staged_failure(
+        &self,
+        v: &Spanned<String>,
+        field: String,
+    ) -> Res<station_msgs::StagedFailure> {
+        station_msgs::StagedFailure::from_label(v.get_ref()).ok_or_else(|| {
+            let all = station_msgs::StagedFailure::ALL;
+            let names: Vec<&str> = all.iter().map(|k| k.label()).collect();
+            self.err(
+                v.span(),
+                field,
+                format!(
+                    "{:?} is not a staged failure: one of {}",
+                    v.get_ref(),
+                    names.join(", ")
+                ),
+            )
+        })
+    }
+
     fn sim(&self, i: usize, r: &raw::RawSim) -> Res<SimSpec> {
         let f = |k: &str| format!("service[{i}].sim.{k}");
         let d = SimSpec::default();
@@ -897,6 +918,10 @@ impl Cx<'_> {
             max_steps: match &r.max_steps {
                 Some(v) => Some(self.int(v, &f("max_steps"), 1, i64::MAX)? as u64),
                 None => None,
+            },
+            stage: match &r.stage {
+                Some(v) => self.staged_failure(v, f("stage"))?,
+                None => d.stage,
             },
         })
     }
@@ -1339,6 +1364,10 @@ impl Cx<'_> {
             discard_button: button(&r.discard_button, "discard_button", None)?,
             task: text(&r.task, "task", 64)?,
             operator: text(&r.operator, "operator", 32)?,
+            staged_failure: match &r.staged_failure {
+                Some(v) => self.staged_failure(v, f("staged_failure"))?,
+                None => d.staged_failure,
+            },
             max_linear_m_s,
             max_angular_rad_s,
             input_timeout: self.millis(&r.input_timeout_ms, &f("input_timeout_ms"), 200)?,

@@ -74,6 +74,7 @@ pub(crate) struct RawSim {
     pub lockstep_hand: Option<Spanned<bool>>,
     pub lockstep_timeout_ms: Option<Spanned<i64>>,
     pub max_steps: Option<Spanned<i64>>,
+    pub stage: Option<Spanned<String>>,
 }
 
 #[derive(Deserialize)]
@@ -213,6 +214,7 @@ pub(crate) struct RawTeleop {
     pub discard_button: Option<Spanned<i64>>,
     pub task: Option<Spanned<String>>,
     pub operator: Option<Spanned<String>>,
+    pub staged_failure: Option<Spanned<String>>,
     pub max_linear_m_s: Option<Spanned<f64>>,
     pub max_angular_rad_s: Option<Spanned<f64>>,
     pub input_timeout_ms: Option<Spanned<i64>>,

@@ -58,6 +58,9 @@ pub struct SimSpec {
     pub lockstep_timeout: Duration,
     /// Stop after this many steps (tests, benchmarks); `None` runs until shutdown.
     pub max_steps: Option<u64>,
+    /// The failure a self-correction episode starts from, staged at reset on top of the seed's
+    /// start (`sim_scene::stage`); `none` starts as the seed does.
+    pub stage: station_msgs::StagedFailure,
 }
 
 impl Default for SimSpec {
@@ -68,6 +71,7 @@ impl Default for SimSpec {
             lockstep_hand: false,
             lockstep_timeout: Duration::from_millis(100),
             max_steps: None,
+            stage: station_msgs::StagedFailure::None,
         }
     }
 }
@@ -601,6 +605,9 @@ pub struct TeleopSpec {
     /// The task and operator an episode started by a button records.
     pub task: String,
     pub operator: String,
+    /// The failure the episodes started by the button recover from: a self-correction session
+    /// (the operator stages the failure, then records the recovery). `none`: demonstrations.
+    pub staged_failure: station_msgs::StagedFailure,
     /// Target speed limits (the arm controller clips again).
     pub max_linear_m_s: f64,
     pub max_angular_rad_s: f64,
@@ -633,6 +640,7 @@ impl Default for TeleopSpec {
             discard_button: None,
             task: String::new(),
             operator: String::new(),
+            staged_failure: station_msgs::StagedFailure::None,
             max_linear_m_s: 0.25,
             max_angular_rad_s: 1.0,
             input_timeout: Duration::from_millis(200),

@@ -419,3 +419,36 @@ fn the_teleop_table_names_its_devices_and_refuses_what_it_cannot_drive() {
         assert!(e.message.contains(says), "{table}: {e}");
     }
 }
+
+#[test]
+fn a_staged_failure_is_named_by_its_label_and_a_bad_one_lists_them() {
+    let f = Fixture::new();
+    // The sim is the first service: its table goes right after it.
+    let with_sim = |table: &str| {
+        ROBOT.replacen(
+            "binary = \"sim\"\n",
+            &format!("binary = \"sim\"\n{table}"),
+            1,
+        )
+    };
+    let st = f
+        .load(&with_sim("[service.sim]\nseed = 3\nstage = \"no_grasp\"\n"))
+        .unwrap();
+    let sim = st.service("sim").unwrap().sim.clone().unwrap();
+    assert_eq!(sim.stage, station_msgs::StagedFailure::NoGrasp);
+    let e = f
+        .load(&with_sim("[service.sim]\nstage = \"dropped\"\n"))
+        .unwrap_err();
+    assert_eq!(e.field, "service[0].sim.stage", "{e}");
+    assert!(
+        e.message.contains("\"dropped\"")
+            && e.message
+                .contains("none, unstable_grasp, no_grasp, misalignment"),
+        "{e}"
+    );
+    let st = f.load(ROBOT).unwrap();
+    assert_eq!(
+        st.service("sim").unwrap().sim.clone().unwrap().stage,
+        station_msgs::StagedFailure::None
+    );
+}

@@ -47,6 +47,12 @@ macro_rules! wire_enum {
                     $($name::$variant => $label,)+
                 }
             }
+
+            /// The variant a station file or a command line names by its label; `None` for
+            /// another word.
+            pub fn from_label(label: &str) -> Option<Self> {
+                Self::ALL.iter().copied().find(|v| v.label() == label)
+            }
         }
     };
 }
@@ -70,5 +76,7 @@ mod tests {
         assert_eq!(Colour::Green.code(), 7);
         assert_eq!(Colour::Green.label(), "green");
         assert_eq!(Colour::from_code(2), None);
+        assert_eq!(Colour::from_label("green"), Some(Colour::Green));
+        assert_eq!(Colour::from_label("Green"), None);
     }
 }

@@ -10,8 +10,8 @@
 
 use anyhow::{Context, bail};
 use station_msgs::{
-    EpisodeEvent, EpisodeEventKind, OrchestratorStatus, SimTaskOutcome, SupervisedState,
-    TaskFailure, TaskVerdict,
+    EpisodeEvent, EpisodeEventKind, OrchestratorStatus, SimTaskOutcome, StagedFailure,
+    SupervisedState, TaskFailure, TaskVerdict,
 };
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -55,6 +55,9 @@ pub struct EpisodeSpec {
     pub record_into: Option<PathBuf>,
     pub task: String,
     pub operator: String,
+    /// The failure the sim stages at the start (a self-correction episode: the operator's
+    /// button records it as one, with the failure); `None` for a demonstration or a rollout.
+    pub stage: StagedFailure,
 }
 
 /// How the episode went.
@@ -79,14 +82,22 @@ impl EpisodeResult {
     }
 }
 
-/// The station file of one episode (everything under `work`).
-pub fn station_file(spec: &EpisodeSpec, work: &Path) -> String {
+/// The IPC folder of an episode's station: short and in the temp folder, whatever `--out` is.
+/// iceoryx2 names its event sockets after the folder, and a socket's path has at most 107
+/// bytes: under an output folder 16 characters deeper than a test's, the controllers could not
+/// open their listeners and the station never came up.
+pub fn ipc_root(seed: u64) -> PathBuf {
+    std::env::temp_dir().join(format!("recipe-{}-{seed}", std::process::id()))
+}
+
+/// The station file of one episode.
+pub fn station_file(spec: &EpisodeSpec) -> String {
     let q = |p: &Path| format!("{:?}", p.display().to_string());
     let mut s = format!(
         "[station]\nname = \"recipe\"\niceoryx2_config = \"iceoryx2.toml\"\n\
          ipc_prefix = \"recipe_\"\nipc_root = {}\nrt_required = false\nscene = \"bread\"\n\
          ready_timeout_ms = 60000\n",
-        q(&work.join("ipc"))
+        q(&ipc_root(spec.seed))
     );
     let service = |name: &str, binary: &str, depends: &[&str], restart: &str| {
         let deps: Vec<String> = depends.iter().map(|d| format!("{d:?}")).collect();
@@ -104,8 +115,9 @@ pub fn station_file(spec: &EpisodeSpec, work: &Path) -> String {
         "{ policy = \"never\", max_restarts = 0 }",
     );
     s += &format!(
-        "critical = true\n[service.sim]\nseed = {}\nlockstep = false\n",
-        spec.seed
+        "critical = true\n[service.sim]\nseed = {}\nlockstep = false\nstage = {:?}\n",
+        spec.seed,
+        spec.stage.label()
     );
     for name in ["arm", "hand"] {
         s += &service(name, name, &["sim"], again);
@@ -141,10 +153,11 @@ pub fn station_file(spec: &EpisodeSpec, work: &Path) -> String {
             s += &service("teleop", "teleop", &teleop_deps, again);
             s += &format!(
                 "[service.teleop]\nwrist = \"scripted\"\nfingers = \"scripted\"\nclutch = \"always\"\n\
-                 episode_button = 1\ntask = {:?}\noperator = {:?}\n\
+                 episode_button = 1\ntask = {:?}\noperator = {:?}\nstaged_failure = {:?}\n\
                  [service.teleop.scripted]\nfile = {}\nclock = \"sim\"\n",
                 spec.task,
                 spec.operator,
+                spec.stage.label(),
                 q(script)
             );
         }
@@ -174,7 +187,7 @@ pub fn run(spec: &EpisodeSpec, work: &Path) -> anyhow::Result<EpisodeResult> {
     std::fs::create_dir_all(work).with_context(|| format!("cannot create {}", work.display()))?;
     std::fs::write(work.join("iceoryx2.toml"), ICEORYX2_TOML)?;
     let file = work.join("station.toml");
-    std::fs::write(&file, station_file(spec, work))?;
+    std::fs::write(&file, station_file(spec))?;
     let station = control_bench::load_station(&file)?;
     let orchestrator = std::env::current_exe()?
         .parent()
@@ -310,6 +323,8 @@ pub fn run(spec: &EpisodeSpec, work: &Path) -> anyhow::Result<EpisodeResult> {
         })
     });
     up.down();
+    // The orchestrator leaves no iceoryx2 file; the folder goes too.
+    let _ = std::fs::remove_dir_all(ipc_root(spec.seed));
     result
 }
 

@@ -14,8 +14,9 @@ use anyhow::Context;
 use arm_control::{PandaKinematics, Vector7};
 use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
 use sim_scene::rng::Rng;
+use sim_scene::stage::{GRASP_FLANGE_Z_M, LOAF_ALONG_FINGERS_M, palm_down};
 use sim_scene::{Scene, SceneInstance, WorldConfig};
-use station_msgs::HAND_ACTUATED;
+use station_msgs::{HAND_ACTUATED, StagedFailure};
 use teleop::script::{PoseJson, ScriptFrame};
 
 /// What the operator sees at the start of a bread episode.
@@ -33,11 +34,20 @@ pub struct BreadScene {
 impl BreadScene {
     /// The scene of `seed`, as the sim builds it.
     pub fn of_seed(seed: u64) -> anyhow::Result<Self> {
-        let scene = SceneInstance::new(WorldConfig {
+        Self::of_staged(seed, StagedFailure::None)
+    }
+
+    /// The scene of `seed` with `failure` staged on it, as the sim stages it (`[service.sim]
+    /// stage`): what the operator sees at the start of a self-correction episode.
+    pub fn of_staged(seed: u64, failure: StagedFailure) -> anyhow::Result<Self> {
+        let mut scene = SceneInstance::new(WorldConfig {
             scene: Scene::Bread,
             seed,
         })
         .with_context(|| format!("the bread scene of seed {seed}"))?;
+        scene
+            .stage(failure)
+            .with_context(|| format!("the bread scene of seed {seed}"))?;
         let q = scene.data().qpos();
         let n = q.len();
         // The loaf is the scene's last free body: position, then w x y z.
@@ -135,10 +145,9 @@ fn smooth(s: f64) -> f64 {
 
 /// The tremor's amplitude (m).
 const TREMOR_M: f64 = 0.0003;
-/// Where the loaf's centre sits along the fingers from the flange, and the flange's height
-/// while grasping (the palm presses a few mm into the 8 cm crown): the hand test's grasp.
-const LOAF_ALONG_FINGERS_M: f64 = 0.045;
-const GRASP_FLANGE_Z_M: f64 = 0.09;
+// Where the loaf's centre sits along the fingers from the flange, and the flange's height while
+// grasping (the palm presses a few mm into the 8 cm crown), the hand test's grasp, come from
+// `sim_scene::stage`: the staged failures hover the hand in the same grasp.
 /// Above the loaf before descending; the lift; the carry (the loaf's underside well over the
 /// basket's 8.5 cm walls).
 const PRE_GRASP_M: f64 = 0.12;
@@ -213,11 +222,7 @@ pub fn bread_with(scene: &BreadScene, rng: &mut Rng, c: Carry) -> Plan {
     // The grasp frame: the palm faces down (flange y = -z), the fingers (flange z) across the
     // loaf's width.
     let zf = Vector3::new(-yaw.sin(), yaw.cos(), 0.0);
-    let yf = Vector3::new(0.0, 0.0, -1.0);
-    let grasp_rot =
-        UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(
-            nalgebra::Matrix3::from_columns(&[yf.cross(&zf), yf, zf]),
-        ));
+    let grasp_rot = palm_down(yaw);
     // A person places the hand to a few millimetres.
     let off = |rng: &mut Rng, half_xy: f64, half_z: f64| {
         Vector3::new(

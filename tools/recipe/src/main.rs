@@ -13,6 +13,7 @@
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 use recipe::runs::{self, EvalRun, ExpertRun};
+use station_msgs::StagedFailure;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
@@ -48,6 +49,10 @@ enum Cmd {
         /// 100); without it every episode's seed draws its own.
         #[arg(long)]
         config_every: Option<u64>,
+        /// Self-correction episodes: the sim stages this failure at each start (bread: no_grasp,
+        /// unstable_grasp) and the expert recovers; recorded as self_correction.
+        #[arg(long, value_parser = parse_stage, default_value = "none")]
+        stage: StagedFailure,
     },
     /// A checkpoint's success rate: each episode a fresh station on a seed (its task config)
     /// the checkpoint has not been trained on, the checkpoint hot-swapped in through the
@@ -161,6 +166,7 @@ fn run() -> anyhow::Result<()> {
             record,
             dry_run,
             config_every,
+            stage,
         } => {
             let tally = runs::expert(&ExpertRun {
                 task: task.clone(),
@@ -168,6 +174,7 @@ fn run() -> anyhow::Result<()> {
                 out: out.clone(),
                 record,
                 dry_run,
+                stage,
             })?;
             println!("expert, {task}: {}", tally.summary());
             println!("per episode: {}", out.join("results.jsonl").display());
@@ -242,6 +249,7 @@ fn run() -> anyhow::Result<()> {
                     out: collect.clone(),
                     record: true,
                     dry_run: false,
+                    stage: StagedFailure::None,
                 })?);
                 Ok(())
             })?;
@@ -532,4 +540,12 @@ fn print_table(
         minutes("eval"),
     );
     Ok(())
+}
+
+/// A staged failure by its label.
+fn parse_stage(label: &str) -> Result<StagedFailure, String> {
+    StagedFailure::from_label(label).ok_or_else(|| {
+        let all: Vec<&str> = StagedFailure::ALL.iter().map(|k| k.label()).collect();
+        format!("{label:?}: one of {}", all.join(", "))
+    })
 }

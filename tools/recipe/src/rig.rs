@@ -11,14 +11,19 @@ use hand::{HandLaw, HandLawConfig};
 use sim::{Scene, World, WorldConfig};
 use station_msgs::{
     ArmHardwareState, ArmTorqueCommand, HandActuatorCommand, HandHardwareState, HandTarget,
-    SimTaskOutcome,
+    SimTaskOutcome, StagedFailure,
 };
 
 const STEP_NS: u64 = 1_000_000;
 
-/// Plays `plan` on scene `scene` of `seed` and returns the sim's judgement at its end.
-pub fn dry_run(scene: Scene, seed: u64, plan: &Plan) -> anyhow::Result<SimTaskOutcome> {
-    Ok(dry_run_watched(scene, seed, plan, |_, _| {})?.0)
+/// Plays `plan` on scene `scene` of `seed` (with `stage` staged on it) and returns the sim's judgement at its end.
+pub fn dry_run(
+    scene: Scene,
+    seed: u64,
+    stage: StagedFailure,
+    plan: &Plan,
+) -> anyhow::Result<SimTaskOutcome> {
+    Ok(dry_run_watched(scene, seed, stage, plan, |_, _| {})?.0)
 }
 
 /// [`dry_run`], with `watch` shown the world after every step (sim s) and the world returned
@@ -26,10 +31,12 @@ pub fn dry_run(scene: Scene, seed: u64, plan: &Plan) -> anyhow::Result<SimTaskOu
 pub fn dry_run_watched(
     scene: Scene,
     seed: u64,
+    stage: StagedFailure,
     plan: &Plan,
     mut watch: impl FnMut(f64, &World),
 ) -> anyhow::Result<(SimTaskOutcome, World)> {
     let mut world = World::new(WorldConfig { scene, seed })?;
+    world.stage(stage)?;
     let mut hand_state = HandHardwareState::default();
     anyhow::ensure!(
         world.hand_state(&mut hand_state),

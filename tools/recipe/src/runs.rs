@@ -9,6 +9,7 @@ use crate::stats::Tally;
 use anyhow::Context;
 use episode_store::{Label, Store};
 use sim_scene::rng::Rng;
+use station_msgs::StagedFailure;
 use std::collections::BTreeSet;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -77,6 +78,9 @@ pub struct ExpertRun {
     pub out: PathBuf,
     pub record: bool,
     pub dry_run: bool,
+    /// Self-correction episodes: the sim stages this failure at each episode's start and the
+    /// expert recovers from it (recorded as `self_correction` with the failure).
+    pub stage: StagedFailure,
 }
 
 /// The scripted expert's episodes, one station each; prints a line per episode and returns the
@@ -99,11 +103,14 @@ pub fn expert(run: &ExpertRun) -> anyhow::Result<Tally> {
         .copied()
         .filter(|s| !done_seeds.contains(s))
     {
-        let scene = BreadScene::of_seed(s)?;
+        let scene = BreadScene::of_staged(s, run.stage)?;
         let plan = expert::bread(&scene, &mut Rng::stream(s, 0xE4E7));
         let t0 = std::time::Instant::now();
         let (outcome, recorded) = if run.dry_run {
-            (crate::rig::dry_run(sim::Scene::Bread, s, &plan)?, None)
+            (
+                crate::rig::dry_run(sim::Scene::Bread, s, run.stage, &plan)?,
+                None,
+            )
         } else {
             let mut frames = plan.script(SCRIPT_RATE_HZ, &mut Rng::stream(s, 0x7E3));
             let end = plan.duration_s();
@@ -123,6 +130,7 @@ pub fn expert(run: &ExpertRun) -> anyhow::Result<Tally> {
                 record_into: run.record.then(|| out.join("episodes")),
                 task: run.task.clone(),
                 operator: EXPERT.into(),
+                stage: run.stage,
             };
             let r = episode::run(&spec, &out.join(format!("stations/seed-{s:06}")))?;
             (r.outcome, r.recorded)
@@ -136,7 +144,7 @@ pub fn expert(run: &ExpertRun) -> anyhow::Result<Tally> {
             "seed": s, "success": success, "failure": (!success).then_some(failure),
             "max_lift_m": outcome.max_lift_m, "impact_speed_m_s": outcome.impact_speed_m_s,
             "object_pos_m": outcome.object_pos_m, "wall_s": wall_s, "episode": recorded,
-            "dry_run": run.dry_run,
+            "dry_run": run.dry_run, "stage": run.stage.label(),
         });
         writeln!(results, "{line}")?;
         println!(
@@ -204,6 +212,7 @@ pub fn eval(run: &EvalRun) -> anyhow::Result<Tally> {
             record_into: run.record.then(|| out.join("episodes")),
             task: run.task.clone(),
             operator: "policy".into(),
+            stage: StagedFailure::None,
         };
         let r = episode::run(&spec, &out.join(format!("stations/seed-{s:06}")))?;
         let failure = r.failure();

@@ -12,7 +12,13 @@ fn the_expert_puts_the_loaf_in_the_basket() {
     for seed in [3000, 3001] {
         let scene = BreadScene::of_seed(seed).unwrap();
         let plan = expert::bread(&scene, &mut Rng::stream(seed, 1));
-        let o = recipe::rig::dry_run(sim::Scene::Bread, seed, &plan).unwrap();
+        let o = recipe::rig::dry_run(
+            sim::Scene::Bread,
+            seed,
+            station_msgs::StagedFailure::None,
+            &plan,
+        )
+        .unwrap();
         assert_eq!(
             (o.verdict, o.failure),
             (TaskVerdict::Succeeded as u32, TaskFailure::None as u32),
@@ -45,4 +51,36 @@ fn the_expert_is_imprecise_like_a_person() {
         - held.iter().cloned().fold(f64::MAX, f64::min);
     assert!(spread > 1e-5 && spread < 1e-3, "tremor {spread} m");
     assert!((frames.last().unwrap().t_s - ta).abs() < 1.0 / 30.0 + 1e-9);
+}
+
+#[test]
+fn the_expert_recovers_from_each_failure_the_sim_stages() {
+    use station_msgs::StagedFailure;
+    for failure in [StagedFailure::NoGrasp, StagedFailure::UnstableGrasp] {
+        for seed in [3000, 3001] {
+            let scene = BreadScene::of_staged(seed, failure).unwrap();
+            // The operator starts where the failure left the hand, the loaf where it left it.
+            let unstaged = BreadScene::of_seed(seed).unwrap();
+            let moved = ((scene.loaf[0] - unstaged.loaf[0]).powi(2)
+                + (scene.loaf[1] - unstaged.loaf[1]).powi(2))
+            .sqrt();
+            assert!(moved > 0.005, "{} seed {seed}: {moved}", failure.label());
+            assert!(
+                (scene.ee_start.translation.vector - unstaged.ee_start.translation.vector).norm()
+                    > 0.05,
+                "{} seed {seed}",
+                failure.label()
+            );
+            let plan = expert::bread(&scene, &mut Rng::stream(seed, 1));
+            let o = recipe::rig::dry_run(sim::Scene::Bread, seed, failure, &plan).unwrap();
+            assert_eq!(
+                (o.verdict, o.failure),
+                (TaskVerdict::Succeeded as u32, TaskFailure::None as u32),
+                "{} seed {seed}: {o:?}",
+                failure.label()
+            );
+        }
+    }
+    let e = BreadScene::of_staged(3000, StagedFailure::Misalignment).unwrap_err();
+    assert!(format!("{e:#}").contains("misalignment"), "{e:#}");
 }
