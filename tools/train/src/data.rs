@@ -10,7 +10,7 @@ use candle_core::{Device, Tensor};
 use policy_model::preprocess::{FramePreprocessor, ImagePreprocess};
 use policy_model::training::DiffusionBatch;
 use policy_model::{NormalizationStats, Normalizer, PolicyConfig, normalize::MinMax};
-use policy_samples::augment::{ColorJitter, random_crop, uniform};
+use policy_samples::augment::{ColorJitter, JitterDraw, random_crop, uniform};
 use policy_samples::{Episode, Horizons, SampleRef, Stats, sample_refs};
 use rand_core::{RngCore, SeedableRng};
 use rand_xoshiro::SplitMix64;
@@ -258,7 +258,9 @@ impl TrainingSet {
         let mut pixels = vec![0f32; b * h.obs * ncam * per_image];
         let mut state: Vec<f32> = Vec::with_capacity(b * h.obs * action_repr::ROW_DIM);
         let mut actions: Vec<f32> = Vec::with_capacity(b * h.action * action_repr::ROW_DIM);
-        let mut chunks = pixels.chunks_exact_mut(per_image);
+        // The draws in sample order, on this thread (the batch of a step is the same whatever
+        // the threads); the images, most of a step's batch time, then on all of them.
+        let mut jobs = Vec::with_capacity(b);
         for r in refs {
             let s = self.episodes[r.episode].sample_in(r.frame, h, self.repr);
             state.extend(s.state.iter().flatten());
@@ -281,31 +283,23 @@ impl TrainingSet {
                 }
                 None => (None, None),
             };
-            for step in &s.images {
-                for (cam, frame) in step.iter().enumerate() {
-                    let f = &self.frames[cam];
-                    // `chunks` has exactly one slot per image of the batch.
-                    let out = chunks.next().expect("one slot per image");
-                    let (w, hh) = (f.width(), f.height());
-                    let res = match &crops {
-                        Some(c) => f.run_at(frame, w, hh, w * 3, PixelFormat::Rgb8, c[cam], out),
-                        None => f.run(frame, w, hh, w * 3, PixelFormat::Rgb8, out),
-                    };
-                    res.map_err(|source| DataError::Preprocess {
-                        key: self.episodes[r.episode].cameras[cam].key.clone(),
-                        source,
-                    })?;
-                    if let Some(j) = &jitter {
-                        j.apply(out, plane);
-                    }
-                    for c in 0..3 {
-                        for v in &mut out[c * plane..(c + 1) * plane] {
-                            *v = (*v - self.mean[c]) / self.std[c];
-                        }
-                    }
-                }
-            }
+            jobs.push((r.episode, s.images, crops, jitter));
         }
+        let per_sample = h.obs * ncam * per_image;
+        let threads = candle_core::utils::get_num_threads().clamp(1, b.max(1));
+        let samples_per_thread = b.div_ceil(threads).max(1);
+        std::thread::scope(|scope| {
+            let workers: Vec<_> = jobs
+                .chunks(samples_per_thread)
+                .zip(pixels.chunks_mut(samples_per_thread * per_sample))
+                .map(|(jobs, out)| scope.spawn(move || self.images_into(jobs, out, side)))
+                .collect();
+            workers
+                .into_iter()
+                // A panic in a worker is a bug in the preprocessing: pass it on.
+                .map(|w| w.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
+                .collect::<Result<Vec<()>, DataError>>()
+        })?;
         let dim = action_repr::ROW_DIM;
         let state = Tensor::from_vec(state, (b, h.obs, dim), device)?;
         let actions = Tensor::from_vec(actions, (b, h.action, dim), device)?;
@@ -323,6 +317,55 @@ impl TrainingSet {
             noise: noise_t,
             timesteps,
         })
+    }
+}
+
+/// One sample's images to preprocess: its episode, `[obs step][camera]` frames, and its draws.
+type ImageJob<'a> = (
+    usize,
+    Vec<Vec<&'a [u8]>>,
+    Option<Vec<(usize, usize)>>,
+    Option<JitterDraw>,
+);
+
+impl TrainingSet {
+    /// The images of `jobs`, in order, into `out` (`side` x `side` planes): crop and resize,
+    /// jitter, normalise.
+    fn images_into(
+        &self,
+        jobs: &[ImageJob],
+        out: &mut [f32],
+        side: usize,
+    ) -> Result<(), DataError> {
+        let plane = side * side;
+        let mut chunks = out.chunks_exact_mut(3 * plane);
+        for (episode, images, crops, jitter) in jobs {
+            for step in images {
+                for (cam, frame) in step.iter().enumerate() {
+                    let f = &self.frames[cam];
+                    // `out` has exactly one slot per image of these samples.
+                    let out = chunks.next().expect("one slot per image");
+                    let (w, hh) = (f.width(), f.height());
+                    let res = match crops {
+                        Some(c) => f.run_at(frame, w, hh, w * 3, PixelFormat::Rgb8, c[cam], out),
+                        None => f.run(frame, w, hh, w * 3, PixelFormat::Rgb8, out),
+                    };
+                    res.map_err(|source| DataError::Preprocess {
+                        key: self.episodes[*episode].cameras[cam].key.clone(),
+                        source,
+                    })?;
+                    if let Some(j) = jitter {
+                        j.apply(out, plane);
+                    }
+                    for c in 0..3 {
+                        for v in &mut out[c * plane..(c + 1) * plane] {
+                            *v = (*v - self.mean[c]) / self.std[c];
+                        }
+                    }
+                }
+            }
+        }
+        Ok(())
     }
 }
 

@@ -226,7 +226,29 @@ fn checkpoint_dir(out: &Path, step: u64) -> PathBuf {
     out.join("checkpoints").join(format!("{step:06}"))
 }
 
+/// The CPU runtime for a training run, before any thread or tensor exists. A step is thousands
+/// of small tensor ops (tools/train-bench, perf on 2 cores):
+/// - candle's pool workers spin 25000 rounds after each op before they sleep, taking the core the
+///   main thread needs for the next op's set-up and for the batch's images; 500 keeps the wake-up
+///   quick and gives the core back (`CANDLE_BARRIER_POOL_SPIN_LIMIT` set by the user wins);
+/// - glibc serves every tensor over its mmap threshold with a fresh mapping and returns it at
+///   free, page faults and TLB shootdowns each time; a high threshold keeps them in the heap.
+fn tune_cpu_runtime() {
+    if std::env::var_os("CANDLE_BARRIER_POOL_SPIN_LIMIT").is_none() {
+        // SAFETY: the first thing main does, before any other thread exists.
+        unsafe { std::env::set_var("CANDLE_BARRIER_POOL_SPIN_LIMIT", "500") };
+    }
+    #[cfg(target_env = "gnu")]
+    // SAFETY: mallopt only changes glibc's thresholds; no allocation is live across it that it
+    // could invalidate.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 512 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
+    }
+}
+
 fn main() -> anyhow::Result<()> {
+    tune_cpu_runtime();
     let args = Args::parse();
     let device = device(args.device)?;
     let root = dataset_root(&args)?;
