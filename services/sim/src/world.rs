@@ -456,7 +456,7 @@ mod tests {
         assert_eq!(copy.config().seed, 5);
         // After mj_step the sim's own xpos are those of the step's start; bring them to qpos.
         sim.data_mut().kinematics();
-        for body in ["hand_mount", "bin_green", "bottle_a"] {
+        for body in ["hand_mount", "rack", "bottle", "occupant_0", "occupant_3"] {
             let (a, b) = (sim.body_pos(body).unwrap(), copy.body_pos(body).unwrap());
             assert!(
                 (0..3).all(|i| (a[i] - b[i]).abs() < 1e-12),

@@ -156,7 +156,7 @@ fn distractors_appear_in_about_half_the_episodes_and_touch_only_the_table() {
 fn task_bodies(scene: Scene) -> &'static [&'static str] {
     match scene {
         Scene::Bread => &["bread", "basket"],
-        Scene::Bottles => &["bottle_a", "bottle_b", "bottle_c", "bin_green", "bin_clear"],
+        Scene::Bottles => &["bottle", "rack"],
         Scene::Battery => &["battery", "holder"],
         Scene::Arm | Scene::Table => &[],
     }

@@ -1,5 +1,8 @@
-<!-- Bottle sorting: three bottles (two kinds) and two bins. Bottle poses (free joints) and bin
-     poses (mocap) are randomised from the seed at reset. -->
+<!-- Bottle sorting (the paper's recycling task): a plastic bottle lies on its side on the table
+     (the conveyor's place) and goes upright into a free slot of a four-slot rack. Which slots
+     already hold a bottle is drawn from the seed at reset (sim_scene::instance: the occupants are
+     mocap bodies, moved with the rack into their slots or parked under the table); at least one
+     slot is always free. The bottle (free joint) and the rack (mocap) are randomised too. -->
 <mujoco model="station-bottles">
   <include file="common.xml"/>
   <include file="table.xml"/>
@@ -9,34 +12,44 @@
        the task objects, so qpos holds the arm first and the task objects last. -->
   <include file="task.xml"/>
   <worldbody>
-    <body name="bottle_a" pos="0.45 -0.15 0.1">
-      <freejoint name="bottle_a_free"/>
-      <geom name="bottle_a_body" class="object" type="cylinder" size="0.032 0.08" mass="0.25" rgba="0.2 0.6 0.3 0.9"/>
-      <geom name="bottle_a_neck" class="object" type="capsule" size="0.012 0.02" pos="0 0 0.1" mass="0.02" rgba="0.2 0.6 0.3 0.9"/>
+    <!-- 6.4 cm across, 20 cm long with its neck, 250 g: partly filled. Lying along x. -->
+    <body name="bottle" pos="0.5 -0.15 0.032" quat="0.70710678 0 0.70710678 0">
+      <freejoint name="bottle_free"/>
+      <geom name="bottle_body" class="object" type="cylinder" size="0.032 0.08" mass="0.23" rgba="0.2 0.6 0.3 0.9"/>
+      <geom name="bottle_neck" class="object" type="capsule" size="0.012 0.02" pos="0 0 0.1" mass="0.02" rgba="0.2 0.6 0.3 0.9"/>
     </body>
-    <body name="bottle_b" pos="0.55 -0.05 0.1">
-      <freejoint name="bottle_b_free"/>
-      <geom name="bottle_b_body" class="object" type="cylinder" size="0.032 0.08" mass="0.25" rgba="0.2 0.6 0.3 0.9"/>
-      <geom name="bottle_b_neck" class="object" type="capsule" size="0.012 0.02" pos="0 0 0.1" mass="0.02" rgba="0.2 0.6 0.3 0.9"/>
+    <!-- Four slots in a row along x, 7.6 cm square inside (6 mm wider than the bottle), walls
+         7 cm high on a 5 mm floor; the sites mark each slot's centre on the floor. -->
+    <body name="rack" mocap="true" pos="0.5 0.3 0">
+      <geom name="rack_floor" class="world" type="box" size="0.167 0.044 0.0025" pos="0 0 0.0025" rgba="0.35 0.35 0.4 1"/>
+      <geom name="rack_wall_py" class="world" type="box" size="0.167 0.003 0.035" pos="0 0.041 0.04" rgba="0.35 0.35 0.4 1"/>
+      <geom name="rack_wall_ny" class="world" type="box" size="0.167 0.003 0.035" pos="0 -0.041 0.04" rgba="0.35 0.35 0.4 1"/>
+      <geom name="rack_divider_0" class="world" type="box" size="0.003 0.038 0.035" pos="-0.164 0 0.04" rgba="0.35 0.35 0.4 1"/>
+      <geom name="rack_divider_1" class="world" type="box" size="0.003 0.038 0.035" pos="-0.082 0 0.04" rgba="0.35 0.35 0.4 1"/>
+      <geom name="rack_divider_2" class="world" type="box" size="0.003 0.038 0.035" pos="0.0 0 0.04" rgba="0.35 0.35 0.4 1"/>
+      <geom name="rack_divider_3" class="world" type="box" size="0.003 0.038 0.035" pos="0.082 0 0.04" rgba="0.35 0.35 0.4 1"/>
+      <geom name="rack_divider_4" class="world" type="box" size="0.003 0.038 0.035" pos="0.164 0 0.04" rgba="0.35 0.35 0.4 1"/>
+      <site name="rack_slot_0" pos="-0.123 0 0.005" size="0.01" group="4"/>
+      <site name="rack_slot_1" pos="-0.041 0 0.005" size="0.01" group="4"/>
+      <site name="rack_slot_2" pos="0.041 0 0.005" size="0.01" group="4"/>
+      <site name="rack_slot_3" pos="0.123 0 0.005" size="0.01" group="4"/>
     </body>
-    <body name="bottle_c" pos="0.5 -0.25 0.09">
-      <freejoint name="bottle_c_free"/>
-      <geom name="bottle_c_body" class="object" type="cylinder" size="0.035 0.07" mass="0.2" rgba="0.75 0.75 0.8 0.9"/>
-      <geom name="bottle_c_neck" class="object" type="capsule" size="0.012 0.02" pos="0 0 0.09" mass="0.02" rgba="0.75 0.75 0.8 0.9"/>
+    <!-- The bottles already in the rack, standing in their slots (parked when a slot is free). -->
+    <body name="occupant_0" mocap="true" pos="0.377 0.3 0.085">
+      <geom class="world" type="cylinder" size="0.032 0.08" rgba="0.75 0.75 0.8 0.9"/>
+      <geom class="world" type="capsule" size="0.012 0.02" pos="0 0 0.1" rgba="0.75 0.75 0.8 0.9"/>
     </body>
-    <body name="bin_green" mocap="true" pos="0.4 0.3 0">
-      <geom class="world" type="box" size="0.09 0.09 0.005" pos="0 0 0.005" rgba="0.2 0.6 0.3 1"/>
-      <geom class="world" type="box" size="0.005 0.09 0.05" pos="0.085 0 0.055" rgba="0.2 0.6 0.3 1"/>
-      <geom class="world" type="box" size="0.005 0.09 0.05" pos="-0.085 0 0.055" rgba="0.2 0.6 0.3 1"/>
-      <geom class="world" type="box" size="0.09 0.005 0.05" pos="0 0.085 0.055" rgba="0.2 0.6 0.3 1"/>
-      <geom class="world" type="box" size="0.09 0.005 0.05" pos="0 -0.085 0.055" rgba="0.2 0.6 0.3 1"/>
+    <body name="occupant_1" mocap="true" pos="0.459 0.3 0.085">
+      <geom class="world" type="cylinder" size="0.032 0.08" rgba="0.75 0.75 0.8 0.9"/>
+      <geom class="world" type="capsule" size="0.012 0.02" pos="0 0 0.1" rgba="0.75 0.75 0.8 0.9"/>
     </body>
-    <body name="bin_clear" mocap="true" pos="0.62 0.3 0">
-      <geom class="world" type="box" size="0.09 0.09 0.005" pos="0 0 0.005" rgba="0.7 0.7 0.75 1"/>
-      <geom class="world" type="box" size="0.005 0.09 0.05" pos="0.085 0 0.055" rgba="0.7 0.7 0.75 1"/>
-      <geom class="world" type="box" size="0.005 0.09 0.05" pos="-0.085 0 0.055" rgba="0.7 0.7 0.75 1"/>
-      <geom class="world" type="box" size="0.09 0.005 0.05" pos="0 0.085 0.055" rgba="0.7 0.7 0.75 1"/>
-      <geom class="world" type="box" size="0.09 0.005 0.05" pos="0 -0.085 0.055" rgba="0.7 0.7 0.75 1"/>
+    <body name="occupant_2" mocap="true" pos="0.541 0.3 0.085">
+      <geom class="world" type="cylinder" size="0.032 0.08" rgba="0.75 0.75 0.8 0.9"/>
+      <geom class="world" type="capsule" size="0.012 0.02" pos="0 0 0.1" rgba="0.75 0.75 0.8 0.9"/>
+    </body>
+    <body name="occupant_3" mocap="true" pos="0.623 0.3 0.085">
+      <geom class="world" type="cylinder" size="0.032 0.08" rgba="0.75 0.75 0.8 0.9"/>
+      <geom class="world" type="capsule" size="0.012 0.02" pos="0 0 0.1" rgba="0.75 0.75 0.8 0.9"/>
     </body>
   </worldbody>
 </mujoco>

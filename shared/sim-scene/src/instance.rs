@@ -144,13 +144,39 @@ impl SceneInstance {
             qpos[a + 5] = c * y + s * x;
             qpos[a + 6] = c * z + s * w;
         }
+        let mut shift = [0.0; 2];
         for name in scene.fixtures() {
             let b = id(&self.model, scene, MjtObjBase::mjOBJ_BODY, name)?;
             let m = self.model.body_mocapid()[b];
             if m >= 0 {
+                shift = [
+                    rng.symmetric(model::FIXTURE_NOISE_M[0]),
+                    rng.symmetric(model::FIXTURE_NOISE_M[1]),
+                ];
                 let p = &mut self.data.mocap_pos_mut()[m as usize];
-                p[0] += rng.symmetric(model::FIXTURE_NOISE_M[0]);
-                p[1] += rng.symmetric(model::FIXTURE_NOISE_M[1]);
+                p[0] += shift[0];
+                p[1] += shift[1];
+            }
+        }
+        let occupants = scene.slot_occupants();
+        if !occupants.is_empty() {
+            // Any set of taken slots but all of them, each about equally likely (the modulo's
+            // bias is 1 in 2^60).
+            let all = (1u64 << occupants.len()) - 1;
+            let taken = rng.next_u64() % all;
+            for (i, name) in occupants.iter().enumerate() {
+                let b = id(&self.model, scene, MjtObjBase::mjOBJ_BODY, name)?;
+                let m = self.model.body_mocapid()[b];
+                if m < 0 {
+                    continue;
+                }
+                let p = &mut self.data.mocap_pos_mut()[m as usize];
+                if taken & (1 << i) != 0 {
+                    p[0] += shift[0];
+                    p[1] += shift[1];
+                } else {
+                    p[2] = model::PARKED_Z_M;
+                }
             }
         }
         self.data.forward();

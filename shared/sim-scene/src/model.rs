@@ -36,7 +36,15 @@ pub trait SceneModel {
     fn object_noise(self) -> (f64, f64, f64);
     /// The mocap bodies of the scene's fixtures (randomised at reset).
     fn fixtures(self) -> &'static [&'static str];
+    /// Mocap bodies that stand in the slots of the scene's one fixture, one a slot: at reset
+    /// each either moves with the fixture or is parked out of sight ([`PARKED_Z_M`]), so the
+    /// seed draws which slots are taken.
+    fn slot_occupants(self) -> &'static [&'static str];
 }
+
+/// Where a slot's occupant goes when its slot is free: under the table top, out of every
+/// camera's sight and of the robot's reach.
+pub const PARKED_Z_M: f64 = -0.4;
 
 impl SceneModel for Scene {
     fn xml(self) -> &'static str {
@@ -53,16 +61,16 @@ impl SceneModel for Scene {
         match self {
             Scene::Arm | Scene::Table => &[],
             Scene::Bread => &["bread_free"],
-            Scene::Bottles => &["bottle_a_free", "bottle_b_free", "bottle_c_free"],
+            Scene::Bottles => &["bottle_free"],
             Scene::Battery => &["battery_free"],
         }
     }
 
-    // The loaf stays where a hand can reach it lengthwise; bottles stand close together.
+    // The loaf stays where a hand can reach it lengthwise, the lying bottle too.
     fn object_noise(self) -> (f64, f64, f64) {
         match self {
             Scene::Bread => (0.06, 0.08, 0.6),
-            Scene::Bottles => (0.02, 0.02, std::f64::consts::PI),
+            Scene::Bottles => (0.05, 0.06, 0.5),
             _ => (0.04, 0.04, std::f64::consts::PI),
         }
     }
@@ -71,8 +79,15 @@ impl SceneModel for Scene {
         match self {
             Scene::Arm | Scene::Table => &[],
             Scene::Bread => &["basket"],
-            Scene::Bottles => &["bin_green", "bin_clear"],
+            Scene::Bottles => &["rack"],
             Scene::Battery => &["holder"],
+        }
+    }
+
+    fn slot_occupants(self) -> &'static [&'static str] {
+        match self {
+            Scene::Bottles => &["occupant_0", "occupant_1", "occupant_2", "occupant_3"],
+            _ => &[],
         }
     }
 }

@@ -6,10 +6,12 @@
 //!   stream through teleop's scripted source, the recorder recording, the sim's judgement read
 //!   at the end and given as the collector's label;
 //! - [`runs`]: the stages (expert episodes, evaluation, curation), each resumable;
-//! - [`stats`]: success rates with their 95 % interval, failure modes tallied.
+//! - [`stats`]: success rates with their 95 % interval, failure modes tallied;
+//! - [`timing`]: the wall time of a run's stages, a stopped invocation's included.
 
 pub mod episode;
 pub mod expert;
 pub mod rig;
 pub mod runs;
 pub mod stats;
+pub mod timing;

@@ -16,7 +16,6 @@ use recipe::runs::{self, EvalRun, ExpertRun};
 use station_msgs::StagedFailure;
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::time::Instant;
 
 #[derive(Parser)]
 #[command(about = "The mimic-one recipe on the simulated station")]
@@ -228,32 +227,18 @@ fn run() -> anyhow::Result<()> {
             std::fs::create_dir_all(&out)
                 .with_context(|| format!("cannot create {}", out.display()))?;
             let start_checkpoint = runs::checkpoint_dir(&start_checkpoint, "--start-checkpoint")?;
-            let timings = out.join("timings.jsonl");
-            let time = |stage: &str, f: &mut dyn FnMut() -> anyhow::Result<()>| {
-                let t0 = Instant::now();
-                f()?;
-                let line =
-                    serde_json::json!({"stage": stage, "wall_s": t0.elapsed().as_secs_f64()});
-                let mut text = std::fs::read_to_string(&timings).unwrap_or_default();
-                text += &format!("{line}\n");
-                std::fs::write(&timings, text)?;
-                anyhow::Ok(())
-            };
             // 1. Demonstrations.
             let collect = out.join("collect");
-            let mut collected = None;
-            time("collect", &mut || {
-                collected = Some(runs::expert(&ExpertRun {
+            let collected = recipe::timing::timed(&out, "collect", || {
+                runs::expert(&ExpertRun {
                     task: task.clone(),
                     seeds: runs::seeds(seed, demos, config_every)?,
                     out: collect.clone(),
                     record: true,
                     dry_run: false,
                     stage: StagedFailure::None,
-                })?);
-                Ok(())
+                })
             })?;
-            let collected = collected.expect("the stage ran");
             println!("collected: {}", collected.summary());
             // 2. Curation.
             let episodes = collect.join("episodes");
@@ -266,9 +251,8 @@ fn run() -> anyhow::Result<()> {
             let policy = out.join("policy.json");
             write_policy_config(&start_checkpoint, image_size, &task, &policy)?;
             let train_out = out.join("train");
-            let mut finished = None;
-            time("train", &mut || {
-                finished = train(
+            let finished = recipe::timing::timed(&out, "train", || {
+                train(
                     &episodes,
                     &task,
                     &policy,
@@ -277,8 +261,7 @@ fn run() -> anyhow::Result<()> {
                     batch_size,
                     train_stop_after,
                     &[],
-                )?;
-                Ok(())
+                )
             })?;
             let Some(checkpoint) = finished else {
                 println!(
@@ -287,9 +270,8 @@ fn run() -> anyhow::Result<()> {
                 return Ok(());
             };
             // 4. Evaluation.
-            let mut evaluated = None;
-            time("eval", &mut || {
-                evaluated = Some(runs::eval(&EvalRun {
+            let evaluated = recipe::timing::timed(&out, "eval", || {
+                runs::eval(&EvalRun {
                     task: task.clone(),
                     checkpoint: checkpoint.clone(),
                     start_checkpoint: start_checkpoint.clone(),
@@ -297,12 +279,10 @@ fn run() -> anyhow::Result<()> {
                     out: out.join("eval"),
                     seconds,
                     record: false,
-                })?);
-                Ok(())
+                })
             })?;
-            let evaluated = evaluated.expect("the stage ran");
             print_table(
-                &task, &collected, kept, removed, image_size, steps, &evaluated, &timings,
+                &task, &collected, kept, removed, image_size, steps, &evaluated, &out,
             )?;
             Ok(())
         }
@@ -499,15 +479,10 @@ fn print_table(
     image_size: u32,
     steps: u64,
     evaluated: &recipe::stats::Tally,
-    timings: &Path,
+    out: &Path,
 ) -> anyhow::Result<()> {
-    let mut stage_s = std::collections::BTreeMap::<String, f64>::new();
-    for line in std::fs::read_to_string(timings).unwrap_or_default().lines() {
-        let v: serde_json::Value = serde_json::from_str(line)?;
-        *stage_s
-            .entry(v["stage"].as_str().unwrap_or("?").to_string())
-            .or_default() += v["wall_s"].as_f64().unwrap_or(0.0);
-    }
+    // Every invocation's time, a stopped one's included (`recipe::timing`).
+    let stage_s = recipe::timing::stage_seconds(out)?;
     let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
     let minutes = |s: &str| stage_s.get(s).copied().unwrap_or(0.0) / 60.0;
     println!();

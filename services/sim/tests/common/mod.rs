@@ -1,15 +1,16 @@
-//! What the bread-scene tests share: the scene of a seed, and stepping it with the arm on its
-//! brake until the sim judges the task.
+//! What the task-scene tests share: the scene of a seed, and stepping it with the arm on its
+//! brake until the sim judges the task. (Each test binary uses some of it.)
+#![allow(dead_code)]
 
 use sim::{Scene, World, WorldConfig};
 use station_msgs::SimTaskOutcome;
 
 pub fn bread(seed: u64) -> World {
-    World::new(WorldConfig {
-        scene: Scene::Bread,
-        seed,
-    })
-    .expect("the bread scene loads")
+    scene(Scene::Bread, seed)
+}
+
+pub fn scene(scene: Scene, seed: u64) -> World {
+    World::new(WorldConfig { scene, seed }).expect("the scene loads")
 }
 
 /// Steps `w` for `seconds` (1 ms a step) and returns the sim's judgement then.

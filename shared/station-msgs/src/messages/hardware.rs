@@ -120,9 +120,10 @@ pub struct HandActuatorCommand {
     pub tau_nm: [f64; HAND_ACTUATED],
 }
 
-/// Most `qpos` entries a sim scene may have for [`SimWorldState`]: the largest scene (bottles:
-/// arm 7 + hand 20 + three free joints of 7 = 48, plus up to three distractors of 7) has 69; the
-/// sim refuses a model with more.
+/// Most `qpos` entries a sim scene may have for [`SimWorldState`]: the largest scene (battery:
+/// arm 7 + hand 20 + the cell's free joint 7 + two latches = 36, plus up to three distractors of
+/// 7) has 57, and a scene with three free objects would have 69; the sim refuses a model with
+/// more.
 pub const MAX_QPOS: usize = 72;
 
 /// The simulated world's kinematic state, for renderers (`sim/world/state/v2`): enough for a

@@ -17,7 +17,7 @@ wire_enum! {
 
 wire_enum! {
     /// What an episode that is not a success failed at: the paper's taxonomy (codes as
-    /// [`StagedFailure`]) and two kinds of our own the sim can also tell apart.
+    /// [`StagedFailure`]) and three kinds of our own the sim can also tell apart.
     pub enum TaskFailure {
         None = 0 => "none",
         /// Lifted, then lost on the way (dropped outside the target).
@@ -32,6 +32,9 @@ wire_enum! {
         RoughPlacement = 4 => "rough_placement",
         /// Carried over the target and still held: never let go.
         NotReleased = 5 => "not_released",
+        /// In the slot but not pushed home (battery: resting on the slot's latches; the final
+        /// push is missing).
+        NotSeated = 6 => "not_seated",
     }
 }
 
