@@ -27,6 +27,12 @@ use toml::Spanned;
 use raw::{RawCamera, RawFile, RawPolicy, RawRestart, RawService, RawStation};
 use station_msgs::roles::Role as RoleKind;
 
+/// The longest path a Unix socket may have (`sun_path` holds 108 bytes with its NUL).
+pub const UNIX_SOCKET_PATH_MAX: usize = 107;
+/// The longest name iceoryx2 gives an event socket after the prefix: a u128 in decimal (39
+/// digits) and `.event`.
+pub const EVENT_SOCKET_NAME_MAX: usize = 39 + ".event".len();
+
 /// A validated station file. Paths are absolute.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Station {
@@ -478,7 +484,26 @@ impl Cx<'_> {
             Some(r) if r.get_ref().is_empty() => {
                 return Err(self.err(r.span(), "station.ipc_root", "must name a directory"));
             }
-            Some(r) => self.relative(r.get_ref()),
+            Some(r) => {
+                let root = self.relative(r.get_ref());
+                // iceoryx2 names its event sockets `<ipc_root>/<ipc_prefix><id>.event`, the id a
+                // u128 in decimal, and a Unix socket's path holds at most 107 bytes: past that
+                // the controllers cannot open their listeners and the station never comes up.
+                let longest = root.as_os_str().len() + 1 + ipc_prefix.len() + EVENT_SOCKET_NAME_MAX;
+                if longest > UNIX_SOCKET_PATH_MAX {
+                    let msg = format!(
+                        "{} is {} bytes long: with ipc_prefix {ipc_prefix:?} the station's event \
+                         sockets would have paths of up to {longest} bytes, and a Unix socket's \
+                         path holds at most {UNIX_SOCKET_PATH_MAX}; choose a directory of at most \
+                         {} bytes",
+                        root.display(),
+                        root.as_os_str().len(),
+                        UNIX_SOCKET_PATH_MAX - 1 - ipc_prefix.len() - EVENT_SOCKET_NAME_MAX
+                    );
+                    return Err(self.err(r.span(), "station.ipc_root", msg));
+                }
+                root
+            }
             None => PathBuf::from("/tmp/iceoryx2"),
         };
         let heartbeat_timeout = self.millis(

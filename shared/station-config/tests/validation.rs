@@ -801,3 +801,25 @@ fn bad_policy_tables_name_line_and_field() {
         );
     }
 }
+
+#[test]
+fn an_ipc_root_too_long_for_the_event_sockets_is_refused_by_name() {
+    let fx = Fixture::new();
+    let header = |root: &str| {
+        format!(
+            "[station]\nname = \"t\"\niceoryx2_config = \"iceoryx2.toml\"\nipc_prefix = \"recipe_\"\n\
+             ipc_root = {root:?}\n\n{}",
+            svc("a", "")
+        )
+    };
+    // 107 bytes = root + '/' + prefix (7) + 45: a root of 54 bytes is the longest that works.
+    let fits = format!("/{}", "r".repeat(53));
+    assert!(fx.load(&header(&fits)).is_ok());
+    let long = format!("/{}", "r".repeat(54));
+    let e = fx.load(&header(&long)).unwrap_err();
+    assert_eq!((e.line, e.field.as_str()), (5, "station.ipc_root"));
+    assert!(
+        e.message.contains("55 bytes") && e.message.contains("at most 54 bytes"),
+        "{e}"
+    );
+}
