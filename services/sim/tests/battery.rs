@@ -85,14 +85,14 @@ fn a_cell_set_in_the_slot_rests_on_the_latches_until_it_is_pushed_home() {
     // Held up by the latches: its centre 2.86 cm over the holder, 1.36 cm above a seated one's.
     let above = o.object_pos_m[2] - h[2];
     assert!(above > 0.027 && above < 0.030, "{above} {o:?}");
-    // Its own weight (0.23 N) and a push of 2 N do not pass the latches (3 N did not either,
-    // 4 N did, when this test was written) ...
-    let o = push(&mut w, 2.0, 0.3);
+    // Its own weight (0.23 N) and a push of 1 N do not pass the latches (1.3 N did not either,
+    // 1.6 N did, when this test was written) ...
+    let o = push(&mut w, 1.0, 0.3);
     assert_eq!(failure(&o), TaskFailure::NotSeated, "{o:?}");
     let o = run(&mut w, 0.5);
     assert_eq!(failure(&o), TaskFailure::NotSeated, "{o:?}");
     // ... a punch does, and the latches keep the cell in.
-    push(&mut w, 6.0, 0.1);
+    push(&mut w, 4.0, 0.1);
     let o = run(&mut w, 1.0);
     assert_eq!(o.verdict, TaskVerdict::Succeeded as u32, "{o:?}");
     assert_eq!(
@@ -135,3 +135,4 @@ fn a_cell_dropped_away_from_the_holder_is_an_unstable_grasp() {
     assert_eq!(failure(&o), TaskFailure::UnstableGrasp, "{o:?}");
     assert!(o.max_lift_m > 0.09, "{o:?}");
 }
+

@@ -50,6 +50,8 @@ const SUCCESS_HOLD_S: f64 = 2.0;
 #[derive(Debug, Clone)]
 pub struct EpisodeSpec {
     pub seed: u64,
+    /// The sim's scene (the task's).
+    pub scene: sim::Scene,
     pub driver: Driver,
     /// Record the episode (three sim cameras, the recorder into this folder).
     pub record_into: Option<PathBuf>,
@@ -95,9 +97,10 @@ pub fn station_file(spec: &EpisodeSpec) -> String {
     let q = |p: &Path| format!("{:?}", p.display().to_string());
     let mut s = format!(
         "[station]\nname = \"recipe\"\niceoryx2_config = \"iceoryx2.toml\"\n\
-         ipc_prefix = \"recipe_\"\nipc_root = {}\nrt_required = false\nscene = \"bread\"\n\
+         ipc_prefix = \"recipe_\"\nipc_root = {}\nrt_required = false\nscene = {:?}\n\
          ready_timeout_ms = 60000\n",
-        q(&ipc_root(spec.seed))
+        q(&ipc_root(spec.seed)),
+        spec.scene.name()
     );
     let service = |name: &str, binary: &str, depends: &[&str], restart: &str| {
         let deps: Vec<String> = depends.iter().map(|d| format!("{d:?}")).collect();

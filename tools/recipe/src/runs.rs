@@ -3,8 +3,9 @@
 //! one line per episode to its folder's `results.jsonl` and, run again, skips the seeds it has
 //! done: a stopped run goes on where it stopped.
 
+use crate::battery::{self, BatteryScene};
 use crate::episode::{self, Driver, EpisodeSpec};
-use crate::expert::{self, BreadScene};
+use crate::expert::{self, BreadScene, Plan};
 use crate::stats::Tally;
 use anyhow::Context;
 use episode_store::{Label, Store};
@@ -83,14 +84,49 @@ pub struct ExpertRun {
     pub stage: StagedFailure,
 }
 
+/// The sim scene of a task (`--task`): the scenes whose task the sim judges.
+pub fn scene_of(task: &str) -> anyhow::Result<sim::Scene> {
+    sim::Scene::ALL
+        .into_iter()
+        .find(|s| {
+            s.name() == task
+                && matches!(
+                    s,
+                    sim::Scene::Bread | sim::Scene::Bottles | sim::Scene::Battery
+                )
+        })
+        .with_context(|| format!("--task {task}: the tasks are bread, bottles and battery"))
+}
+
+/// The expert's plan of the episode of seed `s` (with `stage` staged on it).
+fn expert_plan(scene: sim::Scene, s: u64, stage: StagedFailure) -> anyhow::Result<Plan> {
+    match scene {
+        sim::Scene::Bread => {
+            let bread = BreadScene::of_staged(s, stage)?;
+            Ok(expert::bread(&bread, &mut Rng::stream(s, 0xE4E7)))
+        }
+        sim::Scene::Battery => {
+            anyhow::ensure!(
+                stage == StagedFailure::None,
+                "--stage {}: the sim stages failures for bread only (so far)",
+                stage.label()
+            );
+            let cell = BatteryScene::of_seed(s)?;
+            Ok(battery::battery(&cell, &mut Rng::stream(s, 0xBA77)))
+        }
+        other => anyhow::bail!(
+            "--task {}: the expert knows bread and battery (so far)",
+            other.name()
+        ),
+    }
+}
+
 /// The scripted expert's episodes, one station each; prints a line per episode and returns the
 /// tally of all episodes in `out` (earlier invocations included).
 pub fn expert(run: &ExpertRun) -> anyhow::Result<Tally> {
-    anyhow::ensure!(
-        run.task == "bread",
-        "--task {}: the expert knows bread only (so far)",
-        run.task
-    );
+    let scene = scene_of(&run.task)?;
+    // Refused before the first station comes up.
+    expert_plan(scene, run.seeds.first().copied().unwrap_or(0), run.stage)?;
     let out = &run.out;
     std::fs::create_dir_all(out.join("scripts"))
         .with_context(|| format!("cannot create {}", out.display()))?;
@@ -103,14 +139,10 @@ pub fn expert(run: &ExpertRun) -> anyhow::Result<Tally> {
         .copied()
         .filter(|s| !done_seeds.contains(s))
     {
-        let scene = BreadScene::of_staged(s, run.stage)?;
-        let plan = expert::bread(&scene, &mut Rng::stream(s, 0xE4E7));
+        let plan = expert_plan(scene, s, run.stage)?;
         let t0 = std::time::Instant::now();
         let (outcome, recorded) = if run.dry_run {
-            (
-                crate::rig::dry_run(sim::Scene::Bread, s, run.stage, &plan)?,
-                None,
-            )
+            (crate::rig::dry_run(scene, s, run.stage, &plan)?, None)
         } else {
             let mut frames = plan.script(SCRIPT_RATE_HZ, &mut Rng::stream(s, 0x7E3));
             let end = plan.duration_s();
@@ -123,6 +155,7 @@ pub fn expert(run: &ExpertRun) -> anyhow::Result<Tally> {
             ScriptedSource::write(&script, &frames)?;
             let spec = EpisodeSpec {
                 seed: s,
+                scene,
                 driver: Driver::Script {
                     script,
                     script_s: end,
@@ -148,10 +181,11 @@ pub fn expert(run: &ExpertRun) -> anyhow::Result<Tally> {
         });
         writeln!(results, "{line}")?;
         println!(
-            "seed {s}: {} (lift {:.3} m, impact {:.2} m/s, loaf at [{:.3} {:.3} {:.3}]) in {wall_s:.1} s",
+            "seed {s}: {} (lift {:.3} m, impact {:.2} m/s, {} at [{:.3} {:.3} {:.3}]) in {wall_s:.1} s",
             if success { "success" } else { failure },
             outcome.max_lift_m,
             outcome.impact_speed_m_s,
+            scene.name(),
             outcome.object_pos_m[0],
             outcome.object_pos_m[1],
             outcome.object_pos_m[2],
@@ -183,11 +217,7 @@ pub fn checkpoint_dir(p: &Path, what: &str) -> anyhow::Result<PathBuf> {
 /// A checkpoint's episodes, one fresh station each with the checkpoint hot-swapped in; the
 /// failures are appended to `out/reset_scenes.jsonl`. Returns the tally of all episodes in `out`.
 pub fn eval(run: &EvalRun) -> anyhow::Result<Tally> {
-    anyhow::ensure!(
-        run.task == "bread",
-        "--task {}: only bread is judged by the sim (so far)",
-        run.task
-    );
+    let scene = scene_of(&run.task)?;
     let checkpoint = checkpoint_dir(&run.checkpoint, "--checkpoint")?;
     let start_checkpoint = checkpoint_dir(&run.start_checkpoint, "--start-checkpoint")?;
     let out = &run.out;
@@ -204,6 +234,7 @@ pub fn eval(run: &EvalRun) -> anyhow::Result<Tally> {
     {
         let spec = EpisodeSpec {
             seed: s,
+            scene,
             driver: Driver::Policy {
                 start_checkpoint: start_checkpoint.clone(),
                 checkpoint: checkpoint.clone(),
@@ -229,7 +260,7 @@ pub fn eval(run: &EvalRun) -> anyhow::Result<Tally> {
             // A reset scene for the next round of collection: the scene (its seed) and how the
             // policy failed in it.
             let scene = serde_json::json!({
-                "scene": "bread", "seed": s, "failure": f, "object_pos_m": o.object_pos_m,
+                "scene": scene.name(), "seed": s, "failure": f, "object_pos_m": o.object_pos_m,
                 "checkpoint": checkpoint,
             });
             writeln!(resets, "{scene}")?;
