@@ -11,12 +11,18 @@
   <!-- The task config (sim::task): lighting, materials, distractors; after the robot and before
        the task objects, so qpos holds the arm first and the task objects last. -->
   <include file="task.xml"/>
+  <!-- MuJoCo's soft friction lets an object held by friction creep out of a grasp (a bottle
+       pinched by its neck held 6 s, then slid out and fell): the no-slip pass removes that. -->
+  <option noslip_iterations="5"/>
   <worldbody>
     <!-- 6.4 cm across, 20 cm long with its neck, 250 g: partly filled. Lying along x. -->
     <body name="bottle" pos="0.5 -0.15 0.032" quat="0.70710678 0 0.70710678 0">
       <freejoint name="bottle_free"/>
       <geom name="bottle_body" class="object" type="cylinder" size="0.032 0.08" mass="0.23" rgba="0.2 0.6 0.3 0.9"/>
-      <geom name="bottle_neck" class="object" type="capsule" size="0.012 0.02" pos="0 0 0.1" mass="0.02" rgba="0.2 0.6 0.3 0.9"/>
+      <!-- The neck: no torsional friction (condim 3), so that a bottle pinched by its neck turns
+           about the pinch as on two fingertips' small patches (with it, and no slip, it could
+           not swing upright). -->
+      <geom name="bottle_neck" class="object" condim="3" type="capsule" size="0.012 0.02" pos="0 0 0.1" mass="0.02" rgba="0.2 0.6 0.3 0.9"/>
     </body>
     <!-- Four slots in a row along x, 7.6 cm square inside (6 mm wider than the bottle), walls
          7 cm high on a 5 mm floor; the sites mark each slot's centre on the floor. -->

@@ -72,7 +72,7 @@ const ON_LATCHES_M: f64 = 0.0286;
 
 /// The hand: index and ring spread by `spread` (rad of abduction each, outwards), the middle
 /// and little fingers curled into the palm, the thumb along it.
-fn pinch_hand(spread: f64) -> [f64; HAND_ACTUATED] {
+pub(crate) fn pinch_hand(spread: f64) -> [f64; HAND_ACTUATED] {
     let mut q = [0.0; HAND_ACTUATED];
     let (index, middle, ring, little) = (4, 7, 10, 13);
     q[index] = spread;
@@ -97,7 +97,7 @@ fn press_hand() -> [f64; HAND_ACTUATED] {
 /// The flange with the fingers pointing down, tilted about the palm's normal so that the index
 /// and ring fingertips are level, the line through them at `yaw` and the point between them at
 /// `at`.
-fn fingers_down(yaw: f64, at: Vector3<f64>) -> Isometry3<f64> {
+pub(crate) fn fingers_down(yaw: f64, at: Vector3<f64>) -> Isometry3<f64> {
     let (i, r) = (Vector3::from(INDEX_TIP), Vector3::from(RING_TIP));
     fingers_down_at(yaw, at, (i + r) / 2.0)
 }
@@ -117,7 +117,7 @@ fn fingers_down_at(yaw: f64, at: Vector3<f64>, point: Vector3<f64>) -> Isometry3
 }
 
 /// The yaw of `axis_yaw` or its opposite (a cell's axis has no direction) nearest to `from`.
-fn nearest_yaw(axis_yaw: f64, from: f64) -> f64 {
+pub(crate) fn nearest_yaw(axis_yaw: f64, from: f64) -> f64 {
     let wrap = |a: f64| (a + PI).rem_euclid(2.0 * PI) - PI;
     let a = wrap(axis_yaw);
     let b = wrap(axis_yaw + PI);
@@ -129,7 +129,7 @@ fn nearest_yaw(axis_yaw: f64, from: f64) -> f64 {
 }
 
 /// The yaw of the flange's x axis.
-fn flange_x_yaw(ee: &Isometry3<f64>) -> f64 {
+pub(crate) fn flange_x_yaw(ee: &Isometry3<f64>) -> f64 {
     let x = ee.rotation * Vector3::x();
     x.y.atan2(x.x)
 }

@@ -11,6 +11,7 @@
 //! - [`timing`]: the wall time of a run's stages, a stopped invocation's included.
 
 pub mod battery;
+pub mod bottles;
 pub mod episode;
 pub mod expert;
 pub mod rig;

@@ -4,6 +4,7 @@
 //! done: a stopped run goes on where it stopped.
 
 use crate::battery::{self, BatteryScene};
+use crate::bottles::{self, BottlesScene};
 use crate::episode::{self, Driver, EpisodeSpec};
 use crate::expert::{self, BreadScene, Plan};
 use crate::stats::Tally;
@@ -114,10 +115,16 @@ fn expert_plan(scene: sim::Scene, s: u64, stage: StagedFailure) -> anyhow::Resul
             let cell = BatteryScene::of_seed(s)?;
             Ok(battery::battery(&cell, &mut Rng::stream(s, 0xBA77)))
         }
-        other => anyhow::bail!(
-            "--task {}: the expert knows bread and battery (so far)",
-            other.name()
-        ),
+        sim::Scene::Bottles => {
+            anyhow::ensure!(
+                stage == StagedFailure::None,
+                "--stage {}: the sim stages failures for bread only (so far)",
+                stage.label()
+            );
+            let rack = BottlesScene::of_seed(s)?;
+            Ok(bottles::bottles(&rack, &mut Rng::stream(s, 0xB071)))
+        }
+        other => anyhow::bail!("--task {}: no expert for this scene", other.name()),
     }
 }
 
