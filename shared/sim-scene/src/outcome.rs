@@ -286,15 +286,37 @@ impl TrackedObject {
     }
 }
 
+/// A box container's inside, in its (never rotated) body's frame, measured from its geoms'
+/// placement: a floor, and walls at +x and +y whose inner faces bound the inside.
+struct Container {
+    /// Half-extents x, y of the inside, and the walls' top.
+    inner_half: [f64; 2],
+    rim_z: f64,
+    /// The floor's top.
+    floor_z: f64,
+    /// The floor's half-extents (the footprint), for "over the target".
+    outer_half: [f64; 2],
+}
+
+impl Container {
+    fn measure(model: &MjModel, floor: usize, wall_x: usize, wall_y: usize) -> Self {
+        let (pos, size) = (model.geom_pos(), model.geom_size());
+        Self {
+            inner_half: [
+                pos[wall_x][0].abs() - size[wall_x][0],
+                pos[wall_y][1].abs() - size[wall_y][1],
+            ],
+            rim_z: pos[wall_x][2] + size[wall_x][2],
+            floor_z: pos[floor][2] + size[floor][2],
+            outer_half: [size[floor][0], size[floor][1]],
+        }
+    }
+}
+
 /// Pick an object and place it in an open container.
 pub struct PlaceMonitor {
     held: TrackedObject,
-    /// Inside of the container, in its frame: half-extents x, y, and the rim's height.
-    inner_half: [f64; 2],
-    rim_z: f64,
-    floor_z: f64,
-    /// The container's half-extents (its footprint), for "over the target".
-    outer_half: [f64; 2],
+    basket: Container,
 }
 
 impl PlaceMonitor {
@@ -309,27 +331,18 @@ impl PlaceMonitor {
         )?;
         let wall_x = id(model, scene, MjtObjBase::mjOBJ_GEOM, names.wall_x_geom)?;
         let wall_y = id(model, scene, MjtObjBase::mjOBJ_GEOM, names.wall_y_geom)?;
-        let (pos, size) = (model.geom_pos(), model.geom_size());
-        let floor = held.floor_geom;
-        // Inside is measured in the container's frame from its geoms' placement in its body.
         Ok(Self {
-            inner_half: [
-                pos[wall_x][0].abs() - size[wall_x][0],
-                pos[wall_y][1].abs() - size[wall_y][1],
-            ],
-            rim_z: pos[wall_x][2] + size[wall_x][2],
-            floor_z: pos[floor][2] + size[floor][2],
-            outer_half: [size[floor][0], size[floor][1]],
+            basket: Container::measure(model, held.floor_geom, wall_x, wall_y),
             held,
         })
     }
 
     fn inside(&self) -> bool {
-        let d = self.held.local(self.held.pos);
-        d[0].abs() < self.inner_half[0]
-            && d[1].abs() < self.inner_half[1]
-            && d[2] > self.floor_z
-            && d[2] < self.rim_z
+        let (d, b) = (self.held.local(self.held.pos), &self.basket);
+        d[0].abs() < b.inner_half[0]
+            && d[1].abs() < b.inner_half[1]
+            && d[2] > b.floor_z
+            && d[2] < b.rim_z
     }
 
     fn outcome(&self, out: &mut SimTaskOutcome) {
@@ -344,7 +357,7 @@ impl PlaceMonitor {
             TaskFailure::Misalignment
         } else {
             // Let go over the basket: on a wall, on the rim.
-            h.failure_before_target(self.outer_half, false)
+            h.failure_before_target(self.basket.outer_half, false)
                 .unwrap_or(TaskFailure::Misalignment)
         };
         h.write(out, success, failure, inside);
@@ -374,12 +387,8 @@ pub const SEATED_TOLERANCE_M: f64 = 0.0015;
 /// Insert an object into a slot, pushed home past its latches.
 pub struct InsertMonitor {
     held: TrackedObject,
-    /// The slot, in the holder's frame: half-extents x, y, and the walls' top.
-    slot_half: [f64; 2],
-    slot_top_z: f64,
-    floor_z: f64,
-    /// The holder's footprint's half-extents, for "over the target".
-    outer_half: [f64; 2],
+    /// The slot (its walls' top is `rim_z`) and the holder's footprint.
+    slot: Container,
     /// The object's radius: its centre's height above the floor when it lies seated.
     radius: f64,
 }
@@ -397,17 +406,9 @@ impl InsertMonitor {
         let geom = id(model, scene, MjtObjBase::mjOBJ_GEOM, names.object_geom)?;
         let wall_x = id(model, scene, MjtObjBase::mjOBJ_GEOM, names.wall_x_geom)?;
         let wall_y = id(model, scene, MjtObjBase::mjOBJ_GEOM, names.wall_y_geom)?;
-        let (pos, size) = (model.geom_pos(), model.geom_size());
-        let floor = held.floor_geom;
         Ok(Self {
-            slot_half: [
-                pos[wall_x][0].abs() - size[wall_x][0],
-                pos[wall_y][1].abs() - size[wall_y][1],
-            ],
-            slot_top_z: pos[wall_x][2] + size[wall_x][2],
-            floor_z: pos[floor][2] + size[floor][2],
-            outer_half: [size[floor][0], size[floor][1]],
-            radius: size[geom][0],
+            slot: Container::measure(model, held.floor_geom, wall_x, wall_y),
+            radius: model.geom_size()[geom][0],
             held,
         })
     }
@@ -415,14 +416,14 @@ impl InsertMonitor {
     /// Between the slot's walls, its centre below their top (a cell lying across the slot
     /// stands higher).
     fn in_slot(&self) -> bool {
-        let d = self.held.local(self.held.pos);
-        d[0].abs() < self.slot_half[0] && d[1].abs() < self.slot_half[1] && d[2] < self.slot_top_z
+        let (d, s) = (self.held.local(self.held.pos), &self.slot);
+        d[0].abs() < s.inner_half[0] && d[1].abs() < s.inner_half[1] && d[2] < s.rim_z
     }
 
     /// Down on the slot's floor, past the latches.
     fn seated(&self) -> bool {
         let d = self.held.local(self.held.pos);
-        self.in_slot() && d[2] < self.floor_z + self.radius + SEATED_TOLERANCE_M
+        self.in_slot() && d[2] < self.slot.floor_z + self.radius + SEATED_TOLERANCE_M
     }
 
     fn outcome(&self, out: &mut SimTaskOutcome) {
@@ -434,7 +435,7 @@ impl InsertMonitor {
         } else {
             // A cell set down on the holder is never 3 cm above its start: lying on the holder
             // counts as let go over it (across the walls, beside the slot).
-            h.failure_before_target(self.outer_half, true)
+            h.failure_before_target(self.slot.outer_half, true)
                 .unwrap_or(TaskFailure::Misalignment)
         };
         h.write(out, success, failure, seated);

@@ -4,10 +4,8 @@
 //! turned to the slot's length over the holder, let go just above the slot so that it drops
 //! onto the slot's latches, and then pushed past them with both fingertips (the final push).
 
-use crate::expert::{Key, Plan};
+use crate::expert::{Key, Plan, seen_at_start, yaw_of};
 use anyhow::Context;
-use arm_control::{PandaKinematics, Vector7};
-use mujoco_rs::prelude::*;
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use sim_scene::rng::Rng;
 use sim_scene::{Scene, SceneInstance, WorldConfig};
@@ -35,20 +33,13 @@ impl BatteryScene {
             seed,
         })
         .with_context(|| format!("the battery scene of seed {seed}"))?;
-        let m = scene.model();
-        let j = m
-            .name_to_id(MjtObjBase::mjOBJ_JOINT, "battery_free")
-            .context("the battery scene has no battery_free joint")?;
-        let a = m.jnt_qposadr()[j] as usize;
-        let q = scene.data().qpos();
-        let (w, x, y, z) = (q[a + 3], q[a + 4], q[a + 5], q[a + 6]);
-        let arm: [f64; 7] = std::array::from_fn(|i| q[scene.arm_qpos_adr()[i]]);
+        let (ee_start, cell, quat) = seen_at_start(&scene, "battery_free")?;
         Ok(Self {
             seed,
-            ee_start: PandaKinematics::default().tcp_in_base(&Vector7::from_column_slice(&arm)),
-            cell: [q[a], q[a + 1], q[a + 2]],
+            ee_start,
+            cell,
             // The cell's capsule lies along its body's x.
-            cell_yaw: (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z)),
+            cell_yaw: yaw_of(quat),
             holder: scene
                 .body_pos("holder")
                 .context("the battery scene has no holder")?,

@@ -8,10 +8,8 @@
 //! A hook grasp across the lying bottle (the bread expert's) rolled it away under the palm.
 
 use crate::battery::{fingers_down, flange_x_yaw, nearest_yaw, pinch_hand};
-use crate::expert::{Key, Plan};
+use crate::expert::{Key, Plan, seen_at_start};
 use anyhow::Context;
-use arm_control::{PandaKinematics, Vector7};
-use mujoco_rs::prelude::*;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use sim_scene::rng::Rng;
 use sim_scene::{Scene, SceneInstance, WorldConfig};
@@ -37,22 +35,11 @@ impl BottlesScene {
             seed,
         })
         .with_context(|| format!("the bottles scene of seed {seed}"))?;
-        let m = scene.model();
-        let j = m
-            .name_to_id(MjtObjBase::mjOBJ_JOINT, "bottle_free")
-            .context("the bottles scene has no bottle_free joint")?;
-        let a = m.jnt_qposadr()[j] as usize;
-        let q = scene.data().qpos();
+        let (ee_start, p, [w, x, y, z]) = seen_at_start(&scene, "bottle_free")?;
         let bottle = Isometry3::from_parts(
-            Translation3::new(q[a], q[a + 1], q[a + 2]),
-            UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
-                q[a + 3],
-                q[a + 4],
-                q[a + 5],
-                q[a + 6],
-            )),
+            Translation3::new(p[0], p[1], p[2]),
+            UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z)),
         );
-        let arm: [f64; 7] = std::array::from_fn(|i| q[scene.arm_qpos_adr()[i]]);
         let mut free = Vec::new();
         for i in 0..4 {
             let c = scene
@@ -76,7 +63,7 @@ impl BottlesScene {
             .context("the rack has no free slot")?;
         Ok(Self {
             seed,
-            ee_start: PandaKinematics::default().tcp_in_base(&Vector7::from_column_slice(&arm)),
+            ee_start,
             bottle,
             slot,
         })

@@ -12,6 +12,7 @@
 
 use anyhow::Context;
 use arm_control::{PandaKinematics, Vector7};
+use mujoco_rs::prelude::*;
 use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
 use sim_scene::rng::Rng;
 use sim_scene::stage::{GRASP_FLANGE_Z_M, LOAF_ALONG_FINGERS_M, palm_down};
@@ -48,21 +49,42 @@ impl BreadScene {
         scene
             .stage(failure)
             .with_context(|| format!("the bread scene of seed {seed}"))?;
-        let q = scene.data().qpos();
-        let n = q.len();
-        // The loaf is the scene's last free body: position, then w x y z.
-        let (w, x, y, z) = (q[n - 4], q[n - 3], q[n - 2], q[n - 1]);
-        let arm: [f64; 7] = std::array::from_fn(|i| q[i]);
+        let (ee_start, loaf, quat) = seen_at_start(&scene, "bread_free")?;
         Ok(Self {
             seed,
-            ee_start: PandaKinematics::default().tcp_in_base(&Vector7::from_column_slice(&arm)),
-            loaf: [q[n - 7], q[n - 6], q[n - 5]],
-            loaf_yaw: (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z)),
+            ee_start,
+            loaf,
+            loaf_yaw: yaw_of(quat),
             basket: scene
                 .body_pos("basket")
                 .context("the bread scene has no basket")?,
         })
     }
+}
+
+/// What an operator sees at a scene's start: the end effector at the robot's start pose, and
+/// the position and orientation (w x y z) of the object on free joint `joint`.
+pub(crate) fn seen_at_start(
+    scene: &SceneInstance,
+    joint: &str,
+) -> anyhow::Result<(Isometry3<f64>, [f64; 3], [f64; 4])> {
+    let m = scene.model();
+    let j = m
+        .name_to_id(MjtObjBase::mjOBJ_JOINT, joint)
+        .with_context(|| format!("the scene has no joint {joint}"))?;
+    let a = m.jnt_qposadr()[j] as usize;
+    let q = scene.data().qpos();
+    let arm: [f64; 7] = std::array::from_fn(|i| q[scene.arm_qpos_adr()[i]]);
+    Ok((
+        PandaKinematics::default().tcp_in_base(&Vector7::from_column_slice(&arm)),
+        [q[a], q[a + 1], q[a + 2]],
+        [q[a + 3], q[a + 4], q[a + 5], q[a + 6]],
+    ))
+}
+
+/// The yaw of an orientation (w x y z) about the world's z.
+pub(crate) fn yaw_of([w, x, y, z]: [f64; 4]) -> f64 {
+    (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
 }
 
 /// One key of a plan: where the end effector and the hand are `t_s` after the start.

@@ -101,26 +101,21 @@ pub fn scene_of(task: &str) -> anyhow::Result<sim::Scene> {
 
 /// The expert's plan of the episode of seed `s` (with `stage` staged on it).
 fn expert_plan(scene: sim::Scene, s: u64, stage: StagedFailure) -> anyhow::Result<Plan> {
+    anyhow::ensure!(
+        scene == sim::Scene::Bread || stage == StagedFailure::None,
+        "--stage {}: the sim stages failures for bread only (so far)",
+        stage.label()
+    );
     match scene {
         sim::Scene::Bread => {
             let bread = BreadScene::of_staged(s, stage)?;
             Ok(expert::bread(&bread, &mut Rng::stream(s, 0xE4E7)))
         }
         sim::Scene::Battery => {
-            anyhow::ensure!(
-                stage == StagedFailure::None,
-                "--stage {}: the sim stages failures for bread only (so far)",
-                stage.label()
-            );
             let cell = BatteryScene::of_seed(s)?;
             Ok(battery::battery(&cell, &mut Rng::stream(s, 0xBA77)))
         }
         sim::Scene::Bottles => {
-            anyhow::ensure!(
-                stage == StagedFailure::None,
-                "--stage {}: the sim stages failures for bread only (so far)",
-                stage.label()
-            );
             let rack = BottlesScene::of_seed(s)?;
             Ok(bottles::bottles(&rack, &mut Rng::stream(s, 0xB071)))
         }
